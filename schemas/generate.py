@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Write the JSON Schemas of every bus/log payload into schemas/json/.
 
-Sources: ``robotd.messages.json_schemas()`` (the pydantic models: ``<Model>.json``) and the
+Sources: ``robotd.contract.json_schemas()`` (the pydantic models: ``<Model>.json``) and the
 Foxglove schemas the logger uses (``foxglove.<Name>.json``). The files are checked in;
 ``tests/logs/test_schemas_drift.py`` fails when they differ from the models.
 
@@ -26,8 +26,8 @@ def _render(schema: dict[str, Any]) -> str:
 
 def build() -> dict[str, str]:
     """File name -> file content, for every schema."""
+    from robotd.contract import json_schemas
     from robotd.foxglove import FOXGLOVE_SCHEMAS
-    from robotd.messages import json_schemas
 
     files = {f"{name}.json": _render(schema) for name, schema in json_schemas().items()}
     for name, schema in FOXGLOVE_SCHEMAS.values():

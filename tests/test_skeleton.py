@@ -12,6 +12,6 @@ def test_version_matches_distribution() -> None:
 
 def test_console_scripts_declared() -> None:
     eps = {ep.name: ep.value for ep in importlib.metadata.entry_points(group="console_scripts")}
-    assert eps["robotd"] == "robotd.service:main"
+    assert eps["robotd"] == "robotd.main:main"
     assert eps["robotctl"] == "robotctl.cli:main"
     assert build_parser().prog == "robotctl"

@@ -21,8 +21,8 @@ from robotctl.session import (
     put_json,
     require_alive,
 )
+from robotd.contract import KEYS
 
-BUS_KEYS = ("odom", "wheels", "status", "events", "cmd_vel", "goal", "stop")
 RESEND_PERIOD_S = 0.1  # well inside the daemon's 0.5 s cmd_vel deadman
 STATUS_WAIT_S = 1.2  # status is published at 1 Hz
 
@@ -363,7 +363,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=cmd_status)
 
     p = sub.add_parser("echo", help="print live messages of one bus key")
-    p.add_argument("key", help=f"bus key, e.g. {', '.join(BUS_KEYS)}")
+    echoable = ", ".join(k.name for k in KEYS if k.direction in ("in", "out"))
+    p.add_argument("key", help=f"bus key, e.g. {echoable}")
     p.add_argument("--json", action="store_true", help="one JSON document per line")
     p.add_argument("--count", type=int, default=None, help="stop after N messages")
     p.add_argument("--timeout", type=positive, default=None, help="stop after S seconds")

@@ -2,6 +2,6 @@
 
 import sys
 
-from robotd.service import main
+from robotd.main import main
 
 sys.exit(main())

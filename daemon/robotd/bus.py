@@ -1,11 +1,8 @@
 """The Zenoh side of the daemon: session, keys, and the thread -> asyncio hand-off.
 
-Keys (DESIGN.md "Bus contract"), all under ``robot/<name>/``:
-
-- in: ``cmd_vel``, ``goal``, ``stop``, ``tune`` (subscribers); ``config`` and ``status``
-  (queryables);
-- out: ``odom``, ``wheels`` (every tick), ``status`` (1 Hz), ``events``;
-- ``alive``: a liveliness token held while the session is open.
+Keys: the table of :mod:`robotd.contract`, all under ``robot/<name>/`` (inputs are
+subscribers, queries queryables, outputs publishers; ``alive`` is a liveliness token held while
+the session is open).
 
 Zenoh runs callbacks on its own threads. They do nothing but copy the payload and append an
 :class:`Inbound` to a deque; the first append after a drain schedules one
@@ -32,6 +29,7 @@ from typing import TYPE_CHECKING, Any
 
 import zenoh
 
+from robotd.contract import INPUTS, OUTPUTS, QUERYABLES
 from robotd.messages import MAX_PAYLOAD_BYTES
 
 if TYPE_CHECKING:
@@ -39,14 +37,9 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
-INPUT_KEYS = ("cmd_vel", "goal", "stop", "tune")
-OUTPUT_KEYS = ("odom", "wheels", "status", "events")
-QUERY_KEYS = ("config", "status")
-"""Queryables: ``config`` (get / change), ``status`` (the current status, so a client need
-not wait for the 1 Hz publication)."""
 QUEUE_LIMIT = 4096
 """Inbound items waiting for the loop; beyond this, samples are dropped and counted (a stop
-is never dropped: it also raises a flag the loop checks every tick)."""
+or an e-stop is never dropped: each also raises a flag the loop checks every tick)."""
 
 JSON = zenoh.Encoding.APPLICATION_JSON
 
@@ -56,7 +49,7 @@ class Inbound:
     """One sample or query handed from a Zenoh thread to the loop."""
 
     key: str
-    """Short key: ``cmd_vel``, ``goal``, ``stop``, ``tune``, ``config`` or ``status``."""
+    """Short key: one of the contract's inputs or queryables."""
     payload: bytes | None
     """The payload, or None when it was too large to copy (``size`` tells how large)."""
     size: int
@@ -112,7 +105,9 @@ class Bus:
         self._lock = threading.Lock()
         self._wake_pending = False
         self.stop_flag = threading.Event()
-        """Set from the Zenoh thread on any ``stop`` sample; the control loop clears it."""
+        """Set from the Zenoh thread on any ``stop`` sample; the loop clears it."""
+        self.estop_flag = threading.Event()
+        """Set from the Zenoh thread on any ``estop`` sample; the loop clears it."""
         self.stats = BusStats()
         self._session: zenoh.Session | None = None
         self._publishers: dict[str, zenoh.Publisher] = {}
@@ -129,17 +124,17 @@ class Bus:
         session = zenoh.open(zenoh_config(self.settings))
         self._session = session
         try:
-            for short in INPUT_KEYS:
+            for short in INPUTS:
                 self._entities.append(
                     session.declare_subscriber(self.key(short), self._sample_callback(short))
                 )
-            for short in QUERY_KEYS:
+            for short in QUERYABLES:
                 self._entities.append(
                     session.declare_queryable(
                         self.key(short), self._query_callback(short), complete=True
                     )
                 )
-            for short in OUTPUT_KEYS:
+            for short in OUTPUTS:
                 self._publishers[short] = session.declare_publisher(
                     self.key(short), encoding=JSON
                 )
@@ -181,6 +176,8 @@ class Bus:
         def callback(sample: zenoh.Sample) -> None:
             if short == "stop":
                 self.stop_flag.set()
+            elif short == "estop":
+                self.estop_flag.set()
             self._enqueue(short, sample.payload, None)
 
         return callback

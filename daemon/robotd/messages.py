@@ -11,9 +11,12 @@ their shape and give the JSON Schemas (:func:`json_schemas`).
 
 from __future__ import annotations
 
-from typing import Any, Literal, TypeVar
+from typing import Any, Literal, Self, TypeVar
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic_core import PydanticCustomError
+
+from robotd.core.tick_io import Tune
 
 MAX_PAYLOAD_BYTES = 64 * 1024
 """Inputs larger than this are rejected unread (a bus is not a way to exhaust the daemon)."""
@@ -54,6 +57,16 @@ class ConfigChange(BaseModel):
 
     model_config = _INPUT
     controller: dict[str, Any] = Field(default_factory=dict)
+
+
+class EstopRequest(BaseModel):
+    """``estop`` and ``release``: any payload latches (or releases); a JSON object may say why.
+
+    An e-stop is never refused for its payload: one that does not parse latches all the same,
+    without a reason."""
+
+    model_config = _INPUT
+    reason: str | None = Field(default=None, max_length=200, description="why, for the log")
 
 
 # ---------------------------------------------------------------- outputs
@@ -140,6 +153,14 @@ class LinkStatus(BaseModel):
     detail: dict[str, Any] = Field(default_factory=dict, description="link counters")
 
 
+class EstopStatus(BaseModel):
+    model_config = _OUTPUT
+    latched: bool
+    since: float | None = Field(description="Unix time s the latch was set")
+    source: str | None = Field(description="who latched it: zenoh, foxglove, ros2, web, config")
+    reason: str | None
+
+
 class Status(BaseModel):
     """``status``: 1 Hz health summary."""
 
@@ -159,6 +180,7 @@ class Status(BaseModel):
     log: dict[str, Any] = Field(description="logger status (LOGSINK_API)")
     goal: GoalProgress | None = None
     config_revision: int
+    estop: EstopStatus
 
 
 EventKind = Literal[
@@ -182,6 +204,17 @@ EventKind = Literal[
     "config_rejected",
     "log_off",
     "log_salvaged",
+    "log_salvage_failed",
+    "estop",  # the e-stop latched (source, reason)
+    "release",  # the e-stop released; the robot waits for a new command
+    # the serial link's own reports
+    "version_mismatch",
+    "handshake_timeout",
+    "configure_rejected",
+    "device_error",
+    "device_rebooted",
+    "firmware_not_applying",  # the firmware does not apply the host's motor commands
+    "firmware_applying",  # ... and does again
 ]
 
 
@@ -190,7 +223,7 @@ class Event(BaseModel):
 
     model_config = _OUTPUT
     stamp: float
-    kind: str = Field(description="one of EventKind (more may be added)")
+    kind: EventKind
     text: str
     key: str | None = Field(default=None, description="the bus key concerned, if any")
     data: dict[str, Any] | None = None
@@ -268,70 +301,75 @@ def parse_input(model: type[_M], raw: bytes) -> _M:
         raise PayloadError(describe(exc)) from None
 
 
-# ---------------------------------------------------------------- schemas
+# ---------------------------------------------------------------- tune (input)
 
-BUS_MODELS: dict[str, type[BaseModel]] = {
-    "cmd_vel": CmdVel,
-    "goal": Goal,
-    "odom": Odom,
-    "wheels": Wheels,
-    "status": Status,
-    "events": Event,
-    "config": ConfigReply,
-    "config/change": ConfigChange,
-}
-"""Bus key (under ``robot/<name>/``) -> payload model."""
+MAX_TARGET = 100.0
+"""rad/s: far beyond any wheel of this class (~21 rad/s at full PWM): a typo guard."""
+MAX_DURATION = 60.0
+MAX_PWM = 255
 
 
-LOG_MODELS: dict[str, type[BaseModel]] = {
-    "/odom": Odom,
-    "/wheels": Wheels,
-    "/status": Status,
-    "/events": Event,
-    "/cmd_vel": CmdVel,
-    "/goal": Goal,
-    "/stop": StopRecord,
-    "/serial/telemetry": SerialTelemetry,
-    "/serial/motor": SerialMotor,
-}
-"""MCAP topic -> payload model (``/tf``, ``/pose``, ``/log`` use Foxglove's schemas;
-``/control/input``, ``/control/output`` and ``/config`` are the core's and config's dicts)."""
+def _bad(message: str) -> PydanticCustomError:
+    # a custom error keeps the message as written (no "Value error, " prefix)
+    return PydanticCustomError("tune_request", message)
 
 
-def _schema(model: type[BaseModel]) -> dict[str, Any]:
+class TuneRequest(BaseModel):
+    """``tune``: run a tuning experiment (the robot pivots on the held wheel)."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, strict=True, frozen=True)
+
+    wheel: Literal["left", "right"]
+    experiment: Literal["step", "relay", "ultimate"] = Field(
+        description="step: speed step under the wheel's PID; relay: relay feedback around "
+        "target; ultimate: P-only control with gain kp (the course's experiment)"
+    )
+    target: float = Field(ge=-MAX_TARGET, le=MAX_TARGET, description="wheel speed, rad/s, non-zero")
+    amplitude: float = Field(
+        gt=0, le=MAX_PWM, description="PWM: relay swing around its bias; |PWM| cap otherwise"
+    )
+    duration: float = Field(gt=0, le=MAX_DURATION, description="s; the experiment then ends")
+    kp: float | None = Field(default=None, gt=0, le=1e4, description="ultimate: the P gain")
+    hysteresis: float = Field(default=0.0, ge=0, le=10.0, description="relay band, rad/s")
+    bias: float | None = Field(
+        default=None, ge=-MAX_PWM, le=MAX_PWM, description="relay centre PWM (default: feedforward)"
+    )
+
+    @model_validator(mode="after")
+    def _consistent(self) -> Self:
+        if self.target == 0.0:
+            raise _bad("target: must be a non-zero wheel speed")
+        if self.experiment == "ultimate" and self.kp is None:
+            raise _bad("kp: required for the ultimate experiment")
+        if self.experiment != "ultimate" and self.kp is not None:
+            raise _bad(f"kp: only for the ultimate experiment, not {self.experiment}")
+        if self.experiment != "relay" and (self.bias is not None or self.hysteresis != 0.0):
+            raise _bad(f"bias, hysteresis: only for the relay experiment ({self.experiment})")
+        return self
+
+    def command(self, now: float) -> Tune:
+        return Tune(
+            wheel=self.wheel,
+            experiment=self.experiment,
+            target=self.target,
+            amplitude=self.amplitude,
+            duration=self.duration,
+            t=now,
+            kp=self.kp,
+            hysteresis=self.hysteresis,
+            bias=self.bias,
+        )
+
+
+def tune_command_from_payload(raw: bytes, now: float) -> Tune:
+    """The controller command for a ``tune`` payload received at host time ``now``.
+
+    Raises :class:`robotd.messages.PayloadError` (a ValueError) naming the field.
+    """
+    return parse_input(TuneRequest, raw).command(now)
+
+
+def output_schema(model: type[BaseModel]) -> dict[str, Any]:
+    """The JSON Schema of a payload model (outputs as serialized, inputs as validated)."""
     mode = "serialization" if model.model_config is _OUTPUT else "validation"
     return model.model_json_schema(mode=mode)
-
-
-def json_schemas() -> dict[str, dict[str, Any]]:
-    """Model name -> JSON Schema (draft 2020-12), for ``schemas/`` and MCAP channels."""
-    models = {*BUS_MODELS.values(), *LOG_MODELS.values()}
-    tune = _tune_model()
-    if tune is not None:
-        models.add(tune)
-    return {m.__name__: _schema(m) for m in sorted(models, key=lambda m: m.__name__)}
-
-
-def log_schemas() -> dict[str, tuple[str, dict[str, Any]]]:
-    """MCAP topic -> (schema name, JSON Schema), the shape ``McapLogSink(schemas=...)`` takes."""
-    out = {topic: (f"robotd.{m.__name__}", _schema(m)) for topic, m in LOG_MODELS.items()}
-    free = {"type": "object"}
-    out["/control/input"] = ("robotd.TickInput", {**free, "title": "TickInput",
-                             "description": "core.controller.TickInput.to_dict()"})
-    out["/control/output"] = ("robotd.TickOutput", {**free, "title": "TickOutput",
-                              "description": "core.controller.TickOutput.to_dict()"})
-    out["/config"] = ("robotd.Config", {**free, "title": "Config",
-                      "description": "revision, change (if any), whole config"})
-    tune = _tune_model()
-    if tune is not None:
-        out["/tune"] = ("robotd.TuneRequest", _schema(tune))
-    return out
-
-
-def _tune_model() -> type[BaseModel] | None:
-    # robotd.tune_messages builds on this module: import it late, and only if it is there.
-    try:
-        from robotd.tune_messages import TuneRequest
-    except ImportError:
-        return None
-    return TuneRequest

@@ -1,70 +1,52 @@
 """The daemon: one asyncio TaskGroup of the serial link, the control loop, the bus and health.
 
-``robotd`` (console script) = :func:`main`. The control loop ticks on absolute deadlines
-(:mod:`robotd.ticker`); each tick hands the newest telemetry and the commands received since
-the previous tick to ``core.controller.Controller.tick`` once and sends its PWM. Everything
-the daemon is told arrives through :mod:`robotd.bus`, is validated by :mod:`robotd.messages`
-here on the loop, and is either a controller command or an answered rejection.
+Wiring, in one place: front-ends (the Zenoh bus, and the optional bridges of
+:mod:`robotd.frontends`) call the one :class:`robotd.commands.CommandPort`, which feeds the pure
+:class:`robotd.inbox.Inbox`. The control loop ticks on absolute deadlines
+(:mod:`robotd.ticker`); each tick takes the inbox's batch and the newest telemetry, calls
+``core.controller.Controller.tick`` once, sends its PWM, turns the output into one
+:class:`robotd.snapshot.Snapshot` and hands it to every output adapter (bus, MCAP, bridges).
 
 Process behaviour: SIGTERM/SIGINT -> zero PWM, bus and logs closed, exit 0. A crash of any task
--> zero PWM, exit 1. A bad configuration -> exit 2 before anything starts. systemd: READY=1
-after the first tick, WATCHDOG=1 from the ticking loop only, STATUS= once per status period.
+-> zero PWM, exit 1. systemd: READY=1 after the first tick, WATCHDOG=1 from the ticking loop
+only, STATUS= once per status period.
 """
 
 from __future__ import annotations
 
-import argparse
 import asyncio
 import contextlib
-import dataclasses
 import json
 import logging
-import os
 import signal
-import sys
 import tempfile
 import time
-from collections import deque
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Any
 
 from robotd import __version__
-from robotd.bus import Bus, Inbound, describe_endpoints
-from robotd.config import (
-    TUNABLE_SECTIONS,
-    ConfigError,
-    Settings,
-    add_arguments,
-    as_plain,
-    settings_from_args,
-    to_toml,
-    unknown_keys,
-)
+from robotd.bus import Bus, describe_endpoints
+from robotd.bus_frontend import ZenohFrontEnd
+from robotd.commands import CommandPort
+from robotd.config import Settings, as_plain
+from robotd.contract import log_schemas
 from robotd.core import controller as core
-from robotd.core.params import ControllerParams
-from robotd.link import Link, LinkState, TelemetrySample
+from robotd.events import WARNING_KINDS, event_payload
+from robotd.frontends import FrontEndContext, FrontEndError, enabled
+from robotd.inbox import Inbox, InboxParams
+from robotd.link import Link, TelemetrySample
 from robotd.logsink import LogSink, NullLogSink
-from robotd.messages import (
-    CmdVel,
-    ConfigChange,
-    Goal,
-    PayloadError,
-    describe,
-    log_schemas,
-    parse_input,
-)
+from robotd.outputs import BusOutput, LogOutput
 from robotd.protocol import Configure
 from robotd.sdnotify import Notifier
+from robotd.snapshot import OutputAdapter, build_snapshot
+from robotd.status import status_payload
 from robotd.ticker import DeadlineTicker, Window
 
 log = logging.getLogger("robotd")
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
-MAX_COMMANDS_PER_TICK = 256
-"""A flood beyond this many commands within one tick is dropped (counted); stops never are."""
-EVENTS_PER_KEY_PER_SECOND = 10
-"""Rejections beyond this rate are counted but not each announced on ``events``."""
 
 
 class _Shutdown(Exception):
@@ -75,25 +57,6 @@ def _now_ns() -> int:
     return time.time_ns()
 
 
-class _EventLimiter:
-    """At most ``rate`` events per key per second; the rest are only counted."""
-
-    def __init__(self, rate: int) -> None:
-        self.rate = rate
-        self._windows: dict[str, deque[float]] = {}
-        self.suppressed = 0
-
-    def allow(self, key: str, now: float) -> bool:
-        window = self._windows.setdefault(key, deque())
-        while window and now - window[0] > 1.0:
-            window.popleft()
-        if len(window) >= self.rate:
-            self.suppressed += 1
-            return False
-        window.append(now)
-        return True
-
-
 class Daemon:
     """One robot: settings in, a running service until a signal (or a crash)."""
 
@@ -101,22 +64,20 @@ class Daemon:
         self.settings = settings
         self.notifier = Notifier(env)
         self.controller = core.Controller(settings.controller)
-        self.revision = 0
         self.started = time.monotonic()
         self.sink: LogSink = NullLogSink("not started")
+        self.inbox = Inbox(InboxParams(default_timeout=settings.controller.cmd_timeout))
+        self.commands = CommandPort(self.inbox, settings, lambda: self.controller.params,
+                                    self._event, self._record)
+        self.outputs: list[OutputAdapter] = []
         self.bus: Bus | None = None
+        self.zenoh: ZenohFrontEnd | None = None
         self.link: Link | None = None
         self.sim: Any = None
         self.ticker: DeadlineTicker | None = None
         self.work = Window()
         self.last_output: core.TickOutput | None = None
-        self.rejected: dict[str, int] = {}
         self.controller_rejected = 0
-        self.commands_dropped = 0
-        self._limiter = _EventLimiter(EVENTS_PER_KEY_PER_SECOND)
-        self._commands: list[core.Command] = []
-        self._pending_params: ControllerParams | None = None
-        self._pending_queries: list[Any] = []
         self._last_sample: TelemetrySample | None = None
         self._stop_event: asyncio.Event | None = None
         self._ready = False
@@ -146,6 +107,8 @@ class Daemon:
                     describe_endpoints(self.settings.zenoh), exc,
                 )
                 return EXIT_FAILED
+            self.zenoh = ZenohFrontEnd(self.bus, self.commands, self.status)
+            self.outputs.append(BusOutput(self.bus))
             self.link = self._make_link()
             self._banner()
             self._event("started", f"robotd {__version__} started", data={"port": self.port})
@@ -155,8 +118,15 @@ class Daemon:
                     tg.create_task(self._control_loop(), name="control")
                     tg.create_task(self._status_loop(), name="status")
                     tg.create_task(self._wait_shutdown(), name="signals")
+                    ctx = self._frontend_context(loop)
+                    for name, runner in enabled(self.settings):
+                        tg.create_task(runner(ctx), name=name)
             except* _Shutdown:
                 log.info("stopping on signal")
+            except* FrontEndError as group:
+                for exc in group.exceptions:
+                    log.error("%s", exc)
+                code = EXIT_USAGE
         except Exception:
             log.critical("a daemon task crashed; motors stopped", exc_info=True)
             code = EXIT_FAILED
@@ -166,6 +136,12 @@ class Daemon:
                 with contextlib.suppress(NotImplementedError, RuntimeError):
                     loop.remove_signal_handler(sig)
         return code
+
+    def _frontend_context(self, loop: asyncio.AbstractEventLoop) -> FrontEndContext:
+        return FrontEndContext(
+            settings=self.settings, commands=self.commands, add_output=self.outputs.append,
+            remove_output=self.outputs.remove, status=self.status, loop=loop, log=log,
+        )
 
     async def _link_task(self) -> None:
         """The link's run(), cancelled only after the motors got their zero.
@@ -199,10 +175,8 @@ class Daemon:
     def _shutdown(self) -> None:
         self.notifier.notify(STOPPING=1, STATUS="stopping")
         self._zero_motors("shutdown")
+        self.commands.cancel_waiting("daemon shutting down")
         if self.bus is not None:
-            for query in self._pending_queries:
-                self.bus.reply_err(query, {"error": "daemon shutting down"})
-            self._pending_queries.clear()
             self._event("stopping", "robotd stopping: motors zeroed")
             self.bus.close()
         self.sink.close()
@@ -229,11 +203,8 @@ class Daemon:
         if not cfg.enabled:
             self.sink = NullLogSink("disabled in config")
             return
-        try:
-            from robotd.logger import McapLogHandler, McapLogSink
-        except ImportError as exc:  # logger not available: control goes on
-            self.sink = NullLogSink(f"logger unavailable: {exc}")
-            return
+        from robotd.logger import McapLogHandler, McapLogSink
+
         loop = asyncio.get_running_loop()
 
         def on_event(kind: str, text: str) -> None:  # writer thread -> loop
@@ -256,6 +227,7 @@ class Daemon:
         )
         sink.start()
         self.sink = sink
+        self.outputs.append(LogOutput(sink))
         handler = McapLogHandler(sink, level=logging.INFO)
         handler._robotd_sink = True  # type: ignore[attr-defined]
         logging.getLogger().addHandler(handler)
@@ -296,7 +268,6 @@ class Daemon:
         )
 
     def _banner(self) -> None:
-        assert self.bus is not None
         z = self.settings.zenoh
         name = self.settings.name
         where = "simulated base on " + self.port if self.sim is not None else self.port
@@ -316,27 +287,23 @@ class Daemon:
         log.info("  zenoh --mode client %s get --decoder json -s robot/%s/config",
                  mode_flag, name)
 
-    # ------------------------------------------------------------------ events
+    # ------------------------------------------------------------------ events and records
 
     def _event(
         self, kind: str, text: str, *, key: str | None = None, data: dict[str, Any] | None = None
     ) -> None:
-        payload: dict[str, Any] = {"stamp": time.time(), "kind": kind, "text": text}
-        if key is not None:
-            payload["key"] = key
-        if data is not None:
-            payload["data"] = data
-        if self.bus is not None:
-            self.bus.publish("events", payload)
-        self.sink.log("/events", payload, _now_ns())
-        level = logging.WARNING if kind in ("rejected", "config_rejected", "fault",
-                                            "link_down", "log_off") else logging.INFO
+        payload = event_payload(time.time(), kind, text, key=key, data=data)
+        for adapter in self.outputs:
+            adapter.on_event(payload)
+        level = logging.WARNING if kind in WARNING_KINDS else logging.INFO
         log.log(level, "event %s%s: %s", kind, f" [{key}]" if key else "", text)
 
-    def _reject(self, key: str, reason: str) -> None:
-        self.rejected[key] = self.rejected.get(key, 0) + 1
-        if self._limiter.allow(key, time.monotonic()):
-            self._event("rejected", f"{key} rejected: {reason}", key=key)
+    def _record(self, topic: str, payload: Mapping[str, Any]) -> None:
+        self.sink.log(topic, payload, _now_ns())
+
+    def _on_inbound(self, items: list[Any]) -> None:
+        assert self.zenoh is not None
+        self.zenoh.on_inbound(items)
 
     def _on_link_state(self, up: bool, reason: str) -> None:
         # The controller reports link_up/link_down too (it also watches telemetry freshness);
@@ -356,122 +323,6 @@ class Daemon:
             _now_ns(),
         )
 
-    # ------------------------------------------------------------------ inputs (loop)
-
-    def _on_inbound(self, items: list[Inbound]) -> None:
-        for item in items:
-            try:
-                self._handle(item)
-            except Exception:  # a bug in handling one input must not stop the daemon
-                log.exception("handling %s failed", item.key)
-                self._reject(item.key, "internal error while handling it (see the daemon log)")
-                if item.query is not None and self.bus is not None:
-                    self.bus.reply_err(item.query, {"error": "internal error"})
-
-    def _handle(self, item: Inbound) -> None:
-        if item.key in ("cmd_vel", "goal", "tune") and len(self._commands) >= MAX_COMMANDS_PER_TICK:
-            self.commands_dropped += 1
-            return
-        if item.key == "stop":
-            # Any payload means stop; it is not parsed (a stop must never be refused).
-            self._commands.append(core.Stop(t=item.received))
-            self.sink.log("/stop", {"size": item.size}, _now_ns())
-            return
-        if item.key == "config":
-            self._handle_config(item)
-            return
-        if item.key == "status":
-            assert self.bus is not None and item.query is not None
-            self.bus.reply(item.query, self.status(), short="status")
-            return
-        if item.payload is None:
-            self._reject(item.key, f"payload too large: {item.size} bytes")
-            return
-        try:
-            if item.key == "cmd_vel":
-                msg = parse_input(CmdVel, item.payload)
-                self._commands.append(core.CmdVel(msg.linear, msg.angular, item.received))
-                self.sink.log("/cmd_vel", msg.model_dump(), _now_ns())
-                self._note_limited(msg)
-            elif item.key == "goal":
-                goal = parse_input(Goal, item.payload)
-                self._commands.append(core.Goal(goal.x, goal.y, goal.theta, item.received))
-                self.sink.log("/goal", goal.model_dump(), _now_ns())
-            elif item.key == "tune":
-                from robotd.tune_messages import tune_command_from_payload
-
-                tune = tune_command_from_payload(item.payload, item.received)
-                self._commands.append(tune)
-                self.sink.log("/tune", json.loads(item.payload), _now_ns())
-        except PayloadError as exc:
-            self._reject(item.key, str(exc))
-
-    def _note_limited(self, msg: CmdVel) -> None:
-        limits = self._live_params().limits
-        over = []
-        for name, value, lim in (("linear", msg.linear, limits.linear),
-                                 ("angular", msg.angular, limits.angular)):
-            hi, lo = lim.max_velocity, lim.min_velocity
-            if (hi is not None and value > hi) or (lo is not None and value < lo):
-                over.append(f"{name} {value} outside [{lo}, {hi}]")
-        if over and self._limiter.allow("cmd_vel/limited", time.monotonic()):
-            self._event("limited", "cmd_vel limited: " + "; ".join(over), key="cmd_vel")
-
-    def _live_params(self) -> ControllerParams:
-        return self._pending_params or self.controller.params
-
-    def live_config(self) -> dict[str, Any]:
-        live = self.settings.model_copy(update={"controller": self._live_params()})
-        return {"revision": self.revision, "config": as_plain(live)}
-
-    def _handle_config(self, item: Inbound) -> None:
-        assert self.bus is not None and item.query is not None
-        query = item.query
-        if item.payload is not None and not item.payload.strip():
-            self.bus.reply(query, self.live_config())
-            return
-        if item.payload is None and item.size == 0:
-            self.bus.reply(query, self.live_config())
-            return
-        try:
-            if item.payload is None:
-                raise PayloadError(f"payload too large: {item.size} bytes")
-            change = parse_input(ConfigChange, item.payload)
-            params = self._merge_params(change.controller)
-        except PayloadError as exc:
-            self.rejected["config"] = self.rejected.get("config", 0) + 1
-            self._event("config_rejected", f"config change rejected: {exc}", key="config")
-            self.bus.reply_err(query, {"error": str(exc)})
-            return
-        self._pending_params = params
-        self.revision += 1
-        self._pending_queries.append(query)
-        self._event("config_changed", f"config revision {self.revision} accepted",
-                    key="config", data={"change": change.controller})
-        self.sink.log("/config", {"revision": self.revision, "change": change.controller,
-                                  "config": self.live_config()["config"]}, _now_ns())
-
-    def _merge_params(self, change: dict[str, Any]) -> ControllerParams:
-        if not change:
-            raise PayloadError('nothing to change: give {"controller": {...}}')
-        fixed = sorted(set(change) - TUNABLE_SECTIONS)
-        if fixed:
-            raise PayloadError(
-                "; ".join(f"controller.{k}: cannot change at run time" for k in fixed)
-                + f" (changeable: {', '.join(sorted(TUNABLE_SECTIONS))})"
-            )
-        base = self._live_params().model_dump(mode="json")
-        merged = _deep_merge(base, change)
-        try:
-            params = ControllerParams.model_validate_json(json.dumps(merged), strict=True)
-        except ValueError as exc:  # ValidationError, or NaN from json.dumps
-            text = describe(exc) if hasattr(exc, "errors") else str(exc)
-            raise PayloadError(_prefix_fields(text)) from None
-        unknown = unknown_keys(merged, params.model_dump(mode="json"))
-        if unknown:
-            raise PayloadError("; ".join(f"controller.{u}: unknown key" for u in unknown))
-        return params
-
     # ------------------------------------------------------------------ the control loop
 
     async def _control_loop(self) -> None:
@@ -483,7 +334,7 @@ class Daemon:
             while True:
                 await ticker.next()
                 start = loop.time()
-                self._tick(start)
+                self.tick(start)
                 self.work.add(loop.time() - start)
                 if not self._ready:
                     self._ready = True
@@ -494,79 +345,39 @@ class Daemon:
         finally:
             self._zero_motors("control loop ended")
 
-    def _tick(self, now: float) -> None:
-        assert self.link is not None and self.bus is not None
+    def tick(self, now: float) -> None:
+        """One tick of the shell: inputs -> ``Controller.tick`` -> motors -> every adapter."""
+        assert self.link is not None and self.ticker is not None
         link = self.link
+        if self.zenoh is not None:
+            self.zenoh.before_tick()
         sample = link.latest_telemetry()
         telemetry = None
         if sample is not None and sample is not self._last_sample:
             t = sample.telemetry
             telemetry = core.Telemetry(t.mcu_us, t.left, t.right)
             self._last_sample = sample
-        if self.bus.stop_flag.is_set():
-            self.bus.stop_flag.clear()
-            # The sample itself is queued too; this makes sure a stop raced past the deque
-            # (queue full) still wins at this tick.
-            if not any(isinstance(c, core.Stop) for c in self._commands):
-                self._commands.append(core.Stop(t=now))
-        params, self._pending_params = self._pending_params, None
-        # Stop beats everything: a stop that arrived in the same tick as a cmd_vel or goal is
-        # applied last, whatever order Zenoh delivered them in (different keys are not
-        # ordered with respect to each other).
-        commands = sorted(self._commands, key=lambda c: isinstance(c, core.Stop))
+        params = self.commands.take_params()
+        batch = self.inbox.take(now)
+        for notice in batch.notices:
+            self._event(notice.kind, notice.text, data={"source": notice.source})
         tick_in = core.TickInput(
-            now=now, telemetry=telemetry, link_up=link.up, commands=tuple(commands),
+            now=now, telemetry=telemetry, link_up=link.up, commands=batch.commands,
             params=params,
         )
-        self._commands.clear()
         out = self.controller.tick(tick_in)
         self.last_output = out
-        stamp_ns = _now_ns()
-        if link.up:
-            seq = link.send_motor(out.pwm_left, out.pwm_right)
-            self.sink.log("/serial/motor", {"seq": seq, "left": out.pwm_left,
-                                            "right": out.pwm_right}, stamp_ns)
-        odom = self._odom(out, stamp_ns / 1e9)
-        tune = getattr(out, "tune", None)
-        wheels = {"stamp": odom["stamp"], "tick": odom["tick"],
-                  "left": _wheel(out.left), "right": _wheel(out.right),
-                  "tune": None if tune is None else dataclasses.asdict(tune)}
-        self.bus.publish("odom", odom)
-        self.bus.publish("wheels", wheels)
-        self._log_tick(tick_in, out, odom, wheels, stamp_ns)
+        seq = link.send_motor(out.pwm_left, out.pwm_right) if link.up else None
+        snap = build_snapshot(_now_ns(), self.ticker.ticks, tick_in, out, seq,
+                              self.inbox.estop_state)
+        for adapter in self.outputs:
+            adapter.on_tick(snap)
         for ev in out.events:
             if ev.kind == "rejected":
                 self.controller_rejected += 1
             self._event(ev.kind, ev.detail or ev.kind, data={"source": "controller"})
         if params is not None:
-            for query in self._pending_queries:
-                self.bus.reply(query, self.live_config())
-            self._pending_queries.clear()
-
-    def _odom(self, out: core.TickOutput, stamp: float) -> dict[str, Any]:
-        assert self.ticker is not None
-        return {
-            "stamp": stamp, "frame_id": "odom", "child_frame_id": "base_link",
-            "x": out.x, "y": out.y, "theta": out.theta, "v": out.v, "w": out.w,
-            "cmd_v": out.cmd_v, "cmd_w": out.cmd_w,
-            "limited_v": out.limited_v, "limited_w": out.limited_w,
-            "mode": out.mode, "tick": self.ticker.ticks,
-            "goal": None if out.goal is None else _goal(out.goal),
-        }
-
-    def _log_tick(
-        self, tick_in: core.TickInput, out: core.TickOutput, odom: dict[str, Any],
-        wheels: dict[str, Any], stamp_ns: int,
-    ) -> None:
-        from robotd.foxglove import frame_transform, pose_in_frame
-
-        sink = self.sink
-        sink.log("/control/input", tick_in.to_dict(), stamp_ns)
-        sink.log("/control/output", out.to_dict(), stamp_ns)
-        sink.log("/odom", odom, stamp_ns)
-        sink.log("/wheels", wheels, stamp_ns)
-        sink.log("/tf", frame_transform(stamp_ns, out.x, out.y, out.theta), stamp_ns)
-        sink.log("/pose", pose_in_frame(stamp_ns, out.x, out.y, out.theta), stamp_ns)
+            self.commands.params_applied()
 
     # ------------------------------------------------------------------ health
 
@@ -575,9 +386,8 @@ class Daemon:
         while True:
             await asyncio.sleep(period)
             status = self.status()
-            assert self.bus is not None
-            self.bus.publish("status", status)
-            self.sink.log("/status", status, _now_ns())
+            for adapter in self.outputs:
+                adapter.on_status(status)
             if self._ready:
                 loop = status["loop"]
                 self.notifier.notify(
@@ -586,150 +396,9 @@ class Daemon:
                 )
 
     def status(self) -> dict[str, Any]:
-        ticker, link, bus = self.ticker, self.link, self.bus
-        out = self.last_output
-        hello = link.hello if link is not None else None
-        firmware = None if hello is None else f"{hello.fw_major}.{hello.fw_minor}.{hello.fw_patch}"
-        link_state = "down"
-        if link is not None:
-            link_state = {LinkState.UP: "up", LinkState.CONNECTING: "connecting",
-                          LinkState.HANDSHAKE: "connecting"}.get(link.state, "down")
-        return {
-            "stamp": time.time(),
-            "name": self.settings.name,
-            "version": __version__,
-            "uptime": time.monotonic() - self.started,
-            "mode": out.mode if out is not None else "starting",
-            "sim": self.sim is not None,
-            "firmware": firmware,
-            "link": {
-                "state": link_state,
-                "port": self.port,
-                "firmware": firmware,
-                "reason": link.reason if link is not None else None,
-                "detail": link.counters.as_dict() if link is not None else {},
-            },
-            "loop": {
-                "period": self.settings.controller.period,
-                "ticks": ticker.ticks if ticker else 0,
-                "late": ticker.late if ticker else 0,
-                "missed": ticker.missed if ticker else 0,
-                "lateness": ticker.lateness.stats_ms() if ticker else Window().stats_ms(),
-                "work": self.work.stats_ms(),
-            },
-            "errors": {
-                "rejected": dict(self.rejected),
-                "rejected_total": sum(self.rejected.values()),
-                "controller_rejected": self.controller_rejected,
-                "events_suppressed": self._limiter.suppressed,
-                "bus_dropped": bus.stats.dropped_queue_full if bus else 0,
-                "commands_dropped": self.commands_dropped,
-                "bus_publish_errors": bus.stats.publish_errors if bus else 0,
-                "link_last_error": link.last_error if link is not None else None,
-            },
-            "log": self.sink.status(),
-            "goal": None if out is None or out.goal is None else _goal(out.goal),
-            "config_revision": self.revision,
-        }
-
-
-# ---------------------------------------------------------------------- helpers
-
-
-def _wheel(w: core.WheelOutput) -> dict[str, Any]:
-    return {"counts": w.counts, "target": w.target, "measured": w.measured, "p": w.p, "i": w.i,
-            "d": w.d, "ff": w.ff, "pwm": w.pwm}
-
-
-def _goal(g: core.GoalStatus) -> dict[str, Any]:
-    return {"x": g.x, "y": g.y, "theta": g.theta, "distance": g.distance,
-            "heading_error": g.heading_error}
-
-
-def _deep_merge(base: dict[str, Any], change: Mapping[str, Any]) -> dict[str, Any]:
-    out = dict(base)
-    for key, value in change.items():
-        if isinstance(value, Mapping) and isinstance(out.get(key), dict):
-            out[key] = _deep_merge(out[key], value)
-        else:
-            out[key] = value
-    return out
-
-
-def _prefix_fields(text: str) -> str:
-    return "; ".join(f"controller.{part}" if part and part[0].isalpha() else part
-                     for part in text.split("; "))
-
-
-# ---------------------------------------------------------------------- command line
-
-
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="robotd",
-        description="Differential-drive robot daemon: 100 ms control loop, Zenoh bus, MCAP logs.",
-    )
-    add_arguments(parser)
-    parser.add_argument(
-        "--print-config", nargs="?", const="toml", choices=("toml", "json"), metavar="FORMAT",
-        help="print the merged configuration (toml or json) and exit",
-    )
-    parser.add_argument("--log-level", default="INFO", help="stderr log level (default INFO)")
-    parser.add_argument("--version", action="version", version=f"robotd {__version__}")
-    return parser
-
-
-def setup_logging(level: str, env: Mapping[str, str] | None = None) -> None:
-    env = os.environ if env is None else env
-    root = logging.getLogger()
-    for h in list(root.handlers):
-        if getattr(h, "_robotd_stderr", False):
-            root.removeHandler(h)
-    handler = logging.StreamHandler(sys.stderr)
-    if env.get("JOURNAL_STREAM"):
-        # journald adds the time itself
-        handler.setFormatter(_JournalFormatter("%(levelname)-7s %(message)s"))
-    else:
-        handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)-7s %(message)s"))
-    handler._robotd_stderr = True  # type: ignore[attr-defined]
-    root.addHandler(handler)
-    root.setLevel(level.upper() if isinstance(level, str) else level)
-
-
-class _JournalFormatter(logging.Formatter):
-    """``<N>message``: journald reads the syslog priority prefix (SyslogLevelPrefix=yes)."""
-
-    PRIORITY: ClassVar[dict[int, int]] = {
-        logging.DEBUG: 7, logging.INFO: 6, logging.WARNING: 4, logging.ERROR: 3,
-        logging.CRITICAL: 2,
-    }
-
-    def format(self, record: logging.LogRecord) -> str:
-        prio = self.PRIORITY.get(record.levelno, 6)
-        return f"<{prio}>{super().format(record)}"
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    try:
-        settings = settings_from_args(args)
-    except ConfigError as exc:
-        print(f"robotd: config error: {exc}", file=sys.stderr)
-        return EXIT_USAGE
-    if args.print_config is not None:
-        if args.print_config == "json":
-            print(json.dumps(as_plain(settings), indent=2))
-        else:
-            print(to_toml(settings))
-        return EXIT_OK
-    try:
-        setup_logging(args.log_level)
-    except ValueError as exc:
-        print(f"robotd: --log-level: {exc}", file=sys.stderr)
-        return EXIT_USAGE
-    return asyncio.run(Daemon(settings).run())
-
-
-if __name__ == "__main__":
-    sys.exit(main())
+        return status_payload(
+            settings=self.settings, started=self.started, port=self.port,
+            sim=self.sim is not None, commands=self.commands, sink=self.sink, link=self.link,
+            bus=self.bus, ticker=self.ticker, work=self.work, out=self.last_output,
+            controller_rejected=self.controller_rejected,
+        )

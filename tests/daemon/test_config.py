@@ -21,7 +21,7 @@ from robotd.config import (
     unknown_keys,
     validate,
 )
-from robotd.service import build_parser, main
+from robotd.main import build_parser, main
 
 REPO = Path(__file__).resolve().parents[2]
 EXAMPLE = REPO / "deploy" / "robotd.toml"

@@ -9,12 +9,12 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from robotd.contract import json_schemas
 from robotd.messages import (
     MAX_PAYLOAD_BYTES,
     CmdVel,
     Goal,
     PayloadError,
-    json_schemas,
     parse_input,
 )
 

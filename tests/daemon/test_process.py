@@ -177,7 +177,7 @@ def test_client_sees_daemon_go_away(sim_base: SimBase, tmp_path: Path) -> None:
 def test_journald_lines_have_priority_and_no_timestamp(capsys: pytest.CaptureFixture[str]) -> None:
     import logging
 
-    from robotd.service import setup_logging
+    from robotd.main import setup_logging
 
     root = logging.getLogger()
     saved = (list(root.handlers), root.level)

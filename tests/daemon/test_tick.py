@@ -9,16 +9,27 @@ from typing import Any
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from robotd.bus import Inbound
+from robotd.bus import BusStats, Inbound
+from robotd.bus_frontend import ZenohFrontEnd
 from robotd.config import load_settings
-from robotd.core import controller as core
+from robotd.contract import KEYS
+from robotd.link import LinkCounters, LinkState
+from robotd.messages import Event, Odom, Status, Wheels
+from robotd.outputs import BusOutput
 from robotd.service import Daemon
+from robotd.ticker import DeadlineTicker
 
 
 class FakeLink:
+    hello = None
+    reason = "fake"
+    last_error = None
+
     def __init__(self, up: bool = True) -> None:
         self.up = up
         self.sent: list[tuple[int, int]] = []
+        self.state = LinkState.UP
+        self.counters = LinkCounters()
 
     def latest_telemetry(self) -> None:
         return None
@@ -31,80 +42,167 @@ class FakeLink:
 class FakeBus:
     def __init__(self) -> None:
         self.stop_flag = threading.Event()
+        self.estop_flag = threading.Event()
         self.published: list[tuple[str, dict[str, Any]]] = []
+        self.replies: list[dict[str, Any]] = []
+        self.stats = BusStats()
 
     def publish(self, key: str, payload: dict[str, Any]) -> None:
-        self.published.append((key, payload))
+        # what the real bus does: JSON, no NaN
+        self.published.append((key, json.loads(json.dumps(payload, allow_nan=False))))
+
+    def reply(self, query: Any, payload: dict[str, Any], short: str = "config") -> None:
+        self.replies.append(payload)
+
+    def reply_err(self, query: Any, payload: dict[str, Any]) -> None:
+        self.replies.append({"error": payload})
 
 
 def _daemon() -> tuple[Daemon, FakeLink, FakeBus]:
     d = Daemon(load_settings(flags={("log", "enabled"): False}), env={})
     link, bus = FakeLink(), FakeBus()
     d.link, d.bus = link, bus  # type: ignore[assignment]
+    d.zenoh = ZenohFrontEnd(bus, d.commands, d.status)  # type: ignore[arg-type]
+    d.outputs.append(BusOutput(bus))  # type: ignore[arg-type]
 
-    class _Ticker:
-        ticks = 1
-
-    d.ticker = _Ticker()  # type: ignore[assignment]
+    d.ticker = DeadlineTicker(0.1, clock=lambda: 0.0)
     return d, link, bus
+
+
+def _inbound(key: str, payload: bytes, query: Any = None) -> Inbound:
+    return Inbound(key, payload, len(payload), 0.0, query)
 
 
 def _modes(bus: FakeBus) -> list[str]:
     return [p["mode"] for k, p in bus.published if k == "odom"]
 
 
+def _events(bus: FakeBus, kind: str) -> list[dict[str, Any]]:
+    return [p for k, p in bus.published if k == "events" and p["kind"] == kind]
+
+
 def test_stop_in_the_same_tick_wins_whatever_the_arrival_order() -> None:
     d, link, bus = _daemon()
-    d._commands = [core.Stop(t=0.0), core.CmdVel(0.3, 0.0, t=0.01)]
-    d._tick(0.1)
+    d.zenoh.on_inbound([_inbound("stop", b""), _inbound("cmd_vel", b'{"linear":0.3,"angular":0}')])
+    d.tick(0.1)
     assert _modes(bus)[-1] == "stop"
     assert link.sent[-1] == (0, 0)
 
 
 def test_stop_flag_from_the_zenoh_thread_is_a_stop_even_without_the_sample() -> None:
     d, _, bus = _daemon()
-    d._commands = [core.CmdVel(0.3, 0.0, t=0.0)]
+    d.commands.cmd_vel("zenoh", 0.3, 0.0)
     bus.stop_flag.set()  # the sample itself was dropped (queue full)
-    d._tick(0.1)
+    d.tick(0.1)
     assert _modes(bus)[-1] == "stop"
     assert not bus.stop_flag.is_set()
+
+
+def test_estop_flag_latches_even_without_the_sample() -> None:
+    d, _, bus = _daemon()
+    bus.estop_flag.set()
+    d.tick(0.1)
+    assert d.inbox.estop_state.latched
+    assert _events(bus, "estop")
 
 
 def test_a_flood_is_bounded_per_tick_and_stop_still_wins() -> None:
     d, link, bus = _daemon()
     raw = b'{"linear": 0.1, "angular": 0.0}'
-    flood = [Inbound("cmd_vel", raw, len(raw), 0.0) for _ in range(1000)]
-    d._on_inbound([*flood, Inbound("stop", b"", 0, 0.0)])
-    assert len(d._commands) == 257  # 256 cmd_vel + the stop
-    assert d.commands_dropped == 1000 - 256
-    d._tick(0.1)
+    d.zenoh.on_inbound([*(_inbound("cmd_vel", raw) for _ in range(1000)), _inbound("stop", b"")])
+    assert d.inbox.counters.dropped_flood == 1000 - 256
+    d.tick(0.1)
     assert _modes(bus)[-1] == "stop"
     assert link.sent[-1] == (0, 0)
+    assert d.status()["errors"]["commands_dropped"] == 1000 - 256
 
 
 def test_link_down_sends_nothing() -> None:
     d, link, bus = _daemon()
     link.up = False
-    d._commands = [core.CmdVel(0.3, 0.0, t=0.0)]
-    d._tick(0.1)
+    d.commands.cmd_vel("zenoh", 0.3, 0.0)
+    d.tick(0.1)
     assert link.sent == []
     assert _modes(bus)[-1] == "link_down"
 
 
+def test_estop_from_the_bus_latches_discards_and_release_does_not_resume() -> None:
+    d, _, bus = _daemon()
+    front = d.zenoh
+    front.on_inbound([_inbound("estop", b'{"reason": "test"}')])
+    front.on_inbound([_inbound("cmd_vel", b'{"linear":0.3,"angular":0}')])
+    d.tick(0.1)
+    assert _modes(bus)[-1] == "stop"
+    assert d.status()["estop"]["latched"] is True
+    assert d.status()["estop"]["reason"] == "test"
+    assert d.status()["errors"]["inbox"]["discarded_latched"] == 1
+    rejected = _events(bus, "rejected")
+    assert rejected and "e-stop latched" in rejected[-1]["text"]
+    front.on_inbound([_inbound("release", b"")])
+    d.tick(0.2)
+    assert _modes(bus)[-1] == "stop"  # still: nothing from before the release resumes
+    assert _events(bus, "release")
+    assert d.status()["estop"]["latched"] is False
+
+
+def test_an_estop_with_a_garbage_payload_still_latches() -> None:
+    d, _, _ = _daemon()
+    d.zenoh.on_inbound([_inbound("estop", b"\xff{not json")])
+    assert d.inbox.estop_state.latched
+
+
+def test_a_release_with_a_bad_payload_is_refused() -> None:
+    d, _, bus = _daemon()
+    d.commands.estop("web", "test")
+    d.zenoh.on_inbound([_inbound("release", b'{"reason": 3}')])
+    d.tick(0.1)
+    assert d.inbox.estop_state.latched
+    assert _events(bus, "rejected")[-1]["key"] == "release"
+
+
+def test_a_config_change_is_answered_after_the_tick_applied_it() -> None:
+    d, _, bus = _daemon()
+    d.zenoh.on_inbound([_inbound("config", b'{"controller": {"pid_left": {"kp": 7.5}}}', "q")])
+    assert bus.replies == []
+    d.tick(0.1)
+    assert bus.replies[-1]["revision"] == 1
+    assert bus.replies[-1]["config"]["controller"]["pid_left"]["kp"] == 7.5
+    assert d.controller.params.pid_left.kp == 7.5
+
+
+def test_a_bad_config_change_is_refused_with_the_field_named() -> None:
+    d, _, bus = _daemon()
+    d.zenoh.on_inbound([_inbound("config", b'{"controller": {"pid_left": {"kp": "x"}}}', "q")])
+    assert "controller.pid_left.kp" in bus.replies[-1]["error"]["error"]
+    assert d.status()["errors"]["rejected"]["config"] == 1
+
+
+def test_published_payloads_match_their_models() -> None:
+    """The snapshot and status builders produce exactly what the contract's models say."""
+    d, _, bus = _daemon()
+    d.commands.goal("zenoh", 1.0, 0.5, None)
+    d.tick(0.1)
+    d.zenoh.on_inbound([_inbound("cmd_vel", b'{"linear": NaN}')])
+    bus.publish("status", d.status())
+    models = {"odom": Odom, "wheels": Wheels, "status": Status, "events": Event}
+    assert {k for k, _ in bus.published} == set(models)
+    for key, payload in bus.published:
+        models[key].model_validate(payload)
+    assert {k.name: k.model for k in KEYS if k.direction == "out"} == models
+
+
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(
-    key=st.sampled_from(["cmd_vel", "goal"]),
+    key=st.sampled_from(["cmd_vel", "goal", "tune", "release", "estop"]),
     raw=st.binary(max_size=64)
     | st.dictionaries(st.text(max_size=8), st.floats() | st.text(max_size=4) | st.none())
     .map(lambda d: json.dumps(d).encode()),
 )
 def test_garbage_never_moves_the_motors(key: str, raw: bytes) -> None:
     d, link, bus = _daemon()
-    d._on_inbound([Inbound(key=key, payload=raw, size=len(raw), received=0.0)])
-    d._tick(0.1)
+    d.zenoh.on_inbound([_inbound(key, raw)])
+    d.tick(0.1)
     # Either it was refused (counted, announced) or it was a valid command; never a crash,
     # and with no telemetry (link not confirmed) the motors get 0 regardless.
-    assert d.rejected.get(key, 0) == 1 or not any(
-        p.get("kind") == "rejected" for k, p in bus.published if k == "events"
-    )
+    assert d.commands.rejected.get(key, 0) == len(_events(bus, "rejected"))
     assert link.sent == [(0, 0)]

@@ -102,7 +102,7 @@ def run_messages(ticks: int) -> Iterator[tuple[str, dict[str, Any], int]]:
 
 def topic_schemas() -> dict[str, tuple[str, dict[str, Any]]]:
     """Topic -> (schema name, JSON schema) for the robotd models, as the daemon passes them."""
-    from robotd.messages import log_schemas
+    from robotd.contract import log_schemas
 
     return log_schemas()
 

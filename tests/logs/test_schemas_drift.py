@@ -26,8 +26,8 @@ def test_checked_in_schemas_match_models() -> None:
 
 
 def test_every_model_and_foxglove_schema_is_generated() -> None:
+    from robotd.contract import json_schemas
     from robotd.foxglove import FOXGLOVE_SCHEMAS
-    from robotd.messages import json_schemas
 
     names = set(load_generator().build())
     assert {f"{m}.json" for m in json_schemas()} <= names

@@ -1,5 +1,5 @@
 """robotctl step / tune --method relay against a real ``robotd --sim`` (subprocesses,
-Zenoh on a free loopback port). Skipped while the daemon does not subscribe to ``tune``."""
+Zenoh on a free loopback port)."""
 
 from __future__ import annotations
 
@@ -14,11 +14,6 @@ from pathlib import Path
 
 import pytest
 
-from robotd import bus
-
-pytestmark = pytest.mark.skipif(
-    "tune" not in bus.INPUT_KEYS, reason="robotd does not subscribe to robot/<name>/tune yet"
-)
 NAME = "tunee2e"
 
 

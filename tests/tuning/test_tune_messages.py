@@ -7,8 +7,7 @@ import json
 import pytest
 
 from robotd.core.controller import Tune
-from robotd.messages import PayloadError
-from robotd.tune_messages import tune_command_from_payload
+from robotd.messages import PayloadError, tune_command_from_payload
 
 GOOD = {"wheel": "left", "experiment": "relay", "target": 8.0, "amplitude": 60, "duration": 6.0}
 

@@ -1,0 +1,205 @@
+"""The one port every front-end sends commands through (shell side of the inbox).
+
+A front-end (the Zenoh bus, Foxglove, ROS 2, the web console) turns its wire format into calls
+on :class:`CommandPort`, always on the asyncio loop thread. The port validates values (finite
+numbers, the same rules for every source), stamps arrival times, records inputs in the log and
+hands core commands to the pure :class:`robotd.inbox.Inbox`, which applies the latch, the
+priorities and the caps. What the port refuses is answered: a :class:`Verdict`, a counter in
+status and a rate-limited ``rejected`` event naming the source.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import time
+from collections.abc import Callable, Mapping
+from typing import Any, Protocol
+
+from pydantic import ValidationError
+
+from robotd.config import Settings, as_plain
+from robotd.config_change import merge_controller_change
+from robotd.core import tick_io as core
+from robotd.core.params import ControllerParams
+from robotd.events import EventLimiter
+from robotd.inbox import Inbox, Source, Verdict
+from robotd.messages import CmdVel, Goal, PayloadError, describe, tune_command_from_payload
+
+
+class Announce(Protocol):
+    def __call__(self, kind: str, text: str, *, key: str | None = None,
+                 data: dict[str, Any] | None = None) -> None: ...
+
+
+Answer = Callable[[dict[str, Any] | None, str | None], None]
+"""Called once with (reply, None) when a config change was applied, or (None, why)."""
+
+
+class CommandPort:
+    """Validated, source-tagged commands into the inbox; config changes; rejections."""
+
+    def __init__(
+        self,
+        inbox: Inbox,
+        settings: Settings,
+        params: Callable[[], ControllerParams],
+        announce: Announce,
+        record: Callable[[str, Mapping[str, Any]], None],
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.inbox = inbox
+        self.settings = settings
+        self._params = params
+        self._announce = announce
+        self._record = record
+        self._clock = clock
+        self.limiter = EventLimiter()
+        self.rejected: dict[str, int] = {}
+        self.rejected_by_source: dict[str, int] = {}
+        self.revision = 0
+        self._pending_params: ControllerParams | None = None
+        self._waiting: list[Answer] = []
+
+    # ------------------------------------------------------------------ commands
+
+    def cmd_vel(self, source: Source, linear: float, angular: float) -> Verdict:
+        try:
+            msg = CmdVel.model_validate({"linear": linear, "angular": angular})
+        except ValidationError as exc:
+            return self._refuse(source, "cmd_vel", describe(exc))
+        verdict = self._submit(source, "cmd_vel",
+                               core.CmdVel(msg.linear, msg.angular, self._clock()))
+        if verdict.accepted:
+            self._record("/cmd_vel", {"linear": msg.linear, "angular": msg.angular})
+            self._note_limited(source, msg)
+        return verdict
+
+    def goal(self, source: Source, x: float, y: float, theta: float | None) -> Verdict:
+        try:
+            msg = Goal.model_validate({"x": x, "y": y, "theta": theta})
+        except ValidationError as exc:
+            return self._refuse(source, "goal", describe(exc))
+        verdict = self._submit(source, "goal", core.Goal(msg.x, msg.y, msg.theta, self._clock()))
+        if verdict.accepted:
+            self._record("/goal", msg.model_dump())
+        return verdict
+
+    def stop(self, source: Source, size: int = 0) -> None:
+        """A soft stop: never refused; cleared by the next motion command."""
+        self.inbox.submit(source, core.Stop(t=self._clock()))
+        self._record("/stop", {"size": size})
+
+    def estop(self, source: Source, reason: str | None = None) -> None:
+        self.inbox.estop(source, reason, self._clock(), time.time())
+
+    def release(self, source: Source, reason: str | None = None) -> None:
+        self.inbox.release(source, reason)
+
+    def tune(self, source: Source, payload: bytes) -> Verdict:
+        try:
+            command = tune_command_from_payload(payload, self._clock())
+        except PayloadError as exc:
+            return self._refuse(source, "tune", str(exc))
+        verdict = self._submit(source, "tune", command)
+        if verdict.accepted:
+            self._record("/tune", json.loads(payload))
+        return verdict
+
+    def reject(self, source: Source, key: str, reason: str) -> None:
+        """A front-end's own refusal (wire format, size, schema): counted and announced."""
+        self._refuse(source, key, reason)
+
+    # ------------------------------------------------------------------ config
+
+    def live_params(self) -> ControllerParams:
+        return self._pending_params or self._params()
+
+    def live_config(self) -> dict[str, Any]:
+        live = self.settings.model_copy(update={"controller": self.live_params()})
+        return {"revision": self.revision, "config": as_plain(live)}
+
+    def propose_config(self, source: Source, change: Mapping[str, Any],
+                       answer: Answer) -> None:
+        """Validate ``{"controller": {...}}`` now and apply it at the next tick; ``answer``
+        gets the reply (``{"revision", "config"}``) once the tick applied it, or an error text
+        if the daemon stops first. Raises :class:`PayloadError` (counted and announced) when
+        the change is refused."""
+        try:
+            if set(change) != {"controller"} or not isinstance(change["controller"], Mapping):
+                raise PayloadError('expected {"controller": {...}}')
+            params = merge_controller_change(self.live_params(), change["controller"])
+        except PayloadError as exc:
+            self.rejected["config"] = self.rejected.get("config", 0) + 1
+            self._announce("config_rejected", f"config change rejected: {exc}", key="config",
+                           data={"source": source})
+            raise
+        self._pending_params = params
+        self.revision += 1
+        self._announce("config_changed", f"config revision {self.revision} accepted",
+                       key="config", data={"change": change["controller"], "source": source})
+        self._record("/config", {"revision": self.revision, "change": change["controller"],
+                                 "config": self.live_config()["config"]})
+        self._waiting.append(answer)
+
+    async def change_config(self, source: Source, change: Mapping[str, Any]) -> dict[str, Any]:
+        """:meth:`propose_config` for asyncio front-ends: the reply, or PayloadError."""
+        future: asyncio.Future[dict[str, Any]] = asyncio.get_running_loop().create_future()
+
+        def answer(reply: dict[str, Any] | None, error: str | None) -> None:
+            if future.done():
+                return
+            if reply is not None:
+                future.set_result(reply)
+            else:
+                future.set_exception(PayloadError(error or "not applied"))
+
+        self.propose_config(source, change, answer)
+        return await future
+
+    def take_params(self) -> ControllerParams | None:
+        """For the control loop: parameters to apply at this tick, if any."""
+        params, self._pending_params = self._pending_params, None
+        return params
+
+    def params_applied(self) -> None:
+        """For the control loop: the tick applied them; answer everyone who waited."""
+        reply = self.live_config()
+        waiting, self._waiting = self._waiting, []
+        for answer in waiting:
+            answer(reply, None)
+
+    def cancel_waiting(self, why: str) -> None:
+        waiting, self._waiting = self._waiting, []
+        for answer in waiting:
+            answer(None, why)
+
+    # ------------------------------------------------------------------ internals
+
+    def _submit(self, source: Source, key: str, command: core.Command) -> Verdict:
+        verdict = self.inbox.submit(source, command)
+        if not verdict.accepted:
+            assert verdict.reason is not None
+            self._refuse(source, key, verdict.reason)
+        return verdict
+
+    def _refuse(self, source: Source, key: str, reason: str) -> Verdict:
+        self.rejected[key] = self.rejected.get(key, 0) + 1
+        self.rejected_by_source[source] = self.rejected_by_source.get(source, 0) + 1
+        if self.limiter.allow(f"{source}/{key}", self._clock()):
+            self._announce("rejected", f"{key} rejected: {reason}", key=key,
+                           data={"source": source})
+        return Verdict(False, reason)
+
+    def _note_limited(self, source: Source, msg: CmdVel) -> None:
+        limits = self.live_params().limits
+        over = []
+        for name, value, lim in (("linear", msg.linear, limits.linear),
+                                 ("angular", msg.angular, limits.angular)):
+            hi, lo = lim.max_velocity, lim.min_velocity
+            if (hi is not None and value > hi) or (lo is not None and value < lo):
+                over.append(f"{name} {value} outside [{lo}, {hi}]")
+        if over and self.limiter.allow(f"{source}/cmd_vel/limited", self._clock()):
+            self._announce("limited", "cmd_vel limited: " + "; ".join(over), key="cmd_vel",
+                           data={"source": source})
+

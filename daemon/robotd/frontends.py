@@ -1,0 +1,54 @@
+"""Optional front-ends and bridges (Foxglove, ROS 2, web): a registry, loaded only when on.
+
+Each is a module with ``async def run(ctx: FrontEndContext) -> None`` that runs as a task of the
+daemon's TaskGroup until it is cancelled, cleaning up in ``finally``. It turns what it receives
+into calls on ``ctx.commands`` (the one :class:`robotd.commands.CommandPort`, under the inbox's
+deadman, limits, latch and priorities) and renders state from the snapshots its output adapter
+is given. A bridge that is not enabled is never imported: it costs nothing.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import importlib
+import logging
+from collections.abc import Awaitable, Callable
+from dataclasses import dataclass
+from typing import Any
+
+from robotd.commands import CommandPort
+from robotd.config import Settings
+from robotd.snapshot import OutputAdapter
+
+FRONTENDS: dict[str, str] = {}
+"""Config section -> ``module:function`` of its ``run``; a section with ``enabled = true``
+starts it."""
+
+
+class FrontEndError(Exception):
+    """A front-end cannot start (port in use, bad address): the daemon exits 2 with the text."""
+
+
+@dataclass
+class FrontEndContext:
+    settings: Settings
+    commands: CommandPort
+    add_output: Callable[[OutputAdapter], None]
+    remove_output: Callable[[OutputAdapter], None]
+    status: Callable[[], dict[str, Any]]
+    loop: asyncio.AbstractEventLoop
+    log: logging.Logger
+
+
+Runner = Callable[[FrontEndContext], Awaitable[None]]
+
+
+def enabled(settings: Settings) -> list[tuple[str, Runner]]:
+    """The runners of every enabled front-end, imported now (and only these)."""
+    out: list[tuple[str, Runner]] = []
+    for section, target in FRONTENDS.items():
+        if not getattr(settings, section).enabled:
+            continue
+        module, _, func = target.partition(":")
+        out.append((section, getattr(importlib.import_module(module), func)))
+    return out

@@ -1,0 +1,221 @@
+"""The command inbox: every front-end's commands, tagged with their source, in one place.
+
+Pure (values in, values out; time is passed in). Every way in (the Zenoh bus, Foxglove, ROS 2,
+the web console) turns what it receives into core commands and submits them here with its
+:data:`Source`; the control loop takes one batch per tick. The inbox owns the rules that must
+hold whatever the front-end:
+
+- **flood caps**: at most ``max_commands_per_tick`` motion commands per tick; the rest are
+  dropped and counted (a stop is never dropped);
+- **ordering**: stops are applied last within a tick, whatever order the front-ends delivered
+  them in (different Zenoh keys are not ordered with respect to each other);
+- **the e-stop latch**: :meth:`Inbox.estop` latches; while latched every motion command is
+  discarded (not queued) and each batch holds a Stop; :meth:`Inbox.release` unlatches, and the
+  robot stays still until a *new* command arrives (the controller holds a stop until then, and
+  nothing older than the release is left to resume);
+- **source priorities** (as ROS ``twist_mux``): a cmd_vel stream from a higher-priority source
+  holds control until its own deadman expires; lower-priority cmd_vel and goals are refused
+  meanwhile. Equal priorities: the newest command wins.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
+from typing import Literal, get_args
+
+from robotd.core.tick_io import CmdVel, Command, Stop
+
+Source = Literal["zenoh", "foxglove", "ros2", "web"]
+SOURCES: tuple[Source, ...] = get_args(Source)
+
+MAX_COMMANDS_PER_TICK = 256
+"""A flood beyond this many motion commands within one tick is dropped (counted)."""
+
+
+@dataclass(frozen=True, slots=True)
+class Verdict:
+    """What became of one submitted command."""
+
+    accepted: bool
+    reason: str | None = None
+
+
+ACCEPTED = Verdict(True)
+
+
+@dataclass(frozen=True, slots=True)
+class EstopState:
+    """The latch as status shows it: ``since`` is the Unix time (s) the latch was set."""
+
+    latched: bool = False
+    since: float | None = None
+    source: str | None = None
+    reason: str | None = None
+
+    def to_dict(self) -> dict[str, object]:
+        return {"latched": self.latched, "since": self.since, "source": self.source,
+                "reason": self.reason}
+
+
+@dataclass(frozen=True, slots=True)
+class Notice:
+    """An event the shell publishes on the inbox's behalf (latch, release, refusals)."""
+
+    kind: str
+    text: str
+    source: str | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class Batch:
+    """One tick's commands (stops last) and what the shell should announce."""
+
+    commands: tuple[Command, ...]
+    notices: tuple[Notice, ...]
+
+
+@dataclass(frozen=True, slots=True)
+class InboxParams:
+    """Rules of the inbox. ``priorities``: higher wins; ``timeouts``: per-source cmd_vel
+    deadman (s) for how long a stream keeps control; missing sources use ``default_timeout``."""
+
+    max_commands_per_tick: int = MAX_COMMANDS_PER_TICK
+    priorities: Mapping[str, int] = field(default_factory=dict)
+    timeouts: Mapping[str, float] = field(default_factory=dict)
+    default_timeout: float = 0.5
+
+    def priority(self, source: str) -> int:
+        return self.priorities.get(source, 0)
+
+    def timeout(self, source: str) -> float:
+        return self.timeouts.get(source, self.default_timeout)
+
+
+@dataclass(slots=True)
+class InboxCounters:
+    dropped_flood: int = 0
+    discarded_latched: int = 0
+    refused_priority: int = 0
+
+    def as_dict(self) -> dict[str, int]:
+        return {"dropped_flood": self.dropped_flood, "discarded_latched": self.discarded_latched,
+                "refused_priority": self.refused_priority}
+
+
+class Inbox:
+    """Source-tagged commands in, one ordered batch per tick out."""
+
+    def __init__(self, params: InboxParams | None = None, *, latched: EstopState | None = None):
+        self.params = params or InboxParams()
+        self._estop = latched or EstopState()
+        self._pending: list[Command] = []
+        self._notices: list[Notice] = []
+        self._stop_pending = False
+        self._last_cmd_vel: dict[str, float] = {}
+        self.counters = InboxCounters()
+
+    @property
+    def estop_state(self) -> EstopState:
+        return self._estop
+
+    def submit(self, source: str, command: Command) -> Verdict:
+        """Queue one command for the next tick, or say why not. ``command.t`` is its arrival
+        time (host monotonic s), which the priorities compare against."""
+        if isinstance(command, Stop):
+            self._stop_pending = True
+            self._pending.append(command)
+            return ACCEPTED
+        if self._estop.latched:
+            self.counters.discarded_latched += 1
+            return Verdict(False, f"e-stop latched by {self._estop.source}"
+                           + (f" ({self._estop.reason})" if self._estop.reason else "")
+                           + ": release it first")
+        holder = self._holder(source, command.t)
+        if holder is not None:
+            self.counters.refused_priority += 1
+            return Verdict(False, f"{holder} has control (priority "
+                           f"{self.params.priority(holder)} > {self.params.priority(source)})")
+        if self._motion_count() >= self.params.max_commands_per_tick:
+            self.counters.dropped_flood += 1
+            return Verdict(False, f"more than {self.params.max_commands_per_tick} commands "
+                           "in one tick")
+        if isinstance(command, CmdVel):
+            self._last_cmd_vel[source] = command.t
+        self._pending.append(command)
+        return ACCEPTED
+
+    def estop(self, source: str, reason: str | None, now: float, stamp: float) -> None:
+        """Latch (idempotent: a second estop keeps the first one's source and time)."""
+        del now  # the latch holds until released, whatever the time
+        if self._estop.latched:
+            return
+        self._estop = EstopState(True, stamp, source, reason)
+        dropped = self._drop_motion()
+        self._stop_pending = True
+        text = f"e-stop latched by {source}" + (f": {reason}" if reason else "")
+        if dropped:
+            text += f" ({dropped} pending commands discarded)"
+        self._notices.append(Notice("estop", text, source))
+
+    def release(self, source: str, reason: str | None) -> None:
+        if not self._estop.latched:
+            self._notices.append(Notice("release", f"release from {source}: not latched",
+                                        source))
+            return
+        was = self._estop
+        self._estop = EstopState()
+        # Nothing from before the release may resume: streams start over.
+        self._last_cmd_vel.clear()
+        text = (f"e-stop released by {source}" + (f": {reason}" if reason else "")
+                + f" (latched by {was.source}); the robot waits for a new command")
+        self._notices.append(Notice("release", text, source))
+
+    def take(self, now: float) -> Batch:
+        """This tick's commands, stops last; while latched, always a Stop."""
+        commands = self._pending
+        if self._estop.latched or self._stop_pending:
+            motion = [c for c in commands if not isinstance(c, Stop)]
+            stops = [c for c in commands if isinstance(c, Stop)] or [Stop(t=now)]
+            commands = [*motion, *stops]
+        batch = Batch(tuple(commands), tuple(self._notices))
+        self._pending = []
+        self._notices = []
+        self._stop_pending = False
+        self._forget_expired(now)
+        return batch
+
+    def restore_latch(self, state: EstopState) -> None:
+        """Carry a latch across a restart of the inbox (same daemon, new parameters)."""
+        self._estop = replace(state)
+
+    # ------------------------------------------------------------------ internals
+
+    def _holder(self, source: str, t: float) -> str | None:
+        """The higher-priority source whose cmd_vel stream still holds control at ``t``."""
+        mine = self.params.priority(source)
+        best: str | None = None
+        for other, last in self._last_cmd_vel.items():
+            if other == source or self.params.priority(other) <= mine:
+                continue
+            if t - last <= self.params.timeout(other) and (
+                best is None or self.params.priority(other) > self.params.priority(best)
+            ):
+                best = other
+        return best
+
+    def _forget_expired(self, now: float) -> None:
+        for source, last in list(self._last_cmd_vel.items()):
+            if now - last > self.params.timeout(source):
+                del self._last_cmd_vel[source]
+
+    def _motion_count(self) -> int:
+        return sum(1 for c in self._pending if not isinstance(c, Stop))
+
+    def _drop_motion(self) -> int:
+        kept = [c for c in self._pending if isinstance(c, Stop)]
+        dropped = len(self._pending) - len(kept)
+        self._pending = kept
+        self.counters.discarded_latched += dropped
+        return dropped
+

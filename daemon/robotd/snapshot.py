@@ -1,0 +1,80 @@
+"""One tick's output as typed values, built once; every output adapter renders from it.
+
+The control loop turns each tick's :class:`TickOutput` into one :class:`Snapshot` (the ``odom``
+and ``wheels`` payloads are built here and nowhere else, and tests validate them against
+:mod:`robotd.messages`), then hands it to each :class:`OutputAdapter`: the Zenoh bus, the MCAP
+sink, and the optional bridges (Foxglove, ROS 2, web). An adapter only renders; it never talks to
+the controller, the link or another adapter.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+from robotd.core.odometry import Pose
+from robotd.core.tick_io import GoalStatus, TickInput, TickOutput, WheelOutput
+from robotd.inbox import EstopState
+
+
+@dataclass(frozen=True, slots=True)
+class Snapshot:
+    stamp_ns: int
+    """Unix ns of this tick."""
+    tick: int
+    tick_input: TickInput
+    output: TickOutput
+    motor_seq: int | None
+    """Sequence number of the MotorCommand sent for this tick (None: link down, not sent)."""
+    odom: dict[str, Any]
+    """The ``odom`` payload (messages.Odom)."""
+    wheels: dict[str, Any]
+    """The ``wheels`` payload (messages.Wheels)."""
+    estop: EstopState
+    truth: Pose | None = None
+    """The simulator's true pose (``--sim`` only)."""
+
+
+class OutputAdapter(Protocol):
+    """What an output adapter implements. All calls come on the loop thread and must be cheap:
+    an adapter with slow work hands it to its own thread or queue."""
+
+    def on_tick(self, snap: Snapshot) -> None: ...
+
+    def on_status(self, status: dict[str, Any]) -> None: ...
+
+    def on_event(self, event: dict[str, Any]) -> None: ...
+
+
+def build_snapshot(
+    stamp_ns: int, tick: int, tick_input: TickInput, out: TickOutput, motor_seq: int | None,
+    estop: EstopState, truth: Pose | None = None,
+) -> Snapshot:
+    stamp = stamp_ns / 1e9
+    goal = goal_payload(out.goal)
+    odom = {
+        "stamp": stamp, "frame_id": "odom", "child_frame_id": "base_link",
+        "x": out.x, "y": out.y, "theta": out.theta, "v": out.v, "w": out.w,
+        "cmd_v": out.cmd_v, "cmd_w": out.cmd_w,
+        "limited_v": out.limited_v, "limited_w": out.limited_w,
+        "mode": out.mode, "tick": tick, "goal": goal,
+    }
+    wheels = {
+        "stamp": stamp, "tick": tick,
+        "left": wheel_payload(out.left), "right": wheel_payload(out.right),
+        "tune": None if out.tune is None else dataclasses.asdict(out.tune),
+    }
+    return Snapshot(stamp_ns, tick, tick_input, out, motor_seq, odom, wheels, estop, truth)
+
+
+def wheel_payload(w: WheelOutput) -> dict[str, Any]:
+    return {"counts": w.counts, "target": w.target, "measured": w.measured, "p": w.p, "i": w.i,
+            "d": w.d, "ff": w.ff, "pwm": w.pwm}
+
+
+def goal_payload(g: GoalStatus | None) -> dict[str, Any] | None:
+    if g is None:
+        return None
+    return {"x": g.x, "y": g.y, "theta": g.theta, "distance": g.distance,
+            "heading_error": g.heading_error}

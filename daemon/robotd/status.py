@@ -1,0 +1,73 @@
+"""The ``status`` payload (messages.Status), assembled from the daemon's parts."""
+
+from __future__ import annotations
+
+import time
+from typing import TYPE_CHECKING, Any
+
+from robotd import __version__
+from robotd.link import LinkState
+from robotd.snapshot import goal_payload
+from robotd.ticker import Window
+
+if TYPE_CHECKING:
+    from robotd.bus import Bus
+    from robotd.commands import CommandPort
+    from robotd.config import Settings
+    from robotd.core.tick_io import TickOutput
+    from robotd.link import Link
+    from robotd.logsink import LogSink
+    from robotd.ticker import DeadlineTicker
+
+_LINK_STATES = {LinkState.UP: "up", LinkState.CONNECTING: "connecting",
+                LinkState.HANDSHAKE: "connecting"}
+
+
+def status_payload(
+    *, settings: Settings, started: float, port: str, sim: bool, commands: CommandPort,
+    sink: LogSink, link: Link | None, bus: Bus | None, ticker: DeadlineTicker | None,
+    work: Window, out: TickOutput | None, controller_rejected: int,
+) -> dict[str, Any]:
+    hello = link.hello if link is not None else None
+    firmware = None if hello is None else f"{hello.fw_major}.{hello.fw_minor}.{hello.fw_patch}"
+    inbox = commands.inbox
+    return {
+        "stamp": time.time(),
+        "name": settings.name,
+        "version": __version__,
+        "uptime": time.monotonic() - started,
+        "mode": out.mode if out is not None else "starting",
+        "sim": sim,
+        "firmware": firmware,
+        "link": {
+            "state": "down" if link is None else _LINK_STATES.get(link.state, "down"),
+            "port": port,
+            "firmware": firmware,
+            "reason": link.reason if link is not None else None,
+            "detail": link.counters.as_dict() if link is not None else {},
+        },
+        "loop": {
+            "period": settings.controller.period,
+            "ticks": ticker.ticks if ticker else 0,
+            "late": ticker.late if ticker else 0,
+            "missed": ticker.missed if ticker else 0,
+            "lateness": (ticker.lateness if ticker else Window()).stats_ms(),
+            "work": work.stats_ms(),
+        },
+        "errors": {
+            "rejected": dict(commands.rejected),
+            "rejected_total": sum(commands.rejected.values()),
+            "rejected_by_source": dict(commands.rejected_by_source),
+            "controller_rejected": controller_rejected,
+            "events_suppressed": commands.limiter.suppressed,
+            "bus_dropped": bus.stats.dropped_queue_full if bus else 0,
+            "commands_dropped": inbox.counters.dropped_flood,
+            "inbox": inbox.counters.as_dict(),
+            "bus_publish_errors": bus.stats.publish_errors if bus else 0,
+            "link_last_error": link.last_error if link is not None else None,
+        },
+        "log": sink.status(),
+        "goal": goal_payload(out.goal) if out is not None else None,
+        "config_revision": commands.revision,
+        "estop": inbox.estop_state.to_dict(),
+    }

@@ -1,0 +1,83 @@
+"""The command inbox, without I/O: caps, ordering, the e-stop latch, source priorities."""
+
+from __future__ import annotations
+
+from robotd.core.tick_io import CmdVel, Goal, Stop
+from robotd.inbox import EstopState, Inbox, InboxParams
+
+
+def test_stops_come_last_whatever_the_arrival_order() -> None:
+    inbox = Inbox()
+    inbox.submit("zenoh", Stop(t=0.0))
+    inbox.submit("web", CmdVel(0.2, 0.0, t=0.01))
+    inbox.submit("ros2", Goal(1.0, 0.0, None, t=0.02))
+    batch = inbox.take(0.1)
+    assert [type(c).__name__ for c in batch.commands] == ["CmdVel", "Goal", "Stop"]
+    assert inbox.take(0.2).commands == ()
+
+
+def test_the_flood_cap_counts_and_never_drops_a_stop() -> None:
+    inbox = Inbox(InboxParams(max_commands_per_tick=3))
+    verdicts = [inbox.submit("zenoh", CmdVel(0.1, 0.0, t=0.0)) for _ in range(5)]
+    inbox.submit("zenoh", Stop(t=0.0))
+    assert [v.accepted for v in verdicts] == [True, True, True, False, False]
+    assert "more than 3 commands" in (verdicts[-1].reason or "")
+    assert inbox.counters.dropped_flood == 2
+    assert isinstance(inbox.take(0.1).commands[-1], Stop)
+
+
+def test_latch_discards_pending_and_new_motion_and_holds_a_stop_every_tick() -> None:
+    inbox = Inbox()
+    inbox.submit("zenoh", CmdVel(0.2, 0.0, t=0.0))
+    inbox.estop("web", "bumped", now=0.05, stamp=1000.0)
+    refused = inbox.submit("zenoh", Goal(1.0, 1.0, None, t=0.06))
+    assert not refused.accepted and "e-stop latched by web (bumped)" in (refused.reason or "")
+    batch = inbox.take(0.1)
+    assert len(batch.commands) == 1 and isinstance(batch.commands[0], Stop)
+    assert [n.kind for n in batch.notices] == ["estop"]
+    assert "1 pending commands discarded" in batch.notices[0].text
+    assert inbox.counters.discarded_latched == 2
+    for k in range(5):  # every tick while latched
+        assert isinstance(inbox.take(0.2 + k / 10).commands[-1], Stop)
+    assert inbox.estop_state == EstopState(True, 1000.0, "web", "bumped")
+
+
+def test_a_second_estop_keeps_the_first_one() -> None:
+    inbox = Inbox()
+    inbox.estop("web", "first", now=0.0, stamp=1.0)
+    inbox.estop("zenoh", "second", now=1.0, stamp=2.0)
+    assert inbox.estop_state.source == "web" and inbox.estop_state.since == 1.0
+
+
+def test_release_then_only_new_commands_move() -> None:
+    inbox = Inbox()
+    inbox.estop("zenoh", None, now=0.0, stamp=1.0)
+    inbox.take(0.1)
+    inbox.release("web", "clear")
+    batch = inbox.take(0.2)
+    assert batch.commands == ()  # nothing resumes by itself
+    assert [n.kind for n in batch.notices] == ["release"]
+    assert inbox.submit("zenoh", CmdVel(0.1, 0.0, t=0.3)).accepted
+
+
+def test_release_when_not_latched_is_announced_and_harmless() -> None:
+    inbox = Inbox()
+    inbox.release("web", None)
+    assert "not latched" in inbox.take(0.0).notices[0].text
+
+
+def test_a_higher_priority_stream_holds_control_until_its_deadman_expires() -> None:
+    inbox = Inbox(InboxParams(priorities={"web": 20, "zenoh": 10}, timeouts={"web": 0.5}))
+    assert inbox.submit("web", CmdVel(0.1, 0.0, t=1.0)).accepted
+    lower = inbox.submit("zenoh", CmdVel(0.3, 0.0, t=1.2))
+    assert not lower.accepted and "web has control (priority 20 > 10)" in (lower.reason or "")
+    assert not inbox.submit("zenoh", Goal(1.0, 0.0, None, t=1.3)).accepted
+    assert inbox.submit("zenoh", Stop(t=1.3)).accepted  # a stop is never refused
+    assert inbox.submit("zenoh", CmdVel(0.3, 0.0, t=1.6)).accepted  # web's deadman expired
+    assert inbox.counters.refused_priority == 2
+
+
+def test_equal_priorities_let_the_newest_command_win() -> None:
+    inbox = Inbox()
+    assert inbox.submit("web", CmdVel(0.1, 0.0, t=0.0)).accepted
+    assert inbox.submit("ros2", CmdVel(0.2, 0.0, t=0.01)).accepted
