@@ -16,7 +16,11 @@ from typing import Any, Literal, Self, TypeVar
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 from pydantic_core import PydanticCustomError
 
+from robotd.core.params import MAX_ANGULAR, MAX_LINEAR
 from robotd.core.tick_io import Tune
+
+MAX_GOAL_DISTANCE = 1000.0
+"""m: goal coordinates beyond this are refused (a typo, or an overflow waiting to happen)."""
 
 MAX_PAYLOAD_BYTES = 64 * 1024
 """Inputs larger than this are rejected unread (a bus is not a way to exhaust the daemon)."""
@@ -34,17 +38,21 @@ class CmdVel(BaseModel):
     """``cmd_vel``: desired body velocity (REP-103: x forward, w counter-clockwise)."""
 
     model_config = _INPUT
-    linear: Finite = Field(description="linear velocity v, m/s (positive forward)")
-    angular: Finite = Field(description="angular velocity w, rad/s (positive counter-clockwise)")
+    linear: Finite = Field(ge=-MAX_LINEAR, le=MAX_LINEAR,
+                           description="linear velocity v, m/s (positive forward)")
+    angular: Finite = Field(ge=-MAX_ANGULAR, le=MAX_ANGULAR,
+                            description="angular velocity w, rad/s (positive counter-clockwise)")
 
 
 class Goal(BaseModel):
     """``goal``: a pose to reach in the odom frame; without theta the heading is free."""
 
     model_config = _INPUT
-    x: Finite = Field(description="m, odom frame")
-    y: Finite = Field(description="m, odom frame")
-    theta: Finite | None = Field(default=None, description="rad; omitted: any final heading")
+    x: Finite = Field(ge=-MAX_GOAL_DISTANCE, le=MAX_GOAL_DISTANCE, description="m, odom frame")
+    y: Finite = Field(ge=-MAX_GOAL_DISTANCE, le=MAX_GOAL_DISTANCE, description="m, odom frame")
+    theta: Finite | None = Field(default=None, ge=-4.0, le=4.0,
+                                 description="rad, within +-4 (a little beyond pi); omitted: "
+                                 "any final heading")
 
 
 class ConfigChange(BaseModel):

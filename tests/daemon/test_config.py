@@ -118,7 +118,9 @@ def test_missing_file(tmp_path: Path) -> None:
 
 
 def test_bad_flag_is_named() -> None:
-    with pytest.raises(ConfigError, match=r"controller\.period: .*than 0.*\(from --period\)"):
+    with pytest.raises(
+        ConfigError, match=r"controller\.period: .*than or equal to 0.001.*\(from --period\)"
+    ):
         _settings(["--period", "-1"])
     with pytest.raises(ConfigError, match=r"controller\.period: must be a finite number"):
         _settings(["--period", "nan"])
@@ -173,4 +175,36 @@ def test_console_script_exit_code_2(tmp_path: Path) -> None:
     proc = subprocess.run([sys.executable, "-m", "robotd", "--config", str(cfg)],
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2
-    assert f"{cfg}: controller.period: Input should be greater than 0" in proc.stderr
+    assert f"{cfg}: controller.period: Input should be greater than or equal to 0.001" \
+        in proc.stderr
+
+
+@pytest.mark.parametrize(
+    ("flags", "field"),
+    [
+        (["--period", "0.0001"], "controller.period"),
+        (["--period", "1e-9"], "controller.period"),
+    ],
+)
+def test_unphysical_flags_are_refused(flags: list[str], field: str) -> None:
+    with pytest.raises(ConfigError, match=re.escape(field)):
+        _settings(flags)
+
+
+@pytest.mark.parametrize(
+    ("text", "field"),
+    [
+        ("[controller]\ncmd_timeout = 1e308\n", "controller.cmd_timeout"),
+        ("[controller]\ncmd_timeout = 6.0\n", "controller.cmd_timeout"),
+        ("[controller]\nperiod = 1e-9\n", "controller.period"),
+        ("[controller.pid_left]\nkp = 1e308\n", "controller.pid_left.kp"),
+        ("[controller.geometry]\nradius = 1e9\n", "controller.geometry.radius"),
+        ("[controller.limits.linear]\nmax_velocity = 1e308\n", "controller.limits"),
+    ],
+)
+def test_unphysical_files_are_refused_with_the_field(tmp_path: Path, text: str,
+                                                      field: str) -> None:
+    path = tmp_path / "robotd.toml"
+    path.write_text(text)
+    with pytest.raises(ConfigError, match=re.escape(field)):
+        load_settings(path)

@@ -6,6 +6,7 @@ import json
 import threading
 from typing import Any
 
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -206,3 +207,39 @@ def test_garbage_never_moves_the_motors(key: str, raw: bytes) -> None:
     # and with no telemetry (link not confirmed) the motors get 0 regardless.
     assert d.commands.rejected.get(key, 0) == len(_events(bus, "rejected"))
     assert link.sent == [(0, 0)]
+
+
+@pytest.mark.parametrize(
+    ("payload", "field"),
+    [
+        (b'{"controller": {"cmd_timeout": 1e308}}', "controller.cmd_timeout"),
+        (b'{"controller": {"cmd_timeout": 0}}', "controller.cmd_timeout"),
+        (b'{"controller": {"pid_left": {"kp": 1e308}}}', "controller.pid_left.kp"),
+        (b'{"controller": {"max_wheel_speed": 1e300}}', "controller.max_wheel_speed"),
+    ],
+)
+def test_unbounded_settings_from_the_bus_are_refused(payload: bytes, field: str) -> None:
+    d, _, bus = _daemon()
+    before = d.controller.params
+    d.zenoh.on_inbound([_inbound("config", payload, "q")])
+    d.tick(0.1)
+    assert field in bus.replies[-1]["error"]["error"]
+    assert d.controller.params == before
+
+
+@pytest.mark.parametrize(
+    "payload",
+    [b'{"x": 1e308, "y": 0}', b'{"x": -1.7e308, "y": 1e308}', b'{"x": 1, "y": 0, "theta": 1e9}'],
+)
+def test_unreachable_goals_are_refused(payload: bytes) -> None:
+    d, _, bus = _daemon()
+    d.zenoh.on_inbound([_inbound("goal", payload)])
+    d.tick(0.1)
+    assert _modes(bus)[-1] != "goal"
+    assert d.commands.rejected["goal"] == 1
+
+
+def test_an_absurd_cmd_vel_is_refused() -> None:
+    d, _, _ = _daemon()
+    assert not d.commands.cmd_vel("web", 1e308, 0.0).accepted
+    assert d.commands.rejected_by_source == {"web": 1}

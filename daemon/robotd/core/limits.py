@@ -56,6 +56,10 @@ def _clamp(value: float, low: float | None, high: float | None) -> float:
     return value
 
 
+MAX_LIMIT = 1e4
+"""Bound of every finite limit (m/s, rad/s and their derivatives): beyond it, a typo."""
+
+
 @dataclass(frozen=True, slots=True)
 class SpeedLimiter:
     """Limits for one axis (linear m/s or angular rad/s); pure: ``limit`` returns the value."""
@@ -94,6 +98,8 @@ class SpeedLimiter:
                 f = float(value)
             except (TypeError, ValueError):
                 raise ValueError(f"{name} must be a number or None, got {value!r}") from None
+            if math.isfinite(f) and abs(f) > MAX_LIMIT:
+                raise ValueError(f"{name} must be within +-{MAX_LIMIT:g}, got {value!r}")
             raw[name] = None if math.isnan(f) else f
 
         def sign_check(name: str, want_nonneg: bool) -> None:

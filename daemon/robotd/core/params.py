@@ -21,6 +21,11 @@ from robotd.core.pid import AntiWindup, PidParams
 
 _STRICT = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
+MAX_LINEAR = 10.0
+"""m/s: bound of every linear speed setting and command (far beyond a small robot)."""
+MAX_ANGULAR = 100.0
+"""rad/s: bound of every angular speed setting and command."""
+
 
 class Geometry(BaseModel):
     """Wheels and encoders. Counts must increase when the wheel drives the robot forward;
@@ -28,10 +33,12 @@ class Geometry(BaseModel):
 
     model_config = _STRICT
 
-    radius: float = Field(default=0.033, gt=0, description="wheel radius r, m")
-    track: float = Field(default=0.16, gt=0, description="wheel-to-wheel distance b, m")
-    counts_per_rev_left: float = Field(default=374, gt=0, description="C of the left wheel")
-    counts_per_rev_right: float = Field(default=374, gt=0, description="C of the right wheel")
+    radius: float = Field(default=0.033, gt=0, le=1.0, description="wheel radius r, m")
+    track: float = Field(default=0.16, gt=0, le=5.0, description="wheel-to-wheel distance b, m")
+    counts_per_rev_left: float = Field(default=374, gt=0, le=1e6,
+                                       description="C of the left wheel")
+    counts_per_rev_right: float = Field(default=374, gt=0, le=1e6,
+                                        description="C of the right wheel")
     invert_left: bool = False
     invert_right: bool = False
     odometry_method: Method = "exact"
@@ -58,11 +65,11 @@ class CourseGoalParams(BaseModel):
 
     model_config = _STRICT
 
-    k_v: float = Field(default=0.5, gt=0)
-    k_w: float = Field(default=1.5, gt=0)
-    max_linear: float = Field(default=0.3, gt=0)
-    max_angular: float = Field(default=2.0, gt=0)
-    position_tolerance: float = Field(default=0.02, ge=0)
+    k_v: float = Field(default=0.5, gt=0, le=100.0)
+    k_w: float = Field(default=1.5, gt=0, le=100.0)
+    max_linear: float = Field(default=0.3, gt=0, le=MAX_LINEAR)
+    max_angular: float = Field(default=2.0, gt=0, le=MAX_ANGULAR)
+    position_tolerance: float = Field(default=0.02, ge=0, le=1.0)
 
 
 class GoalParams(BaseModel):
@@ -94,17 +101,20 @@ class ControllerParams(BaseModel):
     limits: BodyLimiter = Field(default_factory=default_limits)
     """ROS-2-style limits on the body command (v m/s, w rad/s), applied to every command."""
     goal: GoalParams = GoalParams()
-    period: float = Field(default=0.1, gt=0, le=1.0, description="nominal tick period T, s")
-    cmd_timeout: float = Field(default=0.5, gt=0, description="cmd_vel deadman, s")
+    period: float = Field(default=0.1, ge=0.001, le=1.0, description="nominal tick period T, s")
+    cmd_timeout: float = Field(default=0.5, gt=0, le=5.0, description="cmd_vel deadman, s")
     telemetry_timeout: float = Field(
-        default=0.3, gt=0, description="no fresh telemetry for this long: treated as link down"
+        default=0.3, gt=0, le=10.0,
+        description="no fresh telemetry for this long: treated as link down",
     )
     pwm_max: int = Field(default=255, gt=0, le=32767)
     max_wheel_speed: float | None = Field(
-        default=None, gt=0, description="rad/s; wheel targets are scaled together to respect it"
+        default=None, gt=0, le=1000.0,
+        description="rad/s; wheel targets are scaled together to respect it",
     )
     standstill_speed: float = Field(
-        default=0.0, ge=0, description="|measured| <= this with target 0: PWM 0, PID reset"
+        default=0.0, ge=0, le=10.0,
+        description="|measured| <= this with target 0: PWM 0, PID reset",
     )
 
     @model_validator(mode="after")

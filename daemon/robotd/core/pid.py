@@ -25,6 +25,14 @@ from typing import Self
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+MAX_GAIN = 1e4
+"""Bound of every gain: a wheel's PWM is +-255 for errors of a few rad/s, so a gain beyond this
+is a typo (and 1e308 would overflow the arithmetic)."""
+MAX_OUTPUT = 1e6
+"""Bound of output limits and static feedforward, in output units."""
+MAX_TIME = 1e3
+"""Bound of time constants, s."""
+
 
 class AntiWindup(StrEnum):
     """What the integrator does while the output is saturated."""
@@ -53,37 +61,37 @@ class PidParams(BaseModel):
 
     # Gains are >= 0: a wheel is direct-acting (more PWM, more speed), so a negative gain
     # would drive it away from its target; refusing it keeps a typo off the motors.
-    kp: float = Field(default=0.0, ge=0)
+    kp: float = Field(default=0.0, ge=0, le=MAX_GAIN)
     """Proportional gain Kp (output units per error unit)."""
-    ki: float = Field(default=0.0, ge=0)
+    ki: float = Field(default=0.0, ge=0, le=MAX_GAIN)
     """Integral gain Ki (output per error*second), parallel form: Ki = Kp/Ti."""
-    kd: float = Field(default=0.0, ge=0)
+    kd: float = Field(default=0.0, ge=0, le=MAX_GAIN)
     """Derivative gain Kd (output per error/second), parallel form: Kd = Kp*Td."""
-    output_min: float | None = None
+    output_min: float | None = Field(default=None, ge=-MAX_OUTPUT, le=MAX_OUTPUT)
     """Lower output limit; None = unlimited (the course)."""
-    output_max: float | None = None
+    output_max: float | None = Field(default=None, ge=-MAX_OUTPUT, le=MAX_OUTPUT)
     """Upper output limit; None = unlimited (the course)."""
     anti_windup: AntiWindup = AntiWindup.NONE
     """Integrator behaviour under saturation; only matters with output limits."""
-    tracking_time: float | None = Field(default=None, gt=0)
+    tracking_time: float | None = Field(default=None, gt=0, le=MAX_TIME)
     """Back-calculation tracking time Tt in s. None: Tt = sqrt(Ti*Td) with D, Ti without
     (Astrom-Hagglund's rule of thumb), dt for a pure I controller."""
     derivative_on: DerivativeOn = DerivativeOn.ERROR
     """Differentiate the error (the course) or the measurement (no setpoint kick)."""
-    derivative_filter_tau: float = Field(default=0.0, ge=0)
+    derivative_filter_tau: float = Field(default=0.0, ge=0, le=MAX_TIME)
     """Time constant in s of a first-order low-pass on the D term; 0 = unfiltered (the course)."""
-    derivative_filter_n: float | None = Field(default=None, gt=0)
+    derivative_filter_n: float | None = Field(default=None, gt=0, le=MAX_GAIN)
     """Alternative to tau: the textbook N, tau = Td/N = Kd/(Kp*N). Needs Kp > 0."""
-    reference_tau: float = Field(default=0.0, ge=0)
+    reference_tau: float = Field(default=0.0, ge=0, le=MAX_TIME)
     """Time constant in s of the reference model; 0 = none (the course). With it, P, I and D act
     on the speed a first-order wheel of this time constant would show, measured as the mean
     over each period, under the setpoint held since the previous step, minus the measurement,
     instead of on the bare setpoint: the feedforward makes the step and the loop corrects only
     what the wheel does differently, so a step does not kick Kp*step and overshoot. Set it to
     the wheel's time constant (what `robotctl tune` fits)."""
-    ff_static: float = 0.0
+    ff_static: float = Field(default=0.0, ge=-MAX_OUTPUT, le=MAX_OUTPUT)
     """Static-friction feedforward: adds sign(setpoint)*ff_static (0 when setpoint is 0)."""
-    ff_velocity: float = 0.0
+    ff_velocity: float = Field(default=0.0, ge=-MAX_GAIN, le=MAX_GAIN)
     """Velocity feedforward: adds ff_velocity*setpoint."""
 
     @model_validator(mode="after")
@@ -267,7 +275,15 @@ class Pid:
             output = pr.clamp(unsat)
             saturated = output != unsat
         i_term = integral  # the I contribution to this step's output
-        if saturated and pr.anti_windup is AntiWindup.BACK_CALCULATION:
+        if not all(math.isfinite(v) for v in (p, d, integral, unsat)):
+            # Finite inputs can still overflow (1e308 - -1e308): refuse the step, keep the
+            # state, so nothing non-finite is ever remembered.
+            raise ValueError(
+                f"PID overflow: setpoint {setpoint!r}, measured {measured!r} give p={p!r} "
+                f"i={integral!r} d={d!r}"
+            )
+        # With Ki = 0 the integral never bleeds off: a correction would be a permanent offset.
+        if saturated and pr.anti_windup is AntiWindup.BACK_CALCULATION and pr.ki > 0:
             # The correction shapes the next steps; min(1, .) keeps it from overshooting.
             gain = min(1.0, dt / self._tracking_time(dt))
             integral += gain * (output - unsat)
