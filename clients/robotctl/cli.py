@@ -18,6 +18,7 @@ from collections.abc import Sequence
 # Modules providing sub-commands, in the order they appear in --help.
 COMMAND_MODULES: tuple[str, ...] = (
     "robotctl.cmd_live",
+    "robotctl.cmd_safety",
     "robotctl.cmd_tune",
     "robotctl.cmd_logs",
     "robotctl.cmd_sim",

@@ -12,6 +12,7 @@ from typing import Any
 
 from robotctl.argtypes import finite, positive
 from robotctl.cli import EXIT_FAILED, EXIT_OK, UsageError
+from robotctl.confirm import CONFIRM_TIMEOUT_S, Watch
 from robotctl.session import (
     Unreachable,
     alive_robots,
@@ -205,16 +206,37 @@ def send_zero(session: Any, args: argparse.Namespace) -> None:
 
 
 def cmd_cmd_vel(args: argparse.Namespace) -> int:
+    payload = {"linear": args.linear, "angular": args.angular}
+
+    def obeyed(odom: dict[str, Any]) -> bool:
+        return (odom.get("mode") in ("velocity", "idle") and odom.get("cmd_v") == args.linear
+                and odom.get("cmd_w") == args.angular)
+
     with open_session(args) as session:
         require_alive(session, args)
-        payload = {"linear": args.linear, "angular": args.angular}
         start = time.monotonic()
+        confirmed = False
         try:
-            tick = 0
-            while args.duration is None or time.monotonic() - start < args.duration:
-                put_json(session, key(args, "cmd_vel"), payload)
-                tick += 1
-                time.sleep(max(0.0, start + tick * RESEND_PERIOD_S - time.monotonic()))
+            with Watch(session, key(args, "")) as watch:
+                tick = 0
+                while args.duration is None or time.monotonic() - start < args.duration:
+                    put_json(session, key(args, "cmd_vel"), payload)
+                    tick += 1
+                    time.sleep(max(0.0, start + tick * RESEND_PERIOD_S - time.monotonic()))
+                    refused = watch.refusal("cmd_vel")
+                    if refused is not None:
+                        return fail(f"{args.name} refused the command: {refused}")
+                    odom = watch.drain_odom()
+                    confirmed = confirmed or (odom is not None and obeyed(odom))
+                    if not confirmed and time.monotonic() - start > CONFIRM_TIMEOUT_S:
+                        return fail(watch.until(obeyed, "cmd_vel", timeout=0.0) or "")
+                    if confirmed and watch.silent_for() > CONFIRM_TIMEOUT_S:
+                        return fail(f"{args.name} stopped publishing odometry: the daemon is "
+                                    "gone or the bus broke; the robot stops by its deadman")
+                if not confirmed:  # a duration shorter than the first odometry
+                    why = watch.until(obeyed, "cmd_vel")
+                    if why is not None:
+                        return fail(why)
         except KeyboardInterrupt:
             pass
         finally:
@@ -231,9 +253,7 @@ def cmd_stop(args: argparse.Namespace) -> int:
 
 
 def _event_kind(event: Any) -> str:
-    if isinstance(event, dict):
-        return str(event.get("kind") or event.get("type") or "")
-    return ""
+    return str(event.get("kind", "")) if isinstance(event, dict) else ""
 
 
 def cmd_goto(args: argparse.Namespace) -> int:
@@ -249,7 +269,12 @@ def cmd_goto(args: argparse.Namespace) -> int:
             session.declare_subscriber(key(args, "odom"), lambda s: odoms.put(_decode(s))),
         ]
         try:
-            put_json(session, key(args, "goal"), goal)
+            with Watch(session, key(args, "")) as watch:
+                put_json(session, key(args, "goal"), goal)
+                why = watch.until(lambda odom: _same_goal(odom.get("goal"), goal), "goal",
+                                  accepted="goal_accepted")
+            if why is not None:
+                return fail(f"goal not taken by {args.name}: {why}")
             print(f"goal sent to {args.name}: {json.dumps(goal)}")
             if not args.wait:
                 return EXIT_OK
@@ -257,6 +282,10 @@ def cmd_goto(args: argparse.Namespace) -> int:
         finally:
             for sub in subs:
                 sub.undeclare()
+
+
+def _same_goal(active: Any, goal: dict[str, float]) -> bool:
+    return isinstance(active, dict) and all(active.get(k) == v for k, v in goal.items())
 
 
 def _wait_goal(
@@ -278,7 +307,7 @@ def _wait_goal(
             if kind == "goal_reached":
                 print(f"\nreached: {json.dumps(event)}")
                 return EXIT_OK
-            if kind in ("goal_aborted", "goal_rejected"):
+            if kind == "goal_aborted":
                 print(f"\naborted: {json.dumps(event)}")
                 return EXIT_FAILED
             odom = None

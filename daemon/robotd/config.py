@@ -22,6 +22,7 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from robotd.core.params import ControllerParams
+from robotd.sections import SafetySettings
 
 _STRICT = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True)
 
@@ -135,6 +136,7 @@ class Settings(BaseModel):
     simulation: SimSettings = SimSettings()
     zenoh: ZenohSettings = ZenohSettings()
     log: LogSettings = LogSettings()
+    safety: SafetySettings = SafetySettings()
 
 
 class ConfigError(Exception):

@@ -34,7 +34,7 @@ from robotd.contract import log_schemas
 from robotd.core import controller as core
 from robotd.events import WARNING_KINDS, event_payload
 from robotd.frontends import FrontEndContext, FrontEndError, enabled
-from robotd.inbox import Inbox, InboxParams
+from robotd.inbox import EstopState, Inbox, InboxParams
 from robotd.link import Link, TelemetrySample
 from robotd.logsink import LogSink, NullLogSink
 from robotd.outputs import BusOutput, LogOutput
@@ -66,7 +66,14 @@ class Daemon:
         self.controller = core.Controller(settings.controller)
         self.started = time.monotonic()
         self.sink: LogSink = NullLogSink("not started")
-        self.inbox = Inbox(InboxParams(default_timeout=settings.controller.cmd_timeout))
+        safety = settings.safety
+        self.inbox = Inbox(
+            InboxParams(max_commands_per_tick=safety.max_commands_per_tick,
+                        priorities=safety.priorities(),
+                        default_timeout=settings.controller.cmd_timeout),
+            latched=EstopState(True, time.time(), "config", "[safety] start_latched")
+            if safety.start_latched else None,
+        )
         self.commands = CommandPort(self.inbox, settings, lambda: self.controller.params,
                                     self._event, self._record)
         self.outputs: list[OutputAdapter] = []

@@ -1,0 +1,63 @@
+"""robotctl estop / release: the latched emergency stop, confirmed through the daemon's status."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+from robotctl.cli import EXIT_OK, CommandFailed
+from robotctl.session import key, open_session, put_json, require_alive
+
+CONFIRM_TIMEOUT_S = 2.0
+
+
+def _latched(session: object, args: argparse.Namespace) -> bool | None:
+    from robotctl.cmd_live import fetch_status
+
+    status = fetch_status(session, args)
+    estop = status.get("estop") if isinstance(status, dict) else None
+    return estop.get("latched") if isinstance(estop, dict) else None
+
+
+def _send(args: argparse.Namespace, leaf: str, want_latched: bool) -> int:
+    payload = {"reason": args.reason[:200]} if args.reason else {}  # the key's bound
+    with open_session(args) as session:
+        require_alive(session, args)
+        deadline = time.monotonic() + CONFIRM_TIMEOUT_S
+        while True:
+            put_json(session, key(args, leaf), payload)  # idempotent: resent until confirmed
+            state = _latched(session, args)
+            if state is want_latched:
+                break
+            if time.monotonic() > deadline:
+                raise CommandFailed(
+                    f"{leaf} sent to {args.name} but its status still says "
+                    f"latched={state} after {CONFIRM_TIMEOUT_S} s: is this session allowed "
+                    f"to publish on robot/{args.name}/{leaf}?"
+                )
+    if args.json:
+        print(json.dumps({"name": args.name, "latched": want_latched}))
+    else:
+        print(f"{args.name}: e-stop {'latched' if want_latched else 'released'}"
+              + ("" if want_latched else "; the robot waits for a new command"))
+    return EXIT_OK
+
+
+def cmd_estop(args: argparse.Namespace) -> int:
+    return _send(args, "estop", True)
+
+
+def cmd_release(args: argparse.Namespace) -> int:
+    return _send(args, "release", False)
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("estop", help="latch the emergency stop (holds until release)")
+    p.add_argument("reason", nargs="?", default=None, help="why, for the log and status")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_estop)
+    p = sub.add_parser("release", help="release the e-stop; the robot waits for a new command")
+    p.add_argument("reason", nargs="?", default=None, help="why, for the log")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_release)
