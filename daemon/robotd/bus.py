@@ -96,11 +96,13 @@ class Bus:
         name: str,
         loop: asyncio.AbstractEventLoop,
         handler: Callable[[list[Inbound]], None],
+        on_twin: Callable[[str, bool], None] | None = None,
     ) -> None:
         self.settings = settings
         self.prefix = f"robot/{name}/"
         self._loop = loop
         self._handler = handler
+        self._on_twin = on_twin
         self._queue: deque[Inbound] = deque()
         self._lock = threading.Lock()
         self._wake_pending = False
@@ -113,6 +115,11 @@ class Bus:
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._entities: list[Any] = []
         self._closed = False
+        self.zid = ""
+        self._instances: set[str] = set()
+        self._master = False
+        self.twins: set[str] = set()
+        """Other instances seen under this name while this daemon is the master."""
 
     def key(self, short: str) -> str:
         return self.prefix + short
@@ -120,9 +127,43 @@ class Bus:
     # ------------------------------------------------------------ lifecycle
 
     def open(self) -> None:
-        """Open the session and declare everything (raises zenoh.ZError on failure)."""
+        """Open the session and declare this instance's token and the watch on its twins
+        (raises zenoh.ZError on failure). Nothing else until :meth:`declare`: a daemon that
+        loses the election (:mod:`robotd.election`) must not obey or publish anything."""
         session = zenoh.open(zenoh_config(self.settings))
         self._session = session
+        self.zid = str(session.zid())
+        try:
+            lv = session.liveliness()
+            self._entities.append(lv.declare_token(self.key(f"instance/{self.zid}")))
+            self._entities.append(lv.declare_subscriber(
+                self.key("instance/*"), self._instance_callback, history=True))
+        except BaseException:
+            self.close()
+            raise
+
+    def connected(self) -> bool:
+        """Whether any other Zenoh node is connected (no one connected: no twin can be seen)."""
+        assert self._session is not None
+        info = self._session.info
+        return bool(list(info.peers_zid()) or list(info.routers_zid()))
+
+    def instances(self) -> set[str]:
+        """Zids of every instance token under this robot's name (this one's included)."""
+        with self._lock:
+            return set(self._instances)
+
+    def alive_present(self, timeout: float = 0.2) -> bool:
+        """Does some daemon already hold ``robot/<name>/alive``? (blocks up to ``timeout``)"""
+        assert self._session is not None
+        replies = self._session.liveliness().get(self.key("alive"), timeout=timeout)
+        return any(reply.ok is not None for reply in replies)
+
+    def declare(self) -> None:
+        """Declare the contract's subscribers, queryables, publishers and ``alive``: this
+        daemon is the robot's master from now on."""
+        session = self._session
+        assert session is not None
         try:
             for short in INPUTS:
                 self._entities.append(
@@ -142,6 +183,8 @@ class Bus:
         except BaseException:
             self.close()
             raise
+        with self._lock:
+            self._master = True
 
     def close(self) -> None:
         """Answer pending queries, undeclare, close the session. Idempotent."""
@@ -181,6 +224,27 @@ class Bus:
             self._enqueue(short, sample.payload, None)
 
         return callback
+
+    def _instance_callback(self, sample: zenoh.Sample) -> None:
+        zid = str(sample.key_expr).rsplit("/", 1)[-1]
+        appeared = sample.kind == zenoh.SampleKind.PUT
+        with self._lock:
+            if appeared:
+                self._instances.add(zid)
+            else:
+                self._instances.discard(zid)
+            announce = self._master and zid != self.zid and self._on_twin is not None
+        if announce:
+            with contextlib.suppress(RuntimeError):  # loop closed: shutting down
+                self._loop.call_soon_threadsafe(self._twin, zid, appeared)
+
+    def _twin(self, zid: str, appeared: bool) -> None:
+        if appeared:
+            self.twins.add(zid)
+        else:
+            self.twins.discard(zid)
+        assert self._on_twin is not None
+        self._on_twin(zid, appeared)
 
     def _query_callback(self, short: str) -> Callable[[zenoh.Query], None]:
         def callback(query: zenoh.Query) -> None:

@@ -189,6 +189,7 @@ class Status(BaseModel):
     goal: GoalProgress | None = None
     config_revision: int
     estop: EstopStatus
+    twins: list[str] = Field(description="zids of other daemons seen under this name")
 
 
 EventKind = Literal[
@@ -223,6 +224,7 @@ EventKind = Literal[
     "device_rebooted",
     "firmware_not_applying",  # the firmware does not apply the host's motor commands
     "firmware_applying",  # ... and does again
+    "twin",  # another daemon under this robot's name appeared (or left)
 ]
 
 

@@ -32,6 +32,7 @@ from robotd.commands import CommandPort
 from robotd.config import Settings, as_plain
 from robotd.contract import log_schemas
 from robotd.core import controller as core
+from robotd.election import rival
 from robotd.events import WARNING_KINDS, event_payload
 from robotd.frontends import FrontEndContext, FrontEndError, enabled
 from robotd.inbox import EstopState, Inbox, InboxParams
@@ -47,6 +48,8 @@ from robotd.ticker import DeadlineTicker, Window
 log = logging.getLogger("robotd")
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
+ELECTION_SETTLE_S = 0.3
+"""How long a connected daemon watches for twins' instance tokens before it takes the name."""
 
 
 class _Shutdown(Exception):
@@ -104,16 +107,26 @@ class Daemon:
             self._start_sink()
             if self.settings.sim:
                 self._start_sim()
-            self.bus = Bus(self.settings.zenoh, self.settings.name, loop, self._on_inbound)
+            self.bus = Bus(self.settings.zenoh, self.settings.name, loop, self._on_inbound,
+                           on_twin=self._on_twin)
             try:
                 self.bus.open()
             except Exception as exc:
-                log.error(
-                    "cannot open the Zenoh session (%s): %s. Is another robotd or zenohd "
-                    "using the port? Choose another with --listen tcp/127.0.0.1:PORT.",
-                    describe_endpoints(self.settings.zenoh), exc,
-                )
-                return EXIT_FAILED
+                in_use = "address already in use" in str(exc).lower()
+                hint = (f"Another robotd (a second one named {self.settings.name!r}?) or a "
+                        "Zenoh router holds that port: stop it, or choose another with "
+                        "--listen tcp/127.0.0.1:PORT." if in_use
+                        else "Check the endpoints and the Zenoh config.")
+                log.error("cannot open the Zenoh session (%s): %s. %s",
+                          describe_endpoints(self.settings.zenoh), exc, hint)
+                return EXIT_USAGE if in_use else EXIT_FAILED
+            other = await self._elect()
+            if other is not None:
+                log.error("another robotd named %r is already running on this bus (instance "
+                          "%s): refusing to start a second master for the same robot",
+                          self.settings.name, other)
+                return EXIT_USAGE
+            self.bus.declare()
             self.zenoh = ZenohFrontEnd(self.bus, self.commands, self.status)
             self.outputs.append(BusOutput(self.bus))
             self.link = self._make_link()
@@ -143,6 +156,24 @@ class Daemon:
                 with contextlib.suppress(NotImplementedError, RuntimeError):
                     loop.remove_signal_handler(sig)
         return code
+
+    async def _elect(self) -> str | None:
+        """The running daemon this one must yield to (see :mod:`robotd.election`), or None."""
+        bus = self.bus
+        assert bus is not None
+        if bus.connected():
+            # Tokens of connected nodes arrive within milliseconds; the window covers two
+            # daemons started at the same moment, which must each see the other's token.
+            await asyncio.sleep(ELECTION_SETTLE_S)
+        return rival(bus.zid, bus.instances(), bus.alive_present())
+
+    def _on_twin(self, zid: str, appeared: bool) -> None:
+        if appeared:
+            self._event("twin", f"another robotd named {self.settings.name!r} appeared on the "
+                        f"bus (instance {zid}); it is refused, this one stays master",
+                        data={"instance": zid})
+        else:
+            self._event("twin", f"the other robotd instance {zid} left", data={"instance": zid})
 
     def _frontend_context(self, loop: asyncio.AbstractEventLoop) -> FrontEndContext:
         return FrontEndContext(

@@ -70,4 +70,5 @@ def status_payload(
         "goal": goal_payload(out.goal) if out is not None else None,
         "config_revision": commands.revision,
         "estop": inbox.estop_state.to_dict(),
+        "twins": sorted(bus.twins) if bus else [],
     }

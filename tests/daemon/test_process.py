@@ -101,7 +101,7 @@ def test_sim_flag_runs_its_own_base(tmp_path: Path) -> None:
     assert "robotctl --name simbot" in err
 
 
-def test_listen_port_taken_exits_1(tmp_path: Path) -> None:
+def test_listen_port_taken_exits_2_naming_the_likely_twin(tmp_path: Path) -> None:
     port = free_port()
     with socket.socket() as s:
         s.bind(("127.0.0.1", port))
@@ -111,8 +111,9 @@ def test_listen_port_taken_exits_1(tmp_path: Path) -> None:
              "--log-dir", str(tmp_path / "logs")],
             capture_output=True, text=True, timeout=60,
         )
-    assert proc.returncode == 1
+    assert proc.returncode == 2
     assert "cannot open the Zenoh session" in proc.stderr
+    assert "a second one named 'bot'?" in proc.stderr
     assert "--listen" in proc.stderr
 
 

@@ -47,6 +47,7 @@ class FakeBus:
         self.published: list[tuple[str, dict[str, Any]]] = []
         self.replies: list[dict[str, Any]] = []
         self.stats = BusStats()
+        self.twins: set[str] = set()
 
     def publish(self, key: str, payload: dict[str, Any]) -> None:
         # what the real bus does: JSON, no NaN
