@@ -178,6 +178,25 @@ def test_robotctl_list_and_status_work_for_a_viewer(daemon: Daemon) -> None:
     assert json.loads(status.stdout)["status"]["link"]
 
 
+def test_a_viewers_robotctl_cmd_vel_exits_1_and_an_operators_exits_0(daemon: Daemon) -> None:
+    denied = robotctl(daemon, "viewer", "cmd-vel", "0.1", "0", "--duration", "1")
+    assert denied.returncode == 1
+    assert "did not obey" in denied.stderr
+    allowed = robotctl(daemon, "operator", "cmd-vel", "0.1", "0", "--duration", "1")
+    assert allowed.returncode == 0, allowed.stderr
+
+
+def test_operators_tune_and_release_viewers_may_only_latch(daemon: Daemon) -> None:
+    latched = robotctl(daemon, "viewer", "estop", "seen from the viewer")
+    assert latched.returncode == 0, latched.stderr
+    refused = robotctl(daemon, "viewer", "release")
+    assert refused.returncode == 1 and "latched=True" in refused.stderr
+    released = robotctl(daemon, "operator", "release")
+    assert released.returncode == 0, released.stderr
+    step = robotctl(daemon, "operator", "step", "left", "4", "--duration", "0.5", "--json")
+    assert step.returncode == 0, step.stderr
+
+
 # docs/deploy.md, "Secure the bus": the [zenoh] keys the example robotd.toml sets explicitly
 # would override the secure file's mode and endpoints, so they are commented out.
 DOCUMENTED_EDIT = [
