@@ -38,8 +38,10 @@ static const uint16_t CAPABILITIES = RB_CAP_ENCODER_QUADRATURE | RB_CAP_ENCODER_
 
 // Written only by the encoder ISRs (and ResetCounts with interrupts off): volatile, and read
 // atomically because an int32 is 4 separate byte loads on an 8-bit CPU.
-static volatile int32_t left_count = 0;
-static volatile int32_t right_count = 0;
+// Unsigned: the counts wrap modulo 2^32 with defined behaviour (signed overflow is undefined);
+// they go out as int32 two's complement, and the host unwraps the difference between samples.
+static volatile uint32_t left_count = 0;
+static volatile uint32_t right_count = 0;
 
 static rb_decoder decoder;
 static uint8_t tx_seq = 0;            // our own sequence number, one counter for every frame sent
@@ -56,12 +58,12 @@ static int16_t pwm_left = 0, pwm_right = 0;
 static void left_encoder_isr() {
   const uint8_t d = PIND;
   const bool a = d & _BV(PD2), b = d & _BV(PD7);  // pins 2 and 7
-  left_count += (a != b) ? LEFT_ENCODER_SIGN : -LEFT_ENCODER_SIGN;
+  left_count += (uint32_t)((a != b) ? LEFT_ENCODER_SIGN : -LEFT_ENCODER_SIGN);
 }
 
 static void right_encoder_isr() {
   const bool a = PIND & _BV(PD3), b = PINB & _BV(PB0);  // pins 3 and 8
-  right_count += (a != b) ? RIGHT_ENCODER_SIGN : -RIGHT_ENCODER_SIGN;
+  right_count += (uint32_t)((a != b) ? RIGHT_ENCODER_SIGN : -RIGHT_ENCODER_SIGN);
 }
 
 static void send_frame(uint8_t type, const uint8_t *payload, uint8_t len) {
@@ -111,8 +113,8 @@ static void send_telemetry() {
   rb_telemetry t;
   ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {  // counts and their timestamp from the same instant
     t.mcu_us = micros();
-    t.left = left_count;
-    t.right = right_count;
+    t.left = (int32_t)left_count;
+    t.right = (int32_t)right_count;
   }
   t.flags = flags;
   t.last_motor_seq = last_motor_seq;
