@@ -32,8 +32,9 @@ away. The experiment's PWM never leaves its amplitude limit; it ends at its dura
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
-from typing import Literal
+from typing import Any, Literal
 
 from robotd.core import goto
 from robotd.core.kinematics import wheel_speeds
@@ -180,6 +181,25 @@ class Controller:
     @property
     def params(self) -> ControllerParams:
         return self._params
+
+    # STAND-IN until the JSON state export lands: an opaque, exact copy of the state.
+    def export_state(self) -> dict[str, Any]:
+        import base64
+        import pickle
+
+        blob = pickle.dumps((self._pids, self._odometry, self._s))
+        return {"stand_in": base64.b64encode(blob).decode()}
+
+    @classmethod
+    def restore(cls, params: ControllerParams, state: Mapping[str, Any]) -> Controller:
+        import base64
+        import pickle
+
+        c = cls(params)
+        pids, c._odometry, c._s = pickle.loads(base64.b64decode(state["stand_in"]))
+        c._pids = _Wheels(Pid(params.wheel_pid("left"), pids.left.state),
+                          Pid(params.wheel_pid("right"), pids.right.state))
+        return c
 
     @property
     def state(self) -> ControllerState:
