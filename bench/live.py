@@ -473,12 +473,9 @@ def _best_of(fn: Callable[[], Any], repeat: int) -> tuple[float, Any]:
 
 
 def recompute(ctx: Context) -> list[Figure]:
-    try:
-        from robotctl.cmd_logs import open_log
-        from robotctl.cmd_logs import recompute as do_recompute
-    except ImportError as exc:
-        return [not_measured("recompute_throughput", "MB/s", ">= 0.7x floor", str(exc))]
     from mcap.reader import make_reader
+
+    from robotd.logs.recompute import recompute_file
 
     path = _largest_log(ctx)
     if path is None:  # no log from another group: make one (200 Hz, 5 s)
@@ -500,10 +497,10 @@ def recompute(ctx: Context) -> list[Figure]:
 
     repeat = 3
     t_floor, n_msgs = _best_of(floor_pass, repeat)
-    t_rc, result = _best_of(lambda: do_recompute([open_log(path)]), repeat)
+    t_rc, result = _best_of(lambda: recompute_file(path), repeat)
     mb = size / 1e6
     note = (f"{path.name}: {mb:.2f} MB, {n_msgs} messages, {result.ticks} ticks; recompute "
-            f"{result.ticks / t_rc:.0f} ticks/s, match={result.difference is None}; "
+            f"{result.ticks / t_rc:.0f} ticks/s, ok={result.ok}; "
             f"best of {repeat}, in-process")
     return [Figure("recompute_throughput", mb / t_rc, "MB/s", ">= 0.7x floor", mb / t_floor,
                    at_least_floor_factor(0.7), note)]

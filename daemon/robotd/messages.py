@@ -181,7 +181,9 @@ EventKind = Literal[
     "config_applied",
     "config_rejected",
     "log_off",
+    "log_on",  # logging works again after log_off (a new file)
     "log_salvaged",
+    "log_salvage_failed",
 ]
 
 
@@ -317,7 +319,9 @@ def log_schemas() -> dict[str, tuple[str, dict[str, Any]]]:
     out = {topic: (f"robotd.{m.__name__}", _schema(m)) for topic, m in LOG_MODELS.items()}
     free = {"type": "object"}
     out["/control/input"] = ("robotd.TickInput", {**free, "title": "TickInput",
-                             "description": "core.controller.TickInput.to_dict()"})
+                             "description": "tick, and core.controller.TickInput.to_dict()"})
+    out["/control/state"] = ("robotd.ControlState", {**free, "title": "ControlState",
+                             "description": "tick, params, Controller.export_state()"})
     out["/control/output"] = ("robotd.TickOutput", {**free, "title": "TickOutput",
                               "description": "core.controller.TickOutput.to_dict()"})
     out["/config"] = ("robotd.Config", {**free, "title": "Config",

@@ -44,7 +44,7 @@ from robotd.config import (
 from robotd.core import controller as core
 from robotd.core.params import ControllerParams
 from robotd.link import Link, LinkState, TelemetrySample
-from robotd.logsink import LogSink, NullLogSink
+from robotd.logs.sink import LogSink, McapLogHandler, McapLogSink, NullLogSink
 from robotd.messages import (
     CmdVel,
     ConfigChange,
@@ -229,11 +229,6 @@ class Daemon:
         if not cfg.enabled:
             self.sink = NullLogSink("disabled in config")
             return
-        try:
-            from robotd.logger import McapLogHandler, McapLogSink
-        except ImportError as exc:  # logger not available: control goes on
-            self.sink = NullLogSink(f"logger unavailable: {exc}")
-            return
         loop = asyncio.get_running_loop()
 
         def on_event(kind: str, text: str) -> None:  # writer thread -> loop
@@ -254,12 +249,20 @@ class Daemon:
             queue_size=cfg.queue_size,
             on_event=on_event,
         )
-        sink.start()
+        sink.start(first=self._state_record(1))  # ticks count from 1
         self.sink = sink
         handler = McapLogHandler(sink, level=logging.INFO)
         handler._robotd_sink = True  # type: ignore[attr-defined]
         logging.getLogger().addHandler(handler)
         self.sink.log("/config", {"revision": 0, "config": as_plain(self.settings)}, _now_ns())
+
+    def _state_record(self, tick: int) -> list[tuple[str, dict[str, Any], int]]:
+        """What a log file begins with: the controller's state before tick `tick`, from
+        which `robotctl recompute` re-runs the file."""
+        c = self.controller
+        state = {"tick": tick, "params": c.params.model_dump(mode="json"),
+                 "state": c.export_state()}
+        return [("/control/state", state, _now_ns())]
 
     def _start_sim(self) -> None:
         from robotd.sim import EncoderParams, PlantParams, SimBase
@@ -495,7 +498,9 @@ class Daemon:
             self._zero_motors("control loop ended")
 
     def _tick(self, now: float) -> None:
-        assert self.link is not None and self.bus is not None
+        assert self.link is not None and self.bus is not None and self.ticker is not None
+        if self.sink.rotation_due():  # a new log file begins here, with the state
+            self.sink.rotate(self._state_record(self.ticker.ticks))
         link = self.link
         sample = link.latest_telemetry()
         telemetry = None
@@ -561,7 +566,7 @@ class Daemon:
         from robotd.foxglove import frame_transform, pose_in_frame
 
         sink = self.sink
-        sink.log("/control/input", tick_in.to_dict(), stamp_ns)
+        sink.log("/control/input", {"tick": odom["tick"], **tick_in.to_dict()}, stamp_ns)
         sink.log("/control/output", out.to_dict(), stamp_ns)
         sink.log("/odom", odom, stamp_ns)
         sink.log("/wheels", wheels, stamp_ns)

@@ -7,10 +7,12 @@ The robot drives a gentle arc; PID terms and PWM move the way a tuned wheel loop
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
+from pathlib import Path
 from typing import Any
 
 from robotd import foxglove
+from robotd.logs import STATE_TOPIC
 
 T0_NS = 1_797_143_400_000_000_000  # 2026-12-13T06:30:00Z
 PERIOD_NS = 100_000_000
@@ -107,10 +109,15 @@ def topic_schemas() -> dict[str, tuple[str, dict[str, Any]]]:
     return log_schemas()
 
 
-def controller_run(ticks: int, params: Any = None) -> Iterator[tuple[str, dict[str, Any], int]]:
+def controller_run(
+    ticks: int, params: Any = None, *, state_every: int | None = None
+) -> Iterator[tuple[str, dict[str, Any], int]]:
     """A run of the real core Controller against a toy motor plant, logged the way the daemon
-    logs it: /serial/motor, /control/input (TickInput.to_dict), /control/output
-    (TickOutput.to_dict), /odom, /wheels, /tf, /pose, and /status at 1 Hz."""
+    logs it: a /control/state record (tick, params, Controller.export_state()) before tick 1
+    and, with `state_every`, before every such number of ticks (where the daemon would rotate);
+    then per tick /serial/motor, /control/input ({"tick": k, **TickInput.to_dict()}),
+    /control/output (TickOutput.to_dict), /odom, /wheels, /tf, /pose, and /status at 1 Hz.
+    Ticks count from 1, like the daemon's."""
     from robotd.core.controller import CmdVel, Controller, Goal, Telemetry, TickInput
 
     controller = Controller(params)
@@ -118,9 +125,14 @@ def controller_run(ticks: int, params: Any = None) -> Iterator[tuple[str, dict[s
     speed = [0.0, 0.0]  # rad/s of each wheel
     counts = [0.0, 0.0]
     pwm = (0, 0)
-    for k in range(ticks):
+    for k in range(1, ticks + 1):
         t_ns = T0_NS + k * PERIOD_NS
         now = 5000.0 + k * 0.1
+        if k == 1 or (state_every and (k - 1) % state_every == 0):
+            yield STATE_TOPIC, {
+                "tick": k, "params": controller.params.model_dump(mode="json"),
+                "state": controller.export_state(),
+            }, t_ns - 1000
         for side in (0, 1):  # first-order motor with a deadband, 0.1 s steps
             drive = 0.0 if abs(pwm[side]) < 20 else (abs(pwm[side]) - 20) * 0.1
             drive = math.copysign(drive, pwm[side])
@@ -140,7 +152,7 @@ def controller_run(ticks: int, params: Any = None) -> Iterator[tuple[str, dict[s
         pwm = (out.pwm_left, out.pwm_right)
         # the daemon's order: the motor command goes out (and is logged) first
         yield "/serial/motor", {"seq": k % 256, "left": out.pwm_left, "right": out.pwm_right}, t_ns
-        yield "/control/input", inp.to_dict(), t_ns
+        yield "/control/input", {"tick": k, **inp.to_dict()}, t_ns
         yield "/control/output", out.to_dict(), t_ns
         yield "/odom", {
             "stamp": t_ns / 1e9, "frame_id": "odom", "child_frame_id": "base_link",
@@ -167,3 +179,32 @@ def controller_metadata(params: Any = None) -> dict[str, Any]:
     p = params if params is not None else ControllerParams()
     return {"name": "testbot", "config": {"name": "testbot", "controller": p.model_dump(
         mode="json")}}
+
+
+def write_run(directory: Path, messages: Iterable[tuple[str, dict[str, Any], int]],
+              metadata: dict[str, Any], **sink_options: Any) -> list[Path]:
+    """Log `messages` through a real McapLogSink the way the daemon does: the first
+    /control/state record opens the first file, each later one rotates to a new file.
+    -> the files, in order."""
+    from robotd.logs.sink import McapLogSink
+
+    directory.mkdir(parents=True, exist_ok=True)
+    sink = McapLogSink(directory, schemas=topic_schemas(), metadata=metadata, fsync=False,
+                       **sink_options)
+    started = False
+    for topic, payload, t in messages:
+        if not started:
+            first = [(topic, payload, t)] if topic == STATE_TOPIC else []
+            sink.start(first=first)
+            started = True
+            if first:
+                continue
+        if topic == STATE_TOPIC:
+            sink.rotate([(topic, payload, t)])
+        else:
+            sink.log(topic, payload, t)
+    if not started:
+        sink.start()
+    sink.close()
+    assert sink.status()["dropped"] == 0
+    return sorted(directory.glob("*.mcap"), key=lambda p: p.stat().st_mtime_ns)

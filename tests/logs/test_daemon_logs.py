@@ -1,4 +1,5 @@
-"""The logs of a real `robotd --sim` run: complete, recomputable, and salvaged after SIGKILL."""
+"""The logs of a real `robotd --sim` run: complete, every rotated file recomputable on its own,
+and salvaged after SIGKILL."""
 
 from __future__ import annotations
 
@@ -28,12 +29,14 @@ TOPICS = {
     "/serial/motor",
     "/control/input",
     "/control/output",
+    "/control/state",
 }
 
 
-def start_daemon(log_dir: Path, endpoint: str) -> subprocess.Popen[str]:
+def start_daemon(log_dir: Path, endpoint: str, *options: str) -> subprocess.Popen[str]:
     return subprocess.Popen(
-        [sys.executable, "-m", "robotd", "--sim", "--listen", endpoint, "--log-dir", str(log_dir)],
+        [sys.executable, "-m", "robotd", "--sim", "--listen", endpoint, "--log-dir", str(log_dir),
+         *options],
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
         text=True,
@@ -90,8 +93,9 @@ def test_a_clean_run_is_complete_and_recomputes_exactly(tmp_path: Path) -> None:
     assert info.returncode == 0, info.stderr
     done = robotctl(endpoint, "recompute", str(files[0]), "--json")
     assert done.returncode == 0, done.stdout + done.stderr
-    report = json.loads(done.stdout)
-    assert report["match"] is True
+    (report,) = json.loads(done.stdout)["files"]
+    assert report["ok"] is True and report["first_tick"] == 1
+    assert report["ticks"] == counts["/control/input"]
     png = tmp_path / "run.png"
     assert robotctl(endpoint, "plot", str(files[0]), "-o", str(png)).returncode == 0
     assert png.stat().st_size > 10_000
@@ -134,6 +138,51 @@ def test_sigkill_then_restart_salvages_all_but_the_last_second(
     lost_s = (killed_ns - max(times)) / 1e9
     assert lost_s < flush_s + 1.0, f"salvage lost {lost_s:.2f} s"  # flush period + slack
     assert "salvaged" in stderr, stderr[-2000:]
+    # the salvaged file begins with its state, so it recomputes (its last tick may be cut)
+    done = robotctl(endpoint, "recompute", str(salvaged), "--json")
+    assert done.returncode == 0, done.stdout + done.stderr
+    (report,) = json.loads(done.stdout)["files"]
+    assert report["first_tick"] == 1 and report["ticks"] >= counts["/control/input"] - 1
+
+
+def first_topic(path: Path) -> str:
+    with path.open("rb") as f:
+        _schema, channel, _message = next(make_reader(f).iter_messages())
+    return channel.topic
+
+
+def test_every_file_of_a_rotated_run_recomputes_on_its_own(tmp_path: Path) -> None:
+    config = tmp_path / "robotd.toml"
+    config.write_text("[log]\nrotate_seconds = 5\n")
+    logs = tmp_path / "logs"
+    endpoint = f"tcp/127.0.0.1:{pick_free_port()}"
+    proc = start_daemon(logs, endpoint, "--config", str(config))
+    try:
+        wait_up(proc, endpoint)
+        deadline = time.monotonic() + 90
+        turn = 0
+        while len(list(logs.glob("robotd-*.mcap"))) < 2:  # two finished, the third open
+            assert time.monotonic() < deadline, "no rotation within 90 s"
+            turn += 1
+            assert robotctl(endpoint, "cmd-vel", "0.2", "0.8" if turn % 2 else "-0.5",
+                            "--duration", "1").returncode == 0
+            if turn == 3:  # a gain change inside the run goes through the state too
+                assert robotctl(endpoint, "gains", "set", "both", "kp=7").returncode == 0
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=20) == 0
+    files = sorted(logs.glob("robotd-*.mcap"), key=lambda p: p.stat().st_mtime_ns)
+    assert len(files) >= 3 and not list(logs.glob("*.active"))
+    assert [first_topic(f) for f in files] == ["/control/state"] * len(files)
+    reports = []
+    for f in files[1:3]:  # the 2nd and the 3rd file, each on its own
+        done = robotctl(endpoint, "recompute", str(f), "--json")
+        assert done.returncode == 0, done.stdout + done.stderr
+        (report,) = json.loads(done.stdout)["files"]
+        assert report["ok"] is True and report["ticks"] > 0
+        reports.append(report)
+    # the 3rd file starts at the tick after the 2nd one's last: no tick lost in between
+    assert reports[1]["first_tick"] == reports[0]["last_tick"] + 1
 
 
 def _drive_and_read_status(endpoint: str) -> tuple[float, dict]:

@@ -16,10 +16,12 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from mcap.reader import make_reader
 
-from robotd.logger import ACTIVE_SUFFIX, McapLogSink, salvage
+from robotd.logs import ACTIVE_SUFFIX
+from robotd.logs.salvage import salvage
+from robotd.logs.sink import McapLogSink
 
 from .synthetic import METADATA, T0_NS, run_messages, topic_schemas
-from .test_logger import Events, make_sink, read_all, wait_for
+from .test_sink import Events, make_sink, read_all, wait_for
 
 SRC = Path(__file__).resolve().parents[2]
 
@@ -186,7 +188,7 @@ def test_salvage_bad_inputs_never_raise(tmp_path: Path) -> None:
 CHILD = textwrap.dedent("""
     import sys, time
     sys.path[:0] = {paths!r}
-    from robotd.logger import McapLogSink
+    from robotd.logs.sink import McapLogSink
     from logs.synthetic import METADATA, run_messages, topic_schemas
     sink = McapLogSink(sys.argv[1], schemas=topic_schemas(), metadata=METADATA,
                        flush_seconds=0.1, fsync=False)

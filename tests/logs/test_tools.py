@@ -1,4 +1,4 @@
-"""robotctl info / replay / plot / recompute / recover on real files and on bad ones."""
+"""robotctl info / replay / plot / recover on real files, and every log tool on bad ones."""
 
 from __future__ import annotations
 
@@ -11,27 +11,20 @@ from typing import Any
 
 import pytest
 from mcap.reader import make_reader
-from mcap.writer import Writer
 
 from robotctl.cli import main
-from robotd.core.params import ControllerParams
-from robotd.logger import ACTIVE_SUFFIX, McapLogSink
+from robotd.logs import ACTIVE_SUFFIX
+from robotd.logs.sink import McapLogSink
 from tests.conftest import pick_free_port
 
-from .synthetic import controller_metadata, controller_run, topic_schemas
-from .test_logger import wait_for
+from .synthetic import controller_metadata, controller_run, write_run
+from .test_sink import wait_for
 
 TICKS = 120
 
 
 def write_log(directory: Path, messages: Any, metadata: dict[str, Any]) -> Path:
-    directory.mkdir(parents=True, exist_ok=True)
-    sink = McapLogSink(directory, schemas=topic_schemas(), metadata=metadata, fsync=False)
-    sink.start()
-    for topic, payload, t in messages:
-        sink.log(topic, payload, t)
-    sink.close()
-    (path,) = directory.glob("*.mcap")
+    (path,) = write_run(directory, messages, metadata)
     return path
 
 
@@ -166,79 +159,6 @@ def test_recover_truncated_file(capsys: pytest.CaptureFixture[str], run_file: Pa
     assert rc == 0
 
 
-def test_recompute_reproduces_exactly(capsys: pytest.CaptureFixture[str], run_file: Path) -> None:
-    rc, out, err = run(capsys, "recompute", str(run_file), "--json")
-    assert rc == 0, out + err
-    result = json.loads(out)
-    assert result["match"] is True and result["ticks"] == TICKS
-    assert result["compared"] == {"/control/output": TICKS, "/serial/motor": TICKS,
-                                  "/odom": TICKS}
-    assert result["params_source"] == "metadata config.controller"
-    rc, out, _ = run(capsys, "recompute", str(run_file))
-    assert rc == 0 and "every output reproduced exactly" in out
-
-
-def test_recompute_finds_first_difference_from_other_gains(
-    capsys: pytest.CaptureFixture[str], tmp_path: Path
-) -> None:
-    # Logged with kp=6 but the metadata claims kp=7: the first PID output differs.
-    logged_params = ControllerParams()
-    claimed = ControllerParams.model_validate(
-        {**logged_params.model_dump(mode="json"),
-         "pid_left": {**logged_params.pid_left.model_dump(mode="json"), "kp": 7.0}}
-    )
-    path = write_log(tmp_path / "l", controller_run(30, logged_params),
-                     controller_metadata(claimed))
-    rc, out, _ = run(capsys, "recompute", str(path), "--json")
-    assert rc == 1
-    diff = json.loads(out)["first_difference"]
-    assert diff["topic"] == "/control/output"
-    assert diff["tick"] == 0 and diff["field"] == "left.p"
-    assert diff["logged"] != diff["recomputed"]
-    rc, out, _ = run(capsys, "recompute", str(path))
-    assert rc == 1 and "DIFFERS at tick 0" in out and "/control/output left.p" in out
-
-
-def test_recompute_reports_a_tampered_motor_command(
-    capsys: pytest.CaptureFixture[str], run_file: Path, tmp_path: Path
-) -> None:
-    tampered = tmp_path / "tampered.mcap"
-    with run_file.open("rb") as src, tampered.open("wb") as dst:
-        reader = make_reader(src)
-        w = Writer(dst)
-        w.start()
-        for m in reader.iter_metadata():
-            w.add_metadata(m.name, dict(m.metadata))
-        channels: dict[int, int] = {}
-        n_motor = 0
-        for schema, channel, message in reader.iter_messages(log_time_order=False):
-            if channel.id not in channels:
-                sid = w.register_schema(schema.name, schema.encoding, schema.data)
-                channels[channel.id] = w.register_channel(channel.topic, "json", sid)
-            data = message.data
-            if channel.topic == "/serial/motor":
-                n_motor += 1
-                if n_motor == 42:
-                    payload = json.loads(data)
-                    payload["right"] += 1
-                    data = json.dumps(payload).encode()
-            w.add_message(channels[channel.id], message.log_time, data, message.publish_time,
-                          message.sequence)
-        w.finish()
-    rc, out, _ = run(capsys, "recompute", str(tampered), "--json")
-    assert rc == 1
-    diff = json.loads(out)["first_difference"]
-    assert (diff["tick"], diff["topic"], diff["field"]) == (41, "/serial/motor", "right")
-    assert diff["logged"] == diff["recomputed"] + 1
-
-
-def test_recompute_without_controller_input(capsys: pytest.CaptureFixture[str],
-                                            tmp_path: Path) -> None:
-    path = write_log(tmp_path / "l", [("/odom", {"x": 0}, 1_797_143_400_000_000_000)], {})
-    rc, _, err = run(capsys, "recompute", str(path))
-    assert rc == 1 and "no /control/input" in err and str(path) in err
-
-
 @pytest.fixture()
 def zenoh_listener() -> Any:
     """A Zenoh router on a free loopback port, and what it hears on robot/**."""
@@ -339,51 +259,6 @@ def test_replay_due_keeps_original_spacing_scaled() -> None:
     assert [replay_due(t, first, 1.0) for t in times] == pytest.approx([0.0, 0.1, 0.3])
     assert [replay_due(t, first, 2.0) for t in times] == pytest.approx([0.0, 0.05, 0.15])
     assert [replay_due(t, first, None) for t in times] == [0.0, 0.0, 0.0]
-
-
-@pytest.mark.parametrize(("logged", "recomputed", "found"), [
-    ({"a": 1, "b": [1, 2]}, {"a": 1, "b": [1, 2]}, None),
-    ({"a": 1.0}, {"a": 1}, None),  # same number
-    ({"a": True}, {"a": 1}, ("a", True, 1)),  # a bool is not a number
-    ({"a": 0.1 + 0.2}, {"a": 0.3}, ("a", 0.1 + 0.2, 0.3)),  # exact, not approximate
-    ({"w": {"pwm": 3}}, {"w": {"pwm": 4}}, ("w.pwm", 3, 4)),
-    ({"e": [1]}, {"e": [1, 2]}, ("e.length", 1, 2)),
-    ({"a": 1}, {"a": 1, "z": 0}, ("z", "<absent>", 0)),
-    ({"g": None}, {"g": {"x": 1}}, ("g", None, {"x": 1})),
-])
-def test_first_difference(logged: Any, recomputed: Any, found: Any) -> None:
-    from robotctl.cmd_logs import first_difference
-
-    assert first_difference(logged, recomputed) == found
-
-
-def test_recompute_reports_dropped_ticks(capsys: pytest.CaptureFixture[str],
-                                         tmp_path: Path) -> None:
-    numbered: list[tuple[str, dict[str, Any], int, int]] = []
-    seq: dict[str, int] = {}
-    for topic, payload, t in controller_run(20):  # numbered as the sink numbers them
-        seq[topic] = seq.get(topic, 0) + 1
-        numbered.append((topic, payload, t, seq[topic]))
-    # tick 7's input was dropped (queue overflow): sequence 8 of /control/input is missing
-    kept = [m for m in numbered if not (m[0] == "/control/input" and m[3] == 8)]
-    path = tmp_path / "gap.mcap"
-    with path.open("wb") as f:
-        w = Writer(f)
-        w.start()
-        w.add_metadata("robotd", {"config": json.dumps(controller_metadata()["config"])})
-        sid = w.register_schema("x", "jsonschema", b"{}")
-        channels: dict[str, int] = {}
-        for topic, payload, t, n in kept:
-            if topic not in channels:
-                channels[topic] = w.register_channel(topic, "json", sid)
-            w.add_message(channels[topic], t, json.dumps(payload).encode(), t, n)
-        w.finish()
-    rc, out, _ = run(capsys, "recompute", str(path), "--json")
-    result = json.loads(out)
-    assert rc == 1 and result["ticks"] == 7
-    diff = result["first_difference"]
-    assert (diff["field"], diff["logged"], diff["recomputed"]) == ("sequence", 9, 8)
-    assert "ticks are missing" in result["notes"][0]
 
 
 def test_replay_unknown_topic(capsys: pytest.CaptureFixture[str], run_file: Path) -> None:

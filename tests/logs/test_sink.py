@@ -1,4 +1,5 @@
-"""McapLogSink: clean files, rotation, overflow, salvage, and logging turning itself off."""
+"""McapLogSink: clean files, rotation at the owner's call, overflow, salvage, and logging
+turning itself off and on again."""
 
 from __future__ import annotations
 
@@ -17,13 +18,10 @@ import pytest
 from mcap.reader import make_reader
 
 from robotd import foxglove
-from robotd.logger import (
-    ACTIVE_SUFFIX,
-    McapLogHandler,
-    McapLogSink,
-    log_file_name,
-    salvage,
-)
+from robotd.logs import ACTIVE_SUFFIX
+from robotd.logs.mcapfile import log_file_name
+from robotd.logs.salvage import salvage
+from robotd.logs.sink import LogSink, McapLogHandler, McapLogSink, NullLogSink
 
 from .synthetic import METADATA, T0_NS, run_messages, topic_schemas
 
@@ -120,37 +118,76 @@ def test_not_json_payload_is_counted_not_raised(tmp_path: Path) -> None:
     assert [p for *_, p in read_all(next(tmp_path.glob("*.mcap")))] == [{"ok": 1}]
 
 
-def test_rotation_by_log_time_and_unique_names(tmp_path: Path) -> None:
+def state(k: int) -> tuple[str, dict[str, Any], int]:
+    return ("/control/state", {"tick": k}, T0_NS + k * 100_000_000)
+
+
+def test_rotation_by_log_time_at_the_owners_call(tmp_path: Path) -> None:
     sink = make_sink(tmp_path, rotate_seconds=1.0, clock_ns=lambda: T0_NS)
-    sink.start()
+    sink.start(first=[state(0)])
+    assert isinstance(sink, LogSink)
     for k in range(35):  # 3.5 s of odom at 10 Hz -> 4 files
+        if sink.rotation_due():  # the writer said so when it wrote the previous record
+            sink.rotate([state(k)])
+            assert not sink.rotation_due()  # one reason, one rotation
         sink.log("/odom", {"tick": k}, T0_NS + k * 100_000_000)
+        wait_for(lambda k=k: sink.status()["written"] == k + 1 + len(sink_files(tmp_path)),
+                 "the writer to write the record")
     sink.close()
     names = sorted(p.name for p in tmp_path.iterdir())
     stem = "robotd-20261213T063000Z"
     assert names == [f"{stem}-1.mcap", f"{stem}-2.mcap", f"{stem}-3.mcap", f"{stem}.mcap"]
-    ticks = [[p["tick"] for *_, p in read_all(tmp_path / n)] for n in names[3:] + names[:3]]
-    assert ticks == [list(range(0, 10)), list(range(10, 20)), list(range(20, 30)),
-                     list(range(30, 35))]
-    seqs = [s for n in names[3:] + names[:3] for _, _, _, s, _ in read_all(tmp_path / n)]
+    contents = [read_all(tmp_path / n) for n in names[3:] + names[:3]]
+    # each file begins with the owner's state record; the record 1 s after it closes it
+    assert [[(t, p["tick"]) for t, *_, p in c][:2] for c in contents] == [
+        [("/control/state", k), ("/odom", k)] for k in (0, 11, 22, 33)
+    ]
+    assert [[p["tick"] for t, *_, p in c if t == "/odom"] for c in contents] == [
+        list(range(0, 11)), list(range(11, 22)), list(range(22, 33)), list(range(33, 35))
+    ]
+    seqs = [s for c in contents for t, _, _, s, _ in c if t == "/odom"]
     assert seqs == list(range(1, 36))  # the sequence runs on across files
 
 
+def sink_files(directory: Path) -> list[Path]:
+    return sorted(directory.glob("*.mcap")) + sorted(directory.glob(f"*{ACTIVE_SUFFIX}"))
+
+
 def test_rotation_by_size(tmp_path: Path) -> None:
-    sink = make_sink(tmp_path, rotate_bytes=1)  # every flushed chunk closes the file
+    sink = make_sink(tmp_path, rotate_bytes=1)  # every flushed chunk makes a rotation due
     sink.start()
     for batch in range(3):
         for topic, payload, t in run_messages(5):
             sink.log(topic, payload, t + batch)
-        flushes = sink.status()["flushes"]
-        wait_for(lambda f=flushes: sink.status()["flushes"] > f + 1, "a flush")
+        wait_for(sink.rotation_due, "a flush to make a rotation due")
+        sink.rotate([state(batch)])
     sink.close()
     files = sorted(tmp_path.glob("*.mcap"))
-    assert len(files) >= 3
+    assert len(files) == 4
     assert not list(tmp_path.glob(f"*{ACTIVE_SUFFIX}"))
     per_batch = len(list(run_messages(5)))
-    assert sum(len(read_all(f)) for f in files) == sink.status()["written"] == 3 * per_batch
-    assert all(read_all(f) for f in files)  # no empty files
+    assert sum(len(read_all(f)) for f in files) == sink.status()["written"] == 3 * per_batch + 3
+    assert sink.status()["files"] == 4
+
+
+def test_nothing_rotates_unless_the_owner_rotates(tmp_path: Path) -> None:
+    sink = make_sink(tmp_path, rotate_seconds=0.5)
+    sink.start()
+    for k in range(20):
+        sink.log("/odom", {"tick": k}, T0_NS + k * 100_000_000)
+    wait_for(sink.rotation_due, "the time limit to make a rotation due")
+    sink.close()
+    (only,) = tmp_path.iterdir()
+    assert len(read_all(only)) == 20
+
+
+def test_null_sink_never_rotates() -> None:
+    sink = NullLogSink("disabled")
+    assert isinstance(sink, LogSink)
+    assert not sink.rotation_due()
+    sink.rotate([state(0)])
+    sink.log("/odom", {}, T0_NS)
+    assert sink.offered == 2 and sink.status()["state"] == "disabled"
 
 
 def test_queue_overflow_drops_and_counts_without_blocking(
@@ -223,7 +260,7 @@ def test_write_error_mid_run_turns_logging_off(
     def full(fd: int) -> None:
         raise OSError(errno.ENOSPC, "No space left on device")
 
-    monkeypatch.setattr("robotd.logger.os.fsync", full)
+    monkeypatch.setattr("robotd.logs.mcapfile.os.fsync", full)
     sink.log("/odom", {"k": 1}, T0_NS + 1)
     wait_for(lambda: sink.status()["state"] == "off", "logging to turn off")
     status = sink.status()
@@ -287,7 +324,7 @@ def test_handler_writes_python_logging_as_foxglove_log(tmp_path: Path) -> None:
     assert first["level"] == foxglove.LogLevel.WARNING == 3
     assert first["message"] == "wheel left stalled"
     assert first["name"] == "robotd.test_handler"
-    assert first["file"].endswith("test_logger.py") and first["line"] > 0
+    assert first["file"].endswith("test_sink.py") and first["line"] > 0
     assert messages[1][4]["level"] == 4
     ts = first["timestamp"]
     assert messages[0][1] == ts["sec"] * 1_000_000_000 + ts["nsec"]
@@ -361,19 +398,6 @@ def test_faulty_event_callback_does_not_stop_logging(tmp_path: Path) -> None:
     assert sink.status()["written"] == 1
 
 
-def test_close_chunk_falls_back_on_old_mcap() -> None:
-    from robotd.logger import close_chunk
-
-    class OldWriter:  # mcap < 1.6: no public flush()
-        calls = 0
-
-        def _Writer__finalize_chunk(self) -> None:
-            OldWriter.calls += 1
-
-    close_chunk(OldWriter())  # type: ignore[arg-type]
-    assert OldWriter.calls == 1
-
-
 def test_unexpected_writer_error_turns_logging_off(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
@@ -390,3 +414,56 @@ def test_unexpected_writer_error_turns_logging_off(
     assert "ValueError: bug in the writer" in sink.status()["error"]
     assert events.kinds() == ["log_off"]
     sink.close()
+
+
+def test_logging_comes_back_after_a_write_error(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    events = Events()
+    sink = make_sink(tmp_path, on_event=events, fsync=True, retry_seconds=0.05)
+    sink.start(first=[state(0)])
+    sink.log("/odom", {"tick": 0}, T0_NS)
+    wait_for(lambda: sink.status()["flushed"] == 2, "the first flush")
+    real_fsync = __import__("os").fsync
+
+    def full(fd: int) -> None:
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr("robotd.logs.mcapfile.os.fsync", full)
+    sink.log("/odom", {"tick": 1}, T0_NS + 1)
+    wait_for(lambda: sink.status()["state"] == "off", "logging to turn off")
+    sink.log("/odom", {"tick": 2}, T0_NS + 2)  # dropped: off
+    monkeypatch.setattr("robotd.logs.mcapfile.os.fsync", real_fsync)  # space again
+    wait_for(sink.rotation_due, "a retry to be due")
+    sink.rotate([state(3)])
+    sink.log("/odom", {"tick": 3}, T0_NS + 3)  # follows the state into the new file
+    wait_for(lambda: sink.status()["state"] == "ok", "logging to come back")
+    assert events.kinds() == ["log_off", "log_on"]
+    assert sink.status()["error"] is None
+    sink.close()
+    (new,) = tmp_path.glob("*.mcap")
+    assert [(t, p["tick"]) for t, *_, p in read_all(new)] == [
+        ("/control/state", 3), ("/odom", 3)
+    ]
+    assert len(list(tmp_path.glob(f"*{ACTIVE_SUFFIX}"))) == 1  # the broken one, for salvage
+
+
+def test_a_failed_retry_stays_off_and_retries_again(tmp_path: Path) -> None:
+    directory = tmp_path / "logs"
+    directory.write_text("not a directory")
+    events = Events()
+    sink = make_sink(directory, on_event=events, retry_seconds=0.05)
+    sink.start(first=[state(0)])
+    for k in (1, 2):
+        wait_for(sink.rotation_due, "a retry to be due")
+        sink.rotate([state(k)])
+        wait_for(lambda k=k: events.kinds() == ["log_off"] * (k + 1), "the retry to fail")
+    assert sink.status()["state"] == "off"
+    directory.unlink()
+    directory.mkdir()  # the directory is usable now
+    wait_for(sink.rotation_due, "a retry to be due")
+    sink.rotate([state(3)])
+    wait_for(lambda: sink.status()["state"] == "ok", "logging to come back")
+    sink.close()
+    (new,) = directory.glob("*.mcap")
+    assert [t for t, *_ in read_all(new)] == ["/control/state"]

@@ -1,0 +1,14 @@
+"""robotd's MCAP logs: the writer (:mod:`.sink`), crash salvage (:mod:`.salvage`), reading a
+file or a run (:mod:`.reader`) and re-running the controller over a file (:mod:`.recompute`).
+
+See docs/logs.md for the file layout and the tools built on these modules.
+"""
+
+ACTIVE_SUFFIX = ".mcap.active"
+"""A file being written; renamed to ``.mcap`` when finished."""
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+"""What an MCAP file starts with, and a finished one ends with."""
+METADATA_NAME = "robotd"
+"""The metadata record robotd writes at the start of every file."""
+STATE_TOPIC = "/control/state"
+"""The record every file starts with: the controller's state before the file's first tick."""

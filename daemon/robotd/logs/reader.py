@@ -1,0 +1,244 @@
+"""Reading robotd's MCAP logs: one file, or the files of a run, in log-time order.
+
+Every problem with a file (missing, empty, not MCAP, truncated, corrupt, a record that is not
+JSON) is a :class:`LogError` whose text names the file and what is wrong with it. A run
+(:func:`open_run`, :func:`iter_run`) tolerates damaged files: it reads the others and lists
+what it could not read in ``Run.damaged``.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+from robotd.logs import MCAP_MAGIC, METADATA_NAME
+
+
+class LogError(Exception):
+    """What is wrong with a log file; str() names the file."""
+
+
+def iso(ns: int) -> str:
+    """A log time as ISO 8601 UTC, to the millisecond."""
+    return datetime.fromtimestamp(ns / 1e9, tz=UTC).isoformat(timespec="milliseconds")
+
+
+def check_file(path: Path, *, finished: bool = True) -> int:
+    """Raise LogError unless `path` looks like an MCAP file (finished, if asked). -> size"""
+    if not path.exists():
+        raise LogError(f"{path}: no such file")
+    if not path.is_file():
+        raise LogError(f"{path}: not a regular file")
+    try:
+        size = path.stat().st_size
+        with path.open("rb") as f:
+            head = f.read(len(MCAP_MAGIC))
+            tail = b""
+            if size >= 2 * len(MCAP_MAGIC):
+                f.seek(-len(MCAP_MAGIC), 2)
+                tail = f.read(len(MCAP_MAGIC))
+    except OSError as exc:
+        raise LogError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    if size == 0:
+        raise LogError(f"{path}: empty file (0 bytes)")
+    if head != MCAP_MAGIC:
+        raise LogError(f"{path}: not an MCAP file (no MCAP magic at the start)")
+    if finished and tail != MCAP_MAGIC:
+        raise LogError(
+            f"{path}: truncated or unfinished MCAP file (no footer at the end); "
+            f"`robotctl recover {path}` rewrites what it holds into a readable file"
+        )
+    return size
+
+
+@dataclass
+class LogFile:
+    """A finished MCAP file: header, summary (index, statistics) and metadata records."""
+
+    path: Path
+    size: int
+    library: str
+    summary: Any  # mcap.records.Summary
+    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+
+    @property
+    def robot(self) -> dict[str, str]:
+        """The metadata record robotd writes into every file."""
+        return self.metadata.get(METADATA_NAME, {})
+
+    @property
+    def robot_name(self) -> str | None:
+        return self.robot.get("name") or None
+
+    @property
+    def start_ns(self) -> int:
+        stats = self.summary.statistics
+        return stats.message_start_time if stats and stats.message_count else 0
+
+    @property
+    def end_ns(self) -> int:
+        stats = self.summary.statistics
+        return stats.message_end_time if stats and stats.message_count else 0
+
+    def topic_counts(self) -> dict[str, int]:
+        stats = self.summary.statistics
+        counts: dict[str, int] = {}
+        for cid, channel in self.summary.channels.items():
+            n = stats.channel_message_counts.get(cid, 0) if stats else 0
+            counts[channel.topic] = counts.get(channel.topic, 0) + n
+        return counts
+
+
+def open_log(path: Path | str) -> LogFile:
+    """Check and open a finished MCAP file: header, summary, metadata."""
+    from mcap.reader import make_reader
+
+    path = Path(path)
+    size = check_file(path)
+    try:
+        with path.open("rb") as f:
+            reader = make_reader(f)
+            header = reader.get_header()
+            summary = reader.get_summary()
+            if summary is None:
+                raise LogError(f"{path}: MCAP file without a summary section (no index)")
+            metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+    except LogError:
+        raise
+    except Exception as exc:  # the mcap reader raises many kinds on corrupt data
+        raise LogError(f"{path}: corrupt MCAP file: {type(exc).__name__}: {exc}") from None
+    return LogFile(path, size, header.library, summary, metadata)
+
+
+def describe(log: LogFile) -> dict[str, Any]:
+    """What `robotctl info` shows: span, counts, topics with rates and schemas, metadata."""
+    s = log.summary
+    stats = s.statistics
+    start, end = log.start_ns, log.end_ns
+    span = (end - start) / 1e9
+    counts = dict(stats.channel_message_counts) if stats else {}
+    topics = []
+    for cid, channel in sorted(s.channels.items(), key=lambda kv: kv[1].topic):
+        schema = s.schemas.get(channel.schema_id)
+        n = counts.get(cid, 0)
+        topics.append({
+            "topic": channel.topic,
+            "count": n,
+            "rate_hz": round(n / span, 3) if span > 0 else None,
+            "schema": schema.name if schema else None,
+            "message_encoding": channel.message_encoding,
+        })
+    compressions = sorted({c.compression or "none" for c in s.chunk_indexes})
+    return {
+        "file": str(log.path),
+        "bytes": log.size,
+        "library": log.library,
+        "start": iso(start) if start else None,
+        "end": iso(end) if end else None,
+        "start_ns": start,
+        "end_ns": end,
+        "duration_s": span,
+        "messages": stats.message_count if stats else 0,
+        "chunks": len(s.chunk_indexes),
+        "compression": compressions,
+        "uncompressed_bytes": sum(c.uncompressed_size for c in s.chunk_indexes),
+        "topics": topics,
+        "schemas": [
+            {"id": sid, "name": sc.name, "encoding": sc.encoding}
+            for sid, sc in sorted(s.schemas.items())
+        ],
+        "metadata": log.metadata,
+    }
+
+
+@dataclass(frozen=True, slots=True)
+class Message:
+    """One logged message; ``data`` is the JSON text as stored."""
+
+    path: Path
+    topic: str
+    log_time: int
+    sequence: int
+    data: bytes
+
+    def where(self) -> str:
+        return f"{self.path}: {self.topic} at {iso(self.log_time)} (sequence {self.sequence})"
+
+    def json(self) -> Any:
+        try:
+            return json.loads(self.data)
+        except ValueError as exc:  # also bad UTF-8
+            raise LogError(f"{self.where()}: not valid JSON: {exc}") from None
+
+    def record(self) -> dict[str, Any]:
+        """The payload, which must be a JSON object."""
+        value = self.json()
+        if not isinstance(value, dict):
+            raise LogError(f"{self.where()}: not a JSON object but {type(value).__name__}")
+        return value
+
+
+def iter_messages(
+    log: LogFile, topics: Iterable[str] | None = None, *, log_time_order: bool = True
+) -> Iterator[Message]:
+    """Messages in log-time order, or (``log_time_order=False``) in the order the daemon logged
+    them (one queue: program order); a corrupt chunk mid-file is a LogError."""
+    from mcap.reader import make_reader
+
+    wanted = None if topics is None else list(topics)
+    try:
+        with log.path.open("rb") as f:
+            reader = make_reader(f)
+            for _schema, channel, message in reader.iter_messages(
+                topics=wanted, log_time_order=log_time_order
+            ):
+                yield Message(
+                    log.path, channel.topic, message.log_time, message.sequence, message.data
+                )
+    except LogError:
+        raise
+    except Exception as exc:
+        raise LogError(f"{log.path}: corrupt MCAP data: {type(exc).__name__}: {exc}") from None
+
+
+def iter_records(
+    log: LogFile, topics: Iterable[str] | None = None
+) -> Iterator[tuple[Message, dict[str, Any]]]:
+    """(message, its JSON object) in log-time order; a record that is not one is a LogError."""
+    for m in iter_messages(log, topics):
+        yield m, m.record()
+
+
+@dataclass
+class Run:
+    """The files of a run, in time order, and those that could not be read (with why)."""
+
+    files: list[LogFile]
+    damaged: list[LogError] = field(default_factory=list)
+
+
+def open_run(paths: Iterable[Path | str]) -> Run:
+    """Open each file; a damaged one goes to ``damaged`` instead of stopping the others."""
+    run = Run([])
+    for path in paths:
+        try:
+            run.files.append(open_log(path))
+        except LogError as exc:
+            run.damaged.append(exc)
+    run.files.sort(key=lambda log: (log.start_ns, log.path.name))
+    return run
+
+
+def iter_run(run: Run, topics: Iterable[str] | None = None) -> Iterator[Message]:
+    """The messages of every file of `run`, file after file (each in log-time order). A file
+    that turns out corrupt mid-way ends there: its error is added to ``run.damaged``."""
+    wanted = None if topics is None else list(topics)
+    for log in run.files:
+        try:
+            yield from iter_messages(log, wanted)
+        except LogError as exc:
+            run.damaged.append(exc)
