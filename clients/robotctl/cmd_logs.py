@@ -22,13 +22,14 @@ from robotctl.argtypes import positive
 from robotctl.cli import EXIT_FAILED, EXIT_OK, CommandFailed
 from robotd.logs.reader import (
     LogError,
-    LogFile,
+    Run,
     check_file,
     describe,
     iso,
     iter_messages,
-    iter_records,
+    iter_run,
     open_log,
+    open_run,
 )
 
 # Topics replayed by default: what the daemon publishes. Commands (cmd_vel, goal, stop) would
@@ -182,11 +183,12 @@ class PlotSeries:
             self.values.setdefault(k, []).append(float(v))
 
 
-def plot_series(log: LogFile) -> tuple[PlotSeries, PlotSeries]:
+def plot_series(run: Run) -> tuple[PlotSeries, PlotSeries]:
     """(odom: x, y, theta; wheels: per wheel target, measured, pwm, p, i, d) over time."""
     odom, wheels = PlotSeries(), PlotSeries()
     t0: int | None = None
-    for m, msg in iter_records(log, ["/odom", "/wheels"]):
+    for m in iter_run(run, ["/odom", "/wheels"]):
+        msg = m.record()
         t0 = m.log_time if t0 is None else t0
         t = (m.log_time - t0) / 1e9
         try:
@@ -201,9 +203,7 @@ def plot_series(log: LogFile) -> tuple[PlotSeries, PlotSeries]:
                     values[f"{side}_ff"] = w.get("ff", 0.0)
                 wheels.add(t, **values)
         except (KeyError, TypeError):
-            raise CommandFailed(
-                f"{m.where()}: lacks the fields plot needs"
-            ) from None
+            raise CommandFailed(f"{m.where()}: lacks the fields plot needs") from None
     return odom, wheels
 
 
@@ -213,18 +213,25 @@ def cmd_plot(args: argparse.Namespace) -> int:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    log = open_log(args.file)
-    odom, wheels = plot_series(log)
+    run = open_run(args.files)
+    if not run.files:
+        raise CommandFailed("; ".join(map(str, run.damaged)))
+    odom, wheels = plot_series(run)
+    for problem in run.damaged:  # the run is plotted without them
+        print(f"robotctl: warning: left out {problem}", file=sys.stderr)
+    names = [log.path.name for log in run.files]
     if not odom.t and not wheels.t:
-        raise CommandFailed(f"{log.path}: no /odom or /wheels messages to plot")
+        raise CommandFailed(f"{', '.join(map(str, args.files))}: no /odom or /wheels messages "
+                            "to plot")
     fig = plt.figure(figsize=(14, 9), layout="constrained")
     grid = fig.add_gridspec(3, 2, width_ratios=(1, 1.4))
     ax_xy = fig.add_subplot(grid[:, 0])
     ax_speed = fig.add_subplot(grid[0, 1])
     ax_pwm = fig.add_subplot(grid[1, 1], sharex=ax_speed)
     ax_pid = fig.add_subplot(grid[2, 1], sharex=ax_speed)
-    title = log.robot_name or "robot"
-    fig.suptitle(f"{title}: {log.path.name}")
+    title = run.files[0].robot_name or "robot"
+    span = names[0] if len(names) == 1 else f"{names[0]} .. {names[-1]} ({len(names)} files)"
+    fig.suptitle(f"{title}: {span}")
 
     if odom.t:
         x, y = odom.values["x"], odom.values["y"]
@@ -356,7 +363,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_named_errors(cmd_replay))
 
     p = sub.add_parser("plot", help="plot trajectory, wheel speeds, PWM and PID terms")
-    p.add_argument("file", help="MCAP file")
+    p.add_argument("files", nargs="+", metavar="FILE",
+                   help="MCAP file(s): several files of a run are plotted as one")
     p.add_argument("-o", "--output", required=True, help="PNG file to write")
     p.set_defaults(func=_named_errors(cmd_plot))
 

@@ -294,13 +294,6 @@ class McapLogSink:
         if self._state == "ok":
             self._state = "disabled"
 
-    def __enter__(self) -> McapLogSink:
-        self.start()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
     # ---- the writer thread
 
     def _run(self, current: OpenFile | None) -> None:
@@ -324,6 +317,7 @@ class McapLogSink:
                     self._drop()
                 if now >= retry_at and self._due is None:
                     self._due = "retry"
+                next_flush = now + self._flush_seconds  # nothing to flush: only wake up
                 continue
             try:
                 if isinstance(item, _Record):

@@ -1,0 +1,131 @@
+"""robotd.logs.reader: one file or a run in log-time order; damaged files and bad records are
+named, never raised as something else; robotctl plot over the files of a run."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import pytest
+from mcap.writer import Writer
+
+from robotctl.cli import main
+from robotd.logs import STATE_TOPIC
+from robotd.logs.reader import LogError, iter_messages, iter_records, iter_run, open_log, open_run
+
+from .synthetic import T0_NS, controller_metadata, controller_run, write_run
+
+TICKS = 90
+
+
+@pytest.fixture(scope="module")
+def rotated(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
+    return write_run(tmp_path_factory.mktemp("run"), controller_run(TICKS, state_every=30),
+                     controller_metadata())
+
+
+def test_a_run_reads_in_log_time_order_whatever_order_it_is_given(rotated: list[Path]) -> None:
+    run = open_run(reversed(rotated))
+    assert [log.path for log in run.files] == rotated and run.damaged == []
+    messages = list(iter_run(run))
+    times = [m.log_time for m in messages]
+    assert times == sorted(times)
+    ticks = [m.record()["tick"] for m in messages if m.topic == "/control/input"]
+    assert ticks == list(range(1, TICKS + 1))  # nothing lost or doubled across the files
+    states = [(m.path, m.record()["tick"]) for m in messages if m.topic == STATE_TOPIC]
+    assert states == list(zip(rotated, (1, 31, 61), strict=True))
+    assert sum(1 for _ in iter_messages(run.files[1], ["/odom"])) == 30
+
+
+def test_metadata_and_counts(rotated: list[Path]) -> None:
+    log = open_log(rotated[1])
+    assert log.robot_name == "testbot"
+    assert log.robot["file_index"] == "1"
+    assert log.topic_counts()["/control/input"] == 30
+    assert log.start_ns < log.end_ns
+
+
+def test_damaged_files_of_a_run_are_reported_and_the_rest_is_read(
+    rotated: list[Path], tmp_path: Path
+) -> None:
+    cut = tmp_path / "cut.mcap"
+    data = rotated[1].read_bytes()
+    cut.write_bytes(data[: len(data) // 2])
+    text = tmp_path / "notes.mcap"
+    text.write_text("not a log\n")
+    run = open_run([rotated[0], cut, text, tmp_path / "missing.mcap", rotated[2]])
+    assert [log.path for log in run.files] == [rotated[0], rotated[2]]
+    reasons = sorted(str(e) for e in run.damaged)
+    assert len(reasons) == 3
+    assert f"{cut}: truncated or unfinished" in reasons[0]
+    assert f"{tmp_path / 'missing.mcap'}: no such file" in reasons[1]
+    assert f"{text}: not an MCAP file" in reasons[2]
+    assert sum(1 for m in iter_run(run) if m.topic == "/control/input") == 60
+
+
+def test_a_corrupt_chunk_mid_file_ends_that_file_in_a_run(
+    rotated: list[Path], tmp_path: Path
+) -> None:
+    broken = tmp_path / "broken.mcap"
+    data = bytearray(rotated[0].read_bytes())
+    data[len(data) // 3] ^= 0xFF  # inside a compressed chunk: the footer is still there
+    broken.write_bytes(bytes(data))
+    run = open_run([broken, rotated[1]])
+    if run.damaged:  # the flipped byte hit the index: the file does not even open
+        assert str(broken) in str(run.damaged[0])
+    list(iter_run(run))
+    assert any(str(broken) in str(e) for e in run.damaged)
+    with pytest.raises(LogError, match=str(broken)):
+        list(iter_messages(open_log(broken)))
+
+
+def records_file(path: Path, data: bytes) -> Path:
+    with path.open("wb") as f:
+        w = Writer(f)
+        w.start()
+        sid = w.register_schema("x", "jsonschema", b"{}")
+        ch = w.register_channel("/odom", "json", sid)
+        w.add_message(ch, T0_NS, b'{"x": 1, "y": 0, "theta": 0}', T0_NS, 1)
+        w.add_message(ch, T0_NS + 1, data, T0_NS + 1, 2)
+        w.finish()
+    return path
+
+
+@pytest.mark.parametrize(("data", "reason"), [
+    (b'{"x": ', "not valid JSON"),
+    (b"\xff\xfe\x00", "not valid JSON"),
+    (b"[1, 2]", "not a JSON object but list"),
+])
+def test_a_record_that_does_not_parse_is_named(tmp_path: Path, data: bytes, reason: str) -> None:
+    path = records_file(tmp_path / "bad.mcap", data)
+    got = iter_records(open_log(path), ["/odom"])
+    assert next(got)[1] == {"x": 1, "y": 0, "theta": 0}
+    with pytest.raises(LogError) as exc:
+        next(got)
+    assert str(exc.value).startswith(f"{path}: /odom at ")
+    assert "(sequence 2)" in str(exc.value) and reason in str(exc.value)
+
+
+def test_plot_of_a_run_and_of_a_run_with_a_damaged_file(
+    capsys: pytest.CaptureFixture[str], rotated: list[Path], tmp_path: Path
+) -> None:
+    png = tmp_path / "run.png"
+    assert main(["plot", *map(str, rotated), "-o", str(png)]) == 0
+    assert f"({TICKS} odom, {TICKS} wheels samples)" in capsys.readouterr().out
+    cut = tmp_path / "cut.mcap"
+    shutil.copy(rotated[1], cut)
+    cut.write_bytes(cut.read_bytes()[:-100])
+    assert main(["plot", str(rotated[0]), str(cut), "-o", str(png)]) == 0
+    out, err = capsys.readouterr()
+    assert "(30 odom, 30 wheels samples)" in out
+    assert f"warning: left out {cut}: truncated or unfinished" in err
+
+
+def test_plot_of_a_record_that_does_not_parse(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    path = records_file(tmp_path / "bad.mcap", b'{"x": ')
+    assert main(["plot", str(path), "-o", str(tmp_path / "x.png")]) == 1
+    err = capsys.readouterr().err
+    assert f"robotctl: {path}: /odom at " in err and "not valid JSON" in err
+    assert "Traceback" not in err
