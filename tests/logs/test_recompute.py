@@ -177,6 +177,12 @@ BROKEN_RECORDS = {
                              b'"state": {}}', "not a controller state"),
     "state without state": (STATE_TOPIC, 1, b'{"tick": 1, "params": {}}',
                             "not a controller state"),
+    "state not an object": (STATE_TOPIC, 1, b'{"tick": 1, "params": {}, "state": [1]}',
+                            "not a controller state"),
+    "state without params": (STATE_TOPIC, 1, b'{"tick": 1, "state": {}}',
+                             "not a controller state"),
+    "state without tick": (STATE_TOPIC, 1, b'{"tick": true, "params": {}, "state": {}}',
+                           "no tick number"),
 }
 
 

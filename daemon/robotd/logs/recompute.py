@@ -131,9 +131,12 @@ def _restore(m: Message) -> tuple[Any, int]:
 
     value = m.record()
     tick = _tick_number(m, value)
+    state = value.get("state")
+    if not isinstance(state, dict):
+        raise LogError(f"{m.where()}: not a controller state: \"state\" is not a JSON object")
     try:
-        params = ControllerParams.model_validate(value["params"])
-        return Controller.restore(params, value["state"]), tick
+        params = ControllerParams.model_validate(value.get("params"))
+        return Controller.restore(params, state), tick
     except (KeyError, TypeError, ValueError) as exc:  # ValidationError is a ValueError
         raise LogError(f"{m.where()}: not a controller state: {type(exc).__name__}: {exc}") \
             from None
