@@ -83,17 +83,16 @@ LOG_MODELS: dict[str, type[BaseModel]] = {
     "/estop": EstopRequest,
     "/release": EstopRequest,
     "/tune": TuneRequest,
-    "/serial/telemetry": SerialTelemetry,
     "/serial/motor": SerialMotor,
 }
-"""MCAP topic -> payload model (``/tf``, ``/pose``, ``/log`` use Foxglove's schemas;
-``/control/input``, ``/control/output`` and ``/config`` are the core's and config's dicts)."""
+"""MCAP topic -> payload model (``/tf`` and ``/log`` use Foxglove's schemas;
+``/control/input`` and ``/config`` are the core's and config's dicts)."""
 
 
 def json_schemas() -> dict[str, dict[str, Any]]:
     """Model name -> JSON Schema (draft 2020-12), for ``schemas/`` and MCAP channels."""
     models = {m for k in KEYS for m in (k.model, k.request) if m is not None}
-    models |= set(LOG_MODELS.values())
+    models |= set(LOG_MODELS.values()) | {SerialTelemetry}  # items of /control/input.serial
     return {m.__name__: output_schema(m) for m in sorted(models, key=lambda m: m.__name__)}
 
 
@@ -101,12 +100,12 @@ def log_schemas() -> dict[str, tuple[str, dict[str, Any]]]:
     """MCAP topic -> (schema name, JSON Schema), the shape the MCAP sink takes."""
     out = {topic: (f"robotd.{m.__name__}", output_schema(m)) for topic, m in LOG_MODELS.items()}
     free = {"type": "object"}
-    out["/control/input"] = ("robotd.TickInput", {**free, "title": "TickInput",
-                             "description": "tick, and core.controller.TickInput.to_dict()"})
+    out["/control/input"] = ("robotd.TickInput", {
+        **free, "title": "TickInput",
+        "description": "tick, core.controller.TickInput.to_dict(), and serial: the telemetry "
+        "frames received since the previous tick (SerialTelemetry each)"})
     out["/control/state"] = ("robotd.ControlState", {**free, "title": "ControlState",
                              "description": "tick, params, Controller.export_state()"})
-    out["/control/output"] = ("robotd.TickOutput", {**free, "title": "TickOutput",
-                              "description": "core.controller.TickOutput.to_dict()"})
     out["/config"] = ("robotd.Config", {**free, "title": "Config",
                       "description": "revision, change (if any), whole config"})
     return out

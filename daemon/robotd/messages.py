@@ -249,7 +249,7 @@ class ConfigReply(BaseModel):
 
 
 class SerialTelemetry(BaseModel):
-    """``/serial/telemetry`` (log only): one raw Telemetry frame as received."""
+    """One raw Telemetry frame as received (log only: an item of ``/control/input.serial``)."""
 
     model_config = _OUTPUT
     seq: int

@@ -6,14 +6,18 @@ format; neither computes anything of its own.
 
 from __future__ import annotations
 
+import math
 from typing import TYPE_CHECKING, Any
 
-from robotd.foxglove import frame_transform, pose_in_frame
+from robotd.logs import records
 from robotd.snapshot import Snapshot
 
 if TYPE_CHECKING:
     from robotd.bus import Bus
     from robotd.logs.sink import LogSink
+
+STATUS_HEARTBEAT_S = 60.0
+"""A ``/status`` record at least this often, so its counters are in the log too."""
 
 
 class BusOutput:
@@ -34,25 +38,37 @@ class BusOutput:
 
 
 class LogOutput:
-    """Every topic of the MCAP contract that a tick produces, at the tick's Unix time."""
+    """The MCAP topics a tick produces, at the tick's Unix time, each value written once.
+
+    Per tick: ``/control/input`` (exact, with the telemetry frames of the tick), ``/serial/motor``
+    (the PWM sent), ``/odom``, ``/wheels`` and ``/tf`` (derived, rounded: see
+    :mod:`robotd.logs.records`). ``/status`` is written when it changes beyond its clocks and
+    work counters, and at least every :data:`STATUS_HEARTBEAT_S`.
+    """
 
     def __init__(self, sink: LogSink) -> None:
         self.sink = sink
+        self._status_key: dict[str, Any] | None = None
+        self._status_logged = -math.inf
 
     def on_tick(self, snap: Snapshot) -> None:
         sink, t, out = self.sink, snap.stamp_ns, snap.output
+        sink.log("/control/input",
+                 records.control_input(snap.tick, snap.tick_input.to_dict(), snap.serial), t)
         if snap.motor_seq is not None:
-            sink.log("/serial/motor", {"seq": snap.motor_seq, "left": out.pwm_left,
-                                       "right": out.pwm_right}, t)
-        sink.log("/control/input", {"tick": snap.tick, **snap.tick_input.to_dict()}, t)
-        sink.log("/control/output", out.to_dict(), t)
-        sink.log("/odom", snap.odom, t)
-        sink.log("/wheels", snap.wheels, t)
-        sink.log("/tf", frame_transform(t, out.x, out.y, out.theta), t)
-        sink.log("/pose", pose_in_frame(t, out.x, out.y, out.theta), t)
+            sink.log("/serial/motor", records.motor_record(snap.motor_seq, out.pwm_left,
+                                                           out.pwm_right), t)
+        sink.log("/odom", records.odom_record(snap.odom), t)
+        sink.log("/wheels", records.wheels_record(snap.wheels), t)
+        sink.log("/tf", records.tf_record(t, out.x, out.y, out.theta), t)
 
     def on_status(self, status: dict[str, Any]) -> None:
-        self.sink.log("/status", status, int(status["stamp"] * 1e9))
+        stamp = status["stamp"]
+        key = records.status_key(status)
+        if key == self._status_key and stamp - self._status_logged < STATUS_HEARTBEAT_S:
+            return
+        self._status_key, self._status_logged = key, stamp
+        self.sink.log("/status", status, int(stamp * 1e9))
 
     def on_event(self, event: dict[str, Any]) -> None:
         self.sink.log("/events", event, int(event["stamp"] * 1e9))

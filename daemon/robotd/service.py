@@ -48,6 +48,8 @@ from robotd.ticker import DeadlineTicker, Window
 log = logging.getLogger("robotd")
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
+SERIAL_PENDING_MAX = 1000
+"""Telemetry frames kept for the next tick's log record at most."""
 ELECTION_SETTLE_S = 0.3
 """How long a connected daemon watches for twins' instance tokens before it takes the name."""
 
@@ -89,6 +91,7 @@ class Daemon:
         self.last_output: core.TickOutput | None = None
         self.controller_rejected = 0
         self._last_sample: TelemetrySample | None = None
+        self._serial: list[dict[str, Any]] = []
         self._stop_event: asyncio.Event | None = None
         self._ready = False
         self._tmpdir: tempfile.TemporaryDirectory[str] | None = None
@@ -358,14 +361,15 @@ class Daemon:
         self._event(kind, detail, data={"source": "link"})
 
     def _on_telemetry(self, sample: TelemetrySample) -> None:
-        t = sample.telemetry
-        self.sink.log(
-            "/serial/telemetry",
-            {"seq": sample.seq, "received": sample.received, "mcu_us": t.mcu_us, "left": t.left,
-             "right": t.right, "flags": int(t.flags), "last_motor_seq": t.last_motor_seq,
-             "pwm_left": t.pwm_left, "pwm_right": t.pwm_right},
-            _now_ns(),
-        )
+        # Logged with the next tick's /control/input (one record, not one per frame); the
+        # bound only matters if the loop stalls while frames keep coming.
+        if len(self._serial) < SERIAL_PENDING_MAX:
+            t = sample.telemetry
+            self._serial.append(
+                {"seq": sample.seq, "received": sample.received, "mcu_us": t.mcu_us,
+                 "left": t.left, "right": t.right, "flags": int(t.flags),
+                 "last_motor_seq": t.last_motor_seq, "pwm_left": t.pwm_left,
+                 "pwm_right": t.pwm_right})
 
     # ------------------------------------------------------------------ the control loop
 
@@ -414,8 +418,9 @@ class Daemon:
         out = self.controller.tick(tick_in)
         self.last_output = out
         seq = link.send_motor(out.pwm_left, out.pwm_right) if link.up else None
+        serial, self._serial = tuple(self._serial), []
         snap = build_snapshot(_now_ns(), self.ticker.ticks, tick_in, out, seq,
-                              self.inbox.estop_state)
+                              self.inbox.estop_state, serial=serial)
         for adapter in self.outputs:
             adapter.on_tick(snap)
         for ev in out.events:

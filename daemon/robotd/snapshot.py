@@ -34,6 +34,8 @@ class Snapshot:
     estop: EstopState
     truth: Pose | None = None
     """The simulator's true pose (``--sim`` only)."""
+    serial: tuple[dict[str, Any], ...] = ()
+    """Every telemetry frame received since the previous tick, as logged (``/control/input``)."""
 
 
 class OutputAdapter(Protocol):
@@ -49,23 +51,31 @@ class OutputAdapter(Protocol):
 
 def build_snapshot(
     stamp_ns: int, tick: int, tick_input: TickInput, out: TickOutput, motor_seq: int | None,
-    estop: EstopState, truth: Pose | None = None,
+    estop: EstopState, truth: Pose | None = None, serial: tuple[dict[str, Any], ...] = (),
 ) -> Snapshot:
     stamp = stamp_ns / 1e9
-    goal = goal_payload(out.goal)
-    odom = {
+    odom, wheels = odom_payload(stamp, tick, out), wheels_payload(stamp, tick, out)
+    return Snapshot(stamp_ns, tick, tick_input, out, motor_seq, odom, wheels, estop, truth, serial)
+
+
+def odom_payload(stamp: float, tick: int, out: TickOutput) -> dict[str, Any]:
+    """The ``odom`` payload (messages.Odom) of one tick; `stamp` in Unix seconds."""
+    return {
         "stamp": stamp, "frame_id": "odom", "child_frame_id": "base_link",
         "x": out.x, "y": out.y, "theta": out.theta, "v": out.v, "w": out.w,
         "cmd_v": out.cmd_v, "cmd_w": out.cmd_w,
         "limited_v": out.limited_v, "limited_w": out.limited_w,
-        "mode": out.mode, "tick": tick, "goal": goal,
+        "mode": out.mode, "tick": tick, "goal": goal_payload(out.goal),
     }
-    wheels = {
+
+
+def wheels_payload(stamp: float, tick: int, out: TickOutput) -> dict[str, Any]:
+    """The ``wheels`` payload (messages.Wheels) of one tick."""
+    return {
         "stamp": stamp, "tick": tick,
         "left": wheel_payload(out.left), "right": wheel_payload(out.right),
         "tune": None if out.tune is None else dataclasses.asdict(out.tune),
     }
-    return Snapshot(stamp_ns, tick, tick_input, out, motor_seq, odom, wheels, estop, truth)
 
 
 def wheel_payload(w: WheelOutput) -> dict[str, Any]:

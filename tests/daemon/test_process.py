@@ -83,8 +83,11 @@ def test_signal_zeroes_motors_closes_logs_exits_0(
     motor = [json.loads(m) for m in _messages(daemon.log_dir, "/serial/motor")]
     assert any(m["left"] > 0 for m in motor)
     assert (motor[-1]["left"], motor[-1]["right"]) == (0, 0)
-    assert _messages(daemon.log_dir, "/control/input")
-    assert _messages(daemon.log_dir, "/serial/telemetry")
+    inputs = [json.loads(m) for m in _messages(daemon.log_dir, "/control/input")]
+    frames = [f for i in inputs for f in i["serial"]]  # every telemetry frame, in order
+    assert len(frames) >= len(inputs) // 2 and {"seq", "mcu_us", "left", "right"} <= set(frames[0])
+    received = [f["received"] for f in frames]
+    assert received == sorted(received)
     assert not list(daemon.log_dir.glob("*.active"))  # closed, renamed
 
 

@@ -49,16 +49,14 @@ def tick_messages(k: int) -> Iterator[tuple[str, dict[str, Any], int]]:
     x, y = math.sin(0.03 * k) / 0.3 * 0.2, (1 - math.cos(0.03 * k)) / 0.3 * 0.2
     wl, wr = (v - w * TRACK / 2) / RADIUS, (v + w * TRACK / 2) / RADIUS
     left, right = _wheel(k, "left", wl), _wheel(k, "right", wr)
-    yield "/serial/telemetry", {
-        "seq": k % 256, "mcu_us": 1_000_000 + k * 100_000 + (k % 7),
-        "left": left["counts"], "right": right["counts"], "flags": 0,
-    }, t_ns
     yield "/control/input", {
         "now": stamp, "tick": k,
         "telemetry": {"mcu_us": 1_000_000 + k * 100_000, "left": left["counts"],
                       "right": right["counts"], "flags": 0},
         "cmd_vel": {"linear": v, "angular": w, "age": 0.05},
         "goal": None, "stop": False,
+        "serial": [{"seq": k % 256, "mcu_us": 1_000_000 + k * 100_000 + (k % 7),
+                    "left": left["counts"], "right": right["counts"], "flags": 0}],
     }, t_ns
     yield "/odom", {
         "stamp": stamp, "frame_id": "odom", "child_frame_id": "base_link", "x": x, "y": y,
@@ -67,14 +65,7 @@ def tick_messages(k: int) -> Iterator[tuple[str, dict[str, Any], int]]:
     }, t_ns
     yield "/wheels", {"stamp": stamp, "tick": k, "left": left, "right": right}, t_ns
     yield "/serial/motor", {"left": left["pwm"], "right": right["pwm"]}, t_ns
-    yield "/control/output", {
-        "tick": k, "motor": {"left": left["pwm"], "right": right["pwm"]}, "mode": "velocity",
-        "pose": {"x": x, "y": y, "theta": theta},
-        "pid": {"left": {"integral": left["i"], "prev_error": 0.1},
-                "right": {"integral": right["i"], "prev_error": 0.1}},
-    }, t_ns
     yield "/tf", foxglove.frame_transform(t_ns, x, y, theta), t_ns
-    yield "/pose", foxglove.pose_in_frame(t_ns, x, y, theta), t_ns
     if k % 2 == 0:  # teleop resends cmd_vel at 5 Hz
         yield "/cmd_vel", {"linear": v, "angular": w}, t_ns
     if k % 10 == 0:
@@ -110,15 +101,17 @@ def topic_schemas() -> dict[str, tuple[str, dict[str, Any]]]:
 
 
 def controller_run(
-    ticks: int, params: Any = None, *, state_every: int | None = None
+    ticks: int, params: Any = None, *, state_every: int | None = None, legacy: bool = False,
 ) -> Iterator[tuple[str, dict[str, Any], int]]:
     """A run of the real core Controller against a toy motor plant, logged the way the daemon
     logs it: a /control/state record (tick, params, Controller.export_state()) before tick 1
     and, with `state_every`, before every such number of ticks (where the daemon would rotate);
-    then per tick /serial/motor, /control/input ({"tick": k, **TickInput.to_dict()}),
-    /control/output (TickOutput.to_dict), /odom, /wheels, /tf, /pose, and /status at 1 Hz.
+    then per tick /serial/motor, /control/input, /odom, /wheels, /tf (robotd.logs.records), and
+    /status at 1 Hz; `legacy`: as older daemons did (/control/output, full precision, /pose).
     Ticks count from 1, like the daemon's."""
     from robotd.core.controller import CmdVel, Controller, Goal, Telemetry, TickInput
+    from robotd.logs import records
+    from robotd.snapshot import odom_payload, wheels_payload
 
     controller = Controller(params)
     g = controller.params.geometry
@@ -151,23 +144,19 @@ def controller_run(
         out = controller.tick(inp)
         pwm = (out.pwm_left, out.pwm_right)
         # the daemon's order: the motor command goes out (and is logged) first
-        yield "/serial/motor", {"seq": k % 256, "left": out.pwm_left, "right": out.pwm_right}, t_ns
-        yield "/control/input", {"tick": k, **inp.to_dict()}, t_ns
-        yield "/control/output", out.to_dict(), t_ns
-        yield "/odom", {
-            "stamp": t_ns / 1e9, "frame_id": "odom", "child_frame_id": "base_link",
-            "x": out.x, "y": out.y, "theta": out.theta, "v": out.v, "w": out.w,
-            "cmd_v": out.cmd_v, "cmd_w": out.cmd_w, "limited_v": out.limited_v,
-            "limited_w": out.limited_w, "mode": out.mode, "tick": k, "goal": None,
-        }, t_ns
-        wheel = {
-            side: {"counts": w.counts, "target": w.target, "measured": w.measured, "p": w.p,
-                   "i": w.i, "d": w.d, "ff": w.ff, "pwm": w.pwm, "saturated": False}
-            for side, w in (("left", out.left), ("right", out.right))
-        }
-        yield "/wheels", {"stamp": t_ns / 1e9, "tick": k, **wheel}, t_ns
-        yield "/tf", foxglove.frame_transform(t_ns, out.x, out.y, out.theta), t_ns
-        yield "/pose", foxglove.pose_in_frame(t_ns, out.x, out.y, out.theta), t_ns
+        yield "/serial/motor", records.motor_record(k % 256, out.pwm_left, out.pwm_right), t_ns
+        yield "/control/input", records.control_input(k, inp.to_dict(), ()), t_ns
+        stamp = t_ns / 1e9
+        if legacy:  # what older daemons logged: full precision, /control/output, /pose
+            yield "/control/output", out.to_dict(), t_ns
+            yield "/odom", odom_payload(stamp, k, out), t_ns
+            yield "/wheels", wheels_payload(stamp, k, out), t_ns
+            yield "/tf", foxglove.frame_transform(t_ns, out.x, out.y, out.theta), t_ns
+            yield "/pose", foxglove.pose_in_frame(t_ns, out.x, out.y, out.theta), t_ns
+        else:
+            yield "/odom", records.odom_record(odom_payload(stamp, k, out)), t_ns
+            yield "/wheels", records.wheels_record(wheels_payload(stamp, k, out)), t_ns
+            yield "/tf", records.tf_record(t_ns, out.x, out.y, out.theta), t_ns
         if k % 10 == 0:
             yield "/status", {"stamp": t_ns / 1e9, "name": "testbot", "mode": out.mode,
                               "uptime": k * 0.1}, t_ns

@@ -23,14 +23,13 @@ TOPICS = {
     "/status",
     "/events",
     "/tf",
-    "/pose",
     "/log",
-    "/serial/telemetry",
     "/serial/motor",
     "/control/input",
-    "/control/output",
     "/control/state",
 }
+NOT_LOGGED = {"/pose", "/control/output", "/serial/telemetry"}
+"""Repeats of other topics (``/tf``; ``/odom`` + ``/wheels``; ``/control/input.serial``)."""
 
 
 def start_daemon(log_dir: Path, endpoint: str, *options: str) -> subprocess.Popen[str]:
@@ -88,7 +87,9 @@ def test_a_clean_run_is_complete_and_recomputes_exactly(tmp_path: Path) -> None:
     assert len(files) == 1 and not list(tmp_path.glob("*.active"))
     counts, times = read(files[0])
     assert set(counts) >= TOPICS, TOPICS - set(counts)
+    assert not set(counts) & NOT_LOGGED
     assert counts["/control/input"] >= 20 and all(t > 0 for t in times)
+    assert counts["/odom"] == counts["/wheels"] == counts["/tf"] == counts["/control/input"]
     info = robotctl(endpoint, "info", str(files[0]), "--json")
     assert info.returncode == 0, info.stderr
     done = robotctl(endpoint, "recompute", str(files[0]), "--json")
@@ -96,6 +97,8 @@ def test_a_clean_run_is_complete_and_recomputes_exactly(tmp_path: Path) -> None:
     (report,) = json.loads(done.stdout)["files"]
     assert report["ok"] is True and report["first_tick"] == 1
     assert report["ticks"] == counts["/control/input"]
+    assert report["compared"]["/odom"] == report["compared"]["/wheels"] == report["ticks"]
+    assert report["compared"]["/serial/motor"] >= report["ticks"] - 1
     png = tmp_path / "run.png"
     assert robotctl(endpoint, "plot", str(files[0]), "-o", str(png)).returncode == 0
     assert png.stat().st_size > 10_000

@@ -13,7 +13,7 @@ from mcap.writer import Writer
 
 from robotctl.cli import main
 from robotd.core.params import ControllerParams
-from robotd.logs import STATE_TOPIC
+from robotd.logs import STATE_TOPIC, records
 from robotd.logs.recompute import first_difference, recompute_file
 
 from .synthetic import controller_metadata, controller_run, write_run
@@ -69,7 +69,8 @@ def test_every_file_of_a_rotated_run_verifies_on_its_own(
         report = recompute_file(path)
         assert report.ok, report.to_dict()
         assert (report.first_tick, report.last_tick, report.ticks) == (first, first + 39, 40)
-        assert report.compared == {"/control/output": 40, "/serial/motor": 40}
+        assert report.compared == {"/control/output": 0, "/wheels": 40, "/odom": 40,
+                                   "/serial/motor": 40}
     rc, out, err = run(capsys, "recompute", str(rotated[2]), str(rotated[1]), "--json")
     assert rc == 0, out + err
     result = json.loads(out)
@@ -96,10 +97,10 @@ def test_a_difference_is_the_first_field_that_moved(
     rc, out, _ = run(capsys, "recompute", str(path), "--json")
     assert rc == 1
     diff = json.loads(out)["files"][0]["first_difference"]
-    assert (diff["tick"], diff["topic"], diff["field"]) == (2, "/control/output", "left.p")
+    assert (diff["tick"], diff["topic"], diff["field"]) == (2, "/wheels", "left.p")
     assert diff["logged"] != diff["recomputed"]
     rc, out, _ = run(capsys, "recompute", str(path))
-    assert rc == 1 and "DIFFERS at tick 2" in out and "/control/output left.p" in out
+    assert rc == 1 and "DIFFERS at tick 2" in out and "/wheels left.p" in out
 
 
 def test_a_tampered_motor_command_is_found(tmp_path: Path) -> None:
@@ -113,6 +114,35 @@ def test_a_tampered_motor_command_is_found(tmp_path: Path) -> None:
     assert report.difference is not None and report.error is None
     d = report.difference
     assert (d.tick, d.topic, d.field, d.logged) == (42, "/serial/motor", "right", d.recomputed + 1)
+
+
+def test_a_derived_value_off_by_its_precision_is_found(tmp_path: Path) -> None:
+    def tamper(r: Record) -> Record:
+        if r[0] == "/odom" and r[1]["tick"] == 30:
+            return r[0], {**r[1], "x": round(r[1]["x"] + 1e-6, 6)}, r[2]
+        return r
+
+    report = recompute_file(raw_file(tmp_path / "odom.mcap", edited(controller_run(60), tamper)))
+    d = report.difference
+    assert d is not None and (d.tick, d.topic, d.field) == (30, "/odom", "x")
+
+
+def test_derived_floats_are_logged_at_their_precision_inputs_exactly() -> None:
+    run = list(controller_run(80))
+    odom = [p for t, p, _ in run if t == "/odom"]
+    assert all(f"{p[k]!r}"[::-1].find(".") <= 6 for p in odom for k in ("x", "y", "theta"))
+    assert any(p["x"] != 0.0 for p in odom)
+    frame = {"seq": 3, "received": 12.345678912345}
+    logged = records.control_input(7, {"now": 5000.123456789123}, [frame])
+    assert logged == {"tick": 7, "now": 5000.123456789123, "serial": [frame]}  # exact
+
+
+def test_an_older_file_with_control_output_still_verifies(tmp_path: Path) -> None:
+    (path,) = write_run(tmp_path / "legacy", controller_run(50, legacy=True), controller_metadata())
+    report = recompute_file(path)
+    assert report.ok, report.to_dict()
+    assert report.compared == {"/control/output": 50, "/wheels": 0, "/odom": 0,
+                               "/serial/motor": 50}
 
 
 def test_missing_ticks_fail(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
@@ -171,7 +201,7 @@ BROKEN_RECORDS = {
     "input without tick": ("/control/input", 4, b'{"now": 1.0}', "no tick number"),
     "input not a TickInput": ("/control/input", 4, b'{"tick": 4, "now": "soon"}',
                               "not a TickInput"),
-    "output not JSON": ("/control/output", 4, b"\xff\xfe", "not valid JSON"),
+    "wheels not JSON": ("/wheels", 4, b"\xff\xfe", "not valid JSON"),
     "state not JSON": (STATE_TOPIC, 1, b"{", "not valid JSON"),
     "state params invalid": (STATE_TOPIC, 1, b'{"tick": 1, "params": {"period": -1}, '
                              b'"state": {}}', "not a controller state"),

@@ -34,7 +34,7 @@ def assert_prefix_of(messages: list[tuple[str, int, int, int, Any]], logged: lis
 
 
 def test_live_copy_after_flushes_keeps_all_flushed(tmp_path: Path) -> None:
-    logged = list(run_messages(40))
+    logged = list(run_messages(60))
     sink = make_sink(tmp_path)
     sink.start()
     for topic, payload, t in logged[:300]:
@@ -227,7 +227,7 @@ def test_sigkill_keeps_everything_flushed(tmp_path: Path) -> None:
     (report,) = sink.start()
     sink.close()
     assert report.messages >= flushed  # everything the child reported flushed
-    all_logged = list(run_messages(report.messages // 8 + 20))
+    all_logged = list(run_messages(report.messages // 5 + 20))
     assert_prefix_of(read_all(report.output), all_logged)
     assert events.kinds() == ["log_salvaged"]
     assert logged >= flushed > 0

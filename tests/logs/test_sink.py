@@ -73,7 +73,6 @@ def test_clean_file_opens_indexed_with_every_topic(tmp_path: Path) -> None:
         assert summary.statistics.message_count == len(logged)
         schemas = {c.topic: summary.schemas[c.schema_id] for c in summary.channels.values()}
         assert schemas["/tf"].name == "foxglove.FrameTransform"
-        assert schemas["/pose"].name == "foxglove.PoseInFrame"
         assert schemas["/log"].name == "foxglove.Log"
         assert schemas["/odom"].name == "robotd.Odom"
         assert {s.encoding for s in schemas.values()} == {"jsonschema"}

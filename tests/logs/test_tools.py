@@ -99,7 +99,7 @@ def test_bad_file_exits_1_naming_file_and_reason(
 def test_info_text_and_json(capsys: pytest.CaptureFixture[str], run_file: Path) -> None:
     rc, out, _ = run(capsys, "info", str(run_file))
     assert rc == 0
-    for topic in ("/control/input", "/odom", "/wheels", "/tf", "/pose", "/serial/motor"):
+    for topic in ("/control/input", "/odom", "/wheels", "/tf", "/serial/motor"):
         assert topic in out
     assert "foxglove.FrameTransform" in out and "testbot" in out
     rc, out, _ = run(capsys, "info", str(run_file), "--json")

@@ -3,9 +3,12 @@
 Every file starts with a ``/control/state`` record: the tick number ``k`` of the file's first
 tick, the controller parameters and ``Controller.export_state()`` just before tick ``k``. The
 controller is restored from it (``Controller.restore``) and fed the file's ``/control/input``
-records (``TickInput.from_dict``) one tick after the other; each tick's recomputed output must
-equal the logged ``/control/output`` (``TickOutput.to_dict()``, every field, exactly) and the
-PWM of ``/serial/motor``. So any file of a rotated run can be verified on its own.
+records (``TickInput.from_dict``) one tick after the other; each tick's recomputed output,
+rendered as the daemon renders it (:mod:`robotd.logs.records`: derived floats rounded to their
+logged precision), must equal the logged ``/odom`` and ``/wheels`` exactly, and its PWM the one
+of ``/serial/motor``. Files of older versions, which logged ``/control/output``
+(``TickOutput.to_dict()``), are compared on it, every field exactly. So any file of a rotated
+run can be verified on its own.
 
 A tick's records are the ones logged with its input's log time (the daemon stamps them all with
 the tick's time). The tick numbers of the inputs must run on without a gap from the state's:
@@ -20,11 +23,17 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from robotd.logs import STATE_TOPIC
+from robotd.logs import STATE_TOPIC, records
 from robotd.logs.reader import LogError, LogFile, Message, iso, iter_messages, open_log
 
 INPUT, OUTPUT, MOTOR = "/control/input", "/control/output", "/serial/motor"
-TOPICS = (STATE_TOPIC, INPUT, OUTPUT, MOTOR)
+ODOM, WHEELS = "/odom", "/wheels"
+COMPARED = (OUTPUT, WHEELS, ODOM, MOTOR)
+"""In this order: the first difference names the field (p, i, pwm...) that moved."""
+LEGACY = (OUTPUT, MOTOR)
+"""A tick logged with ``/control/output`` (older files, whose ``/odom`` and ``/wheels`` are at
+full precision): compared on that."""
+TOPICS = (STATE_TOPIC, INPUT, *COMPARED)
 
 
 @dataclass(frozen=True)
@@ -59,7 +68,7 @@ class RecomputeReport:
     file: Path
     first_tick: int | None = None
     ticks: int = 0
-    compared: dict[str, int] = field(default_factory=lambda: dict.fromkeys((OUTPUT, MOTOR), 0))
+    compared: dict[str, int] = field(default_factory=lambda: dict.fromkeys(COMPARED, 0))
     difference: Difference | None = None
     error: str | None = None  # why the file could not be verified (to its end)
 
@@ -142,13 +151,20 @@ def _restore(m: Message) -> tuple[Any, int]:
             from None
 
 
-def _compare(topic: str, payload: dict[str, Any], out: dict[str, Any]) -> tuple[str, Any, Any] \
-        | None:
+def _compare(topic: str, payload: dict[str, Any], out: Any, tick: int, log_time_ns: int) \
+        -> tuple[str, Any, Any] | None:
+    from robotd.snapshot import odom_payload, wheels_payload
+
+    stamp = log_time_ns / 1e9  # the daemon stamps a tick's payloads with its log time
     if topic == OUTPUT:
-        return first_difference(payload, out)
+        return first_difference(payload, out.to_dict())
+    if topic == ODOM:
+        return first_difference(payload, records.odom_record(odom_payload(stamp, tick, out)))
+    if topic == WHEELS:
+        return first_difference(payload, records.wheels_record(wheels_payload(stamp, tick, out)))
     return first_difference(  # /serial/motor: the PWM that went to the MCU
         {"left": payload.get("left", "<absent>"), "right": payload.get("right", "<absent>")},
-        {"left": out["pwm_left"], "right": out["pwm_right"]},
+        {"left": out.pwm_left, "right": out.pwm_right},
     )
 
 
@@ -194,17 +210,17 @@ def recompute(log: LogFile) -> RecomputeReport:
                 except (KeyError, TypeError, ValueError) as exc:
                     raise LogError(f"{m.where()}: not a TickInput: {type(exc).__name__}: {exc}") \
                         from None
-                out = controller.tick(inp).to_dict()  # plain JSON values, floats exact
+                out = controller.tick(inp)
                 report.ticks += 1
                 expected += 1
-                # Each topic's first message at this time belongs to the tick; /control/output
-                # first: its difference names the field (p, i, pwm...) that moved.
-                for topic in (OUTPUT, MOTOR):
+                # Each topic's first message at this time belongs to the tick.
+                legacy = any(o.topic == OUTPUT for o in messages)
+                for topic in LEGACY if legacy else COMPARED[1:]:
                     logged = next((o for o in messages if o.topic == topic), None)
                     if logged is None:
                         continue
                     report.compared[topic] += 1
-                    found = _compare(topic, logged.record(), out)
+                    found = _compare(topic, logged.record(), out, tick, log_time)
                     if found:
                         report.difference = Difference(tick, log_time, topic, *found)
                         return report

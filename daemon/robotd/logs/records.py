@@ -1,0 +1,90 @@
+"""What one tick writes to the log, rendered from its values (pure: values in, records out).
+
+The daemon's :class:`robotd.outputs.LogOutput` and ``robotctl recompute`` both render through
+these functions, so a recomputed tick can be compared with the logged one exactly.
+
+Inputs are written exactly (``/control/input``, ``/serial/motor``, the commands): they are
+what re-runs the controller bit for bit. Derived floats (``/odom``, ``/wheels``, ``/tf``) are
+rounded to :data:`DERIVED_DIGITS` decimals: 1 µm, 1 µrad, 1 µm/s, 1 µrad/s, 1e-6 PWM; the
+quaternion of ``/tf`` to :data:`QUATERNION_DIGITS` (about 0.2 µrad). Beyond that the digits are
+noise that zstd cannot compress (a full double costs ~8 bytes, a rounded one 2-4).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+from robotd.foxglove import frame_transform
+
+DERIVED_DIGITS = 6
+QUATERNION_DIGITS = 7
+
+
+def rounded(value: Any, digits: int = DERIVED_DIGITS) -> Any:
+    """`value` with every float rounded to `digits` decimals (dicts and lists walked; ints,
+    bools, strings, None as they are). Non-finite floats stay as they are."""
+    kind = type(value)
+    if kind is float:
+        return round(value, digits)
+    if kind is dict:
+        return {k: rounded(v, digits) for k, v in value.items()}
+    if kind is list or kind is tuple:
+        return [rounded(v, digits) for v in value]
+    return value
+
+
+def control_input(tick: int, tick_input: Mapping[str, Any],
+                  serial: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+    """``/control/input``: the tick number, ``TickInput.to_dict()`` and every telemetry frame
+    received since the previous tick (``serial``, in arrival order), all exact."""
+    return {"tick": tick, **tick_input, "serial": list(serial)}
+
+
+def odom_record(odom: Mapping[str, Any]) -> dict[str, Any]:
+    """``/odom`` as logged: the bus payload with its derived floats rounded. ``stamp`` is the
+    tick's log time in seconds and stays exact."""
+    record: dict[str, Any] = rounded(dict(odom))
+    record["stamp"] = odom["stamp"]
+    return record
+
+
+def wheels_record(wheels: Mapping[str, Any]) -> dict[str, Any]:
+    """``/wheels`` as logged: the bus payload with its derived floats rounded."""
+    record: dict[str, Any] = rounded(dict(wheels))
+    record["stamp"] = wheels["stamp"]
+    return record
+
+
+def tf_record(stamp_ns: int, x: float, y: float, theta: float) -> dict[str, Any]:
+    """``/tf`` (odom -> base_link) of the rounded pose."""
+    tf = frame_transform(stamp_ns, round(x, DERIVED_DIGITS), round(y, DERIVED_DIGITS),
+                         round(theta, DERIVED_DIGITS))
+    tf["rotation"] = rounded(tf["rotation"], QUATERNION_DIGITS)
+    return tf
+
+
+def motor_record(seq: int, left: int, right: int) -> dict[str, Any]:
+    """``/serial/motor``: one MotorCommand sent (exact)."""
+    return {"seq": seq, "left": left, "right": right}
+
+
+STATUS_VOLATILE: dict[str, tuple[str, ...]] = {
+    "": ("stamp", "uptime"),
+    "loop": ("ticks", "lateness", "work"),
+    "link": ("detail",),
+    "log": ("written", "bytes", "flushes", "flushed", "queued", "files", "deleted",
+            "deleted_bytes", "total_bytes", "free_bytes"),
+}
+"""Status fields that change every second while nothing happens (clocks, counters of normal
+work): a change in them alone does not log a ``/status`` record (see :func:`status_key`)."""
+
+
+def status_key(status: Mapping[str, Any]) -> dict[str, Any]:
+    """The part of a status payload whose change is worth a ``/status`` record."""
+    key = {k: v for k, v in status.items() if k not in STATUS_VOLATILE[""]}
+    for section, fields in STATUS_VOLATILE.items():
+        part = key.get(section)
+        if section and isinstance(part, dict):
+            key[section] = {k: v for k, v in part.items() if k not in fields}
+    return key
