@@ -115,6 +115,12 @@ class LogSettings(BaseModel):
     rotate_bytes: int = Field(default=256 * 2**20, gt=0, description="new file after this size")
     flush_seconds: float = Field(default=1.0, gt=0.0, description="flush + fsync period, s")
     queue_size: int = Field(default=10000, gt=0, description="records buffered before drops")
+    retry_seconds: float = Field(default=30.0, gt=0.0, le=3600.0,
+                                 description="logging off (disk full...): try again after this, s")
+    max_total_bytes: int = Field(default=2 * 2**30, gt=0,
+                                 description="all logs together at most this; oldest deleted")
+    min_free_bytes: int = Field(default=512 * 2**20, ge=0,
+                                description="keep this free on the disk; oldest logs deleted")
 
 
 class Settings(BaseModel):

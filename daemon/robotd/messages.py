@@ -215,6 +215,7 @@ EventKind = Literal[
     "log_on",  # logging works again after log_off (a new file)
     "log_salvaged",
     "log_salvage_failed",
+    "log_deleted",  # the disk budget deleted the oldest finished log (file, bytes)
     "estop",  # the e-stop latched (source, reason)
     "release",  # the e-stop released; the robot waits for a new command
     # the serial link's own reports

@@ -14,7 +14,7 @@ from robotd.snapshot import Snapshot
 
 if TYPE_CHECKING:
     from robotd.bus import Bus
-    from robotd.logs.sink import LogSink
+    from robotd.logs.api import LogSink
 
 STATUS_HEARTBEAT_S = 60.0
 """A ``/status`` record at least this often, so its counters are in the log too."""

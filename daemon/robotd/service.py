@@ -37,7 +37,9 @@ from robotd.events import WARNING_KINDS, event_payload
 from robotd.frontends import FrontEndContext, FrontEndError, enabled
 from robotd.inbox import EstopState, Inbox, InboxParams
 from robotd.link import Link, TelemetrySample
-from robotd.logs.sink import LogSink, McapLogHandler, McapLogSink, NullLogSink
+from robotd.logs.api import LogSink, McapLogHandler, NullLogSink
+from robotd.logs.budget import Budget
+from robotd.logs.sink import McapLogSink
 from robotd.outputs import BusOutput, LogOutput
 from robotd.protocol import Configure
 from robotd.sdnotify import Notifier
@@ -261,10 +263,13 @@ class Daemon:
             rotate_seconds=cfg.rotate_seconds,
             rotate_bytes=cfg.rotate_bytes,
             flush_seconds=cfg.flush_seconds,
+            retry_seconds=cfg.retry_seconds,
             queue_size=cfg.queue_size,
             on_event=on_event,
+            budget=Budget(cfg.max_total_bytes, cfg.min_free_bytes),
         )
-        sink.start(first=self._state_record(1))  # ticks count from 1
+        # ticks count from 1; a killed file's salvage must not hold up control
+        sink.start(first=self._state_record(1), salvage_in_background=True)
         self.sink = sink
         self.outputs.append(LogOutput(sink))
         handler = McapLogHandler(sink, level=logging.INFO)

@@ -16,7 +16,7 @@ if TYPE_CHECKING:
     from robotd.config import Settings
     from robotd.core.tick_io import TickOutput
     from robotd.link import Link
-    from robotd.logs.sink import LogSink
+    from robotd.logs.api import LogSink
     from robotd.ticker import DeadlineTicker
 
 _LINK_STATES = {LinkState.UP: "up", LinkState.CONNECTING: "connecting",

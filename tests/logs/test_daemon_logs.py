@@ -240,8 +240,7 @@ def test_a_full_disk_turns_logging_off_and_control_goes_on(tmp_path: Path) -> No
     finally:
         subprocess.run(["umount", str(mnt)], check=False)
     assert status["log"]["state"] == "off", status["log"]
-    assert "No space" in (status["log"]["error"] or "") or "ENOSPC" in (
-        status["log"]["error"] or ""
-    )
+    error = status["log"]["error"] or ""  # at start: less than [log] min_free_bytes free
+    assert "No space" in error or "ENOSPC" in error or "disk almost full" in error
     assert moved > 0.2  # driving after the disk filled up
     assert status["mode"] in ("idle", "velocity")

@@ -19,9 +19,10 @@ from mcap.reader import make_reader
 
 from robotd import foxglove
 from robotd.logs import ACTIVE_SUFFIX
+from robotd.logs.api import LogSink, McapLogHandler, NullLogSink
 from robotd.logs.mcapfile import log_file_name
 from robotd.logs.salvage import salvage
-from robotd.logs.sink import LogSink, McapLogHandler, McapLogSink, NullLogSink
+from robotd.logs.sink import McapLogSink
 
 from .synthetic import METADATA, T0_NS, run_messages, topic_schemas
 

@@ -81,12 +81,15 @@ class OpenFile:
                 "opened_ns": str(opened_ns),
             })
             self.stream.flush()
-        except Exception:
+        except Exception:  # a full disk: leave no empty .active behind
+            self.flushed = 0
             self.close()
             raise
         self.channels: dict[str, int] = {}
         self.first_log_time: int | None = None
         self.messages = 0
+        self.flushed = 0
+        """Messages on disk in whole chunks (what a salvage would find)."""
 
     def size(self) -> int:
         return self.stream.tell()
@@ -115,6 +118,7 @@ class OpenFile:
         self.stream.flush()
         if self._fsync:
             os.fsync(self.stream.fileno())
+        self.flushed = self.messages
         return self.size()
 
     def finish(self) -> int:
@@ -129,6 +133,10 @@ class OpenFile:
         return size
 
     def close(self) -> None:
-        """Give up on the file (an error): it stays .active, for salvage."""
+        """Give up on the file (an error): it stays .active, for salvage, unless nothing of
+        it reached the disk (a full disk: no empty .active left behind)."""
         with contextlib.suppress(Exception):
             self.stream.close()
+        if self.flushed == 0:
+            with contextlib.suppress(OSError):
+                self.active.unlink()

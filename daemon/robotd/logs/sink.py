@@ -17,24 +17,32 @@ Any error while writing (disk full, directory gone or unwritable) turns logging 
 status says so, ``on_event("log_off", reason)`` tells the daemon, and ``log`` keeps returning
 at once (counting drops) so control goes on. ``retry_seconds`` later a rotation is due again;
 if the new file opens, logging is back on (``on_event("log_on", ...)``).
+
+With a :class:`robotd.logs.budget.Budget` the writer keeps the directory within it (every
+``budget_seconds`` and before each new file): the oldest finished logs are deleted
+(``on_event("log_deleted", ...)``); when even that leaves less than ``min_free_bytes`` free, the
+file is finished and logging is off until a retry finds the space back.
 """
 
 from __future__ import annotations
 
 import contextlib
+import errno
 import itertools
 import json
 import logging
 import queue
 import threading
 import time
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Protocol, runtime_checkable
+from typing import Any
 
-from robotd.foxglove import FOXGLOVE_SCHEMAS, level_from_python, log_message
+from robotd.foxglove import FOXGLOVE_SCHEMAS
 from robotd.logs import ACTIVE_SUFFIX
+from robotd.logs.api import FirstRecords
+from robotd.logs.budget import Budget, enforce
 from robotd.logs.mcapfile import (
     PERMISSIVE_SCHEMA,
     JsonSchema,
@@ -46,56 +54,8 @@ from robotd.logs.mcapfile import (
 from robotd.logs.salvage import SalvageReport, salvage
 
 SchemaMap = Mapping[str, tuple[str, JsonSchema]]
-FirstRecords = Sequence[tuple[str, Mapping[str, Any], int]]
-"""(topic, payload, log_time_ns) records a new file begins with."""
 
 _log = logging.getLogger(__name__)
-
-
-@runtime_checkable
-class LogSink(Protocol):
-    """What the daemon logs through; ``log`` and ``rotate`` never block."""
-
-    def log(self, topic: str, payload: Mapping[str, Any], log_time_ns: int) -> None:
-        """Queue one JSON-able record. ``log_time_ns``: Unix ns, never 0."""
-
-    def rotation_due(self) -> bool:
-        """A new file should start at the next tick boundary (see :meth:`rotate`)."""
-
-    def rotate(self, first: FirstRecords) -> None:
-        """End the current file; the next one begins with the records `first`."""
-
-    def status(self) -> dict[str, Any]:
-        """{"state": "ok"|"off"|"disabled", "file", "written", "dropped", "bytes", "error"}."""
-
-    def close(self) -> None:
-        """Finish the file(s); idempotent."""
-
-
-class NullLogSink:
-    """Logging disabled: counts what it is given, writes nothing."""
-
-    def __init__(self, reason: str | None = None) -> None:
-        self.offered = 0
-        self.reason = reason
-
-    def log(self, topic: str, payload: Mapping[str, Any], log_time_ns: int) -> None:
-        self.offered += 1
-
-    def rotation_due(self) -> bool:
-        return False
-
-    def rotate(self, first: FirstRecords) -> None:
-        self.offered += len(first)
-
-    def status(self) -> dict[str, Any]:
-        return {
-            "state": "disabled", "file": None, "written": 0, "dropped": 0, "bytes": 0,
-            "error": self.reason,
-        }
-
-    def close(self) -> None:
-        pass
 
 
 def _why(exc: Exception) -> str:
@@ -137,6 +97,8 @@ class McapLogSink:
         on_event: Callable[[str, str], None] | None = None,
         clock_ns: Callable[[], int] = time.time_ns,
         fsync: bool = True,
+        budget: Budget | None = None,
+        budget_seconds: float = 10.0,
     ) -> None:
         if min(rotate_seconds, rotate_bytes, flush_seconds, retry_seconds, queue_size) <= 0:
             raise ValueError("rotate_seconds, rotate_bytes, flush_seconds, retry_seconds and "
@@ -175,6 +137,13 @@ class McapLogSink:
         self._files = 0
         self._thread: threading.Thread | None = None
         self._closed = False
+        self._budget = budget
+        self._budget_seconds = budget_seconds
+        self._salvaging: set[str] = set()  # stems of leftovers a salvage still works on
+        self._salvager: threading.Thread | None = None
+        self._deleted = 0
+        self._deleted_bytes = 0
+        self._free: int | None = None
 
     # ---- the caller's side (log from any thread; rotate from one); never blocks
 
@@ -233,11 +202,18 @@ class McapLogSink:
                 "flushed": self._flushed,
                 "files": self._files,  # a count: status goes on the bus every second
                 "queued": self._queue.qsize(),
+                "deleted": self._deleted,
+                "deleted_bytes": self._deleted_bytes,
+                "free_bytes": self._free,
+                "salvaging": len(self._salvaging),
             }
 
-    def start(self, first: FirstRecords = ()) -> list[SalvageReport]:
+    def start(self, first: FirstRecords = (), *, salvage_in_background: bool = False
+              ) -> list[SalvageReport]:
         """Salvage leftover ``*.mcap.active`` files, open a file that begins with `first`,
-        start the writer. A directory that cannot be used turns logging off (retried)."""
+        start the writer. A directory that cannot be used turns logging off (retried).
+        `salvage_in_background`: the salvage runs in its own thread after the new file is open
+        (a killed 256 MiB file takes tens of seconds), and no reports are returned."""
         if self._thread is not None:
             raise RuntimeError("McapLogSink.start() called twice")
         reports: list[SalvageReport] = []
@@ -248,7 +224,12 @@ class McapLogSink:
         except OSError as exc:
             self._turn_off(f"cannot use log directory {self.directory}: {exc.strerror or exc}")
         else:
-            reports = [self._salvage(leftover) for leftover in leftovers]
+            if salvage_in_background:
+                self._salvaging = {p.name[: -len(ACTIVE_SUFFIX)] for p in leftovers}
+                self._salvager = threading.Thread(target=self._salvage_all, args=(leftovers,),
+                                                  name="mcap-salvage", daemon=True)
+            else:
+                reports = [self._salvage(leftover) for leftover in leftovers]
             try:
                 current = self._open_file()
             except OSError as exc:
@@ -262,7 +243,16 @@ class McapLogSink:
             target=self._run, args=(current,), name="mcap-writer", daemon=True
         )
         self._thread.start()
+        if self._salvager is not None:
+            self._salvager.start()
         return reports
+
+    def _salvage_all(self, leftovers: list[Path]) -> None:
+        for leftover in leftovers:
+            try:
+                self._salvage(leftover)
+            finally:
+                self._salvaging.discard(leftover.name[: -len(ACTIVE_SUFFIX)])
 
     def _salvage(self, leftover: Path) -> SalvageReport:
         report = salvage(leftover)
@@ -299,6 +289,7 @@ class McapLogSink:
     def _run(self, current: OpenFile | None) -> None:
         next_flush = time.monotonic() + self._flush_seconds
         retry_at = time.monotonic() + self._retry_seconds
+        next_budget = time.monotonic() + self._budget_seconds
         while True:
             timeout = max(0.0, next_flush - time.monotonic())
             try:
@@ -325,6 +316,11 @@ class McapLogSink:
                 if now >= next_flush:
                     self._flush(current)
                     next_flush = now + self._flush_seconds
+                if now >= next_budget:
+                    next_budget = now + self._budget_seconds
+                    current = self._keep_budget(current)
+                    if current is None:
+                        retry_at = now + self._retry_seconds
             except Exception as exc:  # OSError: disk full, dir gone; anything else: a bug
                 current = self._fail(current, f"writing {current.active.name}: {_why(exc)}")
                 retry_at = time.monotonic() + self._retry_seconds
@@ -365,7 +361,48 @@ class McapLogSink:
         if current is not None:
             current.close()
 
+    def _keep_budget(self, current: OpenFile | None) -> OpenFile | None:
+        """Delete the oldest finished logs as the budget says; less than ``min_free_bytes``
+        free even so: finish `current`, logging off (-> None). Raises OSError from the
+        directory only when no file is open (see :meth:`_open_file`)."""
+        budget = self._budget
+        if budget is None:
+            return current
+        try:
+            usage = enforce(self.directory, budget, keep_prefixes=tuple(self._salvaging),
+                            on_delete=self._deleted_one)
+        except OSError as exc:
+            if current is None:
+                raise
+            _log.warning("log budget: cannot check %s: %s", self.directory, _why(exc))
+            return current
+        with self._lock:
+            self._free = usage.free_bytes
+        if usage.free_bytes >= budget.min_free_bytes:
+            return current
+        reason = (f"disk almost full: {usage.free_bytes / 2**20:.1f} MiB free in "
+                  f"{self.directory}, below min_free_bytes ({budget.min_free_bytes / 2**20:.1f}"
+                  " MiB), and no finished log left to delete")
+        if current is None:
+            raise OSError(errno.ENOSPC, reason)
+        try:
+            self._finish(current)
+        except Exception as exc:
+            reason += f"; finishing {current.active.name}: {_why(exc)}"
+            self._fail(current, reason)
+            return None
+        self._fail(None, reason)
+        return None
+
+    def _deleted_one(self, path: Path, size: int) -> None:
+        with self._lock:
+            self._deleted += 1
+            self._deleted_bytes += size
+        self._event("log_deleted", f"deleted the oldest log {path.name} ({size} bytes) to stay "
+                    "within the disk budget")
+
     def _open_file(self) -> OpenFile:
+        self._keep_budget(None)  # room first; below min_free_bytes: OSError, logging stays off
         stem = unique_stem(self.directory, log_file_name(self._clock_ns()))
         current = OpenFile(self.directory, stem, self._metadata, index=self._files,
                            opened_ns=self._clock_ns(), fsync=self._fsync)
@@ -427,27 +464,3 @@ class McapLogSink:
                 self._on_event(kind, text)
             except Exception:  # a faulty callback must not stop logging
                 _log.exception("on_event callback failed")
-
-
-class McapLogHandler(logging.Handler):
-    """A logging.Handler writing Python log records to "/log" as foxglove.Log."""
-
-    def __init__(self, sink: LogSink, topic: str = "/log", level: int = logging.NOTSET) -> None:
-        super().__init__(level)
-        self._sink = sink
-        self._topic = topic
-
-    def emit(self, record: logging.LogRecord) -> None:
-        try:
-            stamp_ns = int(record.created * 1e9)
-            payload = log_message(
-                stamp_ns,
-                level_from_python(record.levelno),
-                record.getMessage(),
-                record.name,
-                record.pathname,
-                record.lineno or 0,
-            )
-            self._sink.log(self._topic, payload, stamp_ns)
-        except Exception:  # logging must never raise into the caller
-            self.handleError(record)

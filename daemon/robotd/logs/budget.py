@@ -1,0 +1,96 @@
+"""The log directory's disk budget: delete the oldest finished logs to stay within it.
+
+Two limits (``[log] max_total_bytes`` and ``min_free_bytes``): the daemon's logs together take
+at most ``max_total_bytes``, and the file system keeps at least ``min_free_bytes`` free. When
+either is crossed, finished ``robotd-*.mcap`` files go, oldest first (by the UTC time in their
+name), until both hold again or none is left. The file being written is never deleted (it
+counts towards the total); nor is anything else in the directory, nor a file being salvaged.
+Only the writer thread of :class:`robotd.logs.sink.McapLogSink` calls this.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+from collections.abc import Callable, Collection
+from dataclasses import dataclass
+from pathlib import Path
+
+from robotd.logs import ACTIVE_SUFFIX
+
+_NAME = re.compile(r"^robotd-(\d{8}T\d{6}Z)(?:-(\d+))?(\.recovered(?:-\d+)?)?\.mcap$")
+
+
+@dataclass(frozen=True)
+class Budget:
+    max_total_bytes: int
+    min_free_bytes: int
+
+
+@dataclass(frozen=True)
+class Usage:
+    """What the directory holds after :func:`enforce`."""
+
+    total_bytes: int
+    """Our logs (finished and being written), bytes."""
+    free_bytes: int
+    """Free on the file system, bytes (for an unprivileged process)."""
+    deleted: tuple[tuple[Path, int], ...]
+    """(file, size) deleted this time, oldest first."""
+
+    def within(self, budget: Budget) -> bool:
+        return self.total_bytes <= budget.max_total_bytes and \
+            self.free_bytes >= budget.min_free_bytes
+
+
+def _age(path: Path) -> tuple[str, int, str]:
+    m = _NAME.match(path.name)
+    assert m is not None
+    return m.group(1), int(m.group(2) or 0), path.name
+
+
+def finished_logs(directory: Path) -> list[Path]:
+    """The daemon's finished log files in `directory`, oldest first."""
+    return sorted((p for p in directory.glob("robotd-*.mcap") if _NAME.match(p.name)), key=_age)
+
+
+def _size(path: Path) -> int:
+    try:
+        return path.stat().st_size
+    except FileNotFoundError:
+        return 0
+
+
+def enforce(directory: Path, budget: Budget, *, keep_prefixes: Collection[str] = (),
+            on_delete: Callable[[Path, int], None] | None = None) -> Usage:
+    """Delete the oldest finished logs until `budget` holds (see the module doc). A file whose
+    name starts with one of `keep_prefixes` is kept (a salvage writes it). OSError from
+    listing the directory or reading its free space goes up; a file that cannot be deleted
+    is skipped."""
+    files = finished_logs(directory)
+    sizes = {p: _size(p) for p in files}
+    active = sum(_size(p) for p in directory.glob(f"robotd-*{ACTIVE_SUFFIX}"))
+    total = active + sum(sizes.values())
+    free = shutil.disk_usage(directory).free
+    deleted: list[tuple[Path, int]] = []
+    for path in files:
+        if total <= budget.max_total_bytes and free >= budget.min_free_bytes:
+            break
+        if any(path.name.startswith(prefix) for prefix in keep_prefixes):
+            continue
+        try:
+            os.unlink(path)
+        except FileNotFoundError:
+            pass
+        except OSError:
+            continue
+        size = sizes[path]
+        total -= size
+        free += size
+        deleted.append((path, size))
+        if on_delete is not None:
+            on_delete(path, size)
+    if deleted:  # what the file system says now (blocks, not sizes)
+        free = shutil.disk_usage(directory).free
+    return Usage(total, free, tuple(deleted))

@@ -1,0 +1,96 @@
+"""The log directory's disk budget on a real small disk (an 8 MiB tmpfs): the oldest logs go
+first, each with an event; a full disk turns logging off, freed space turns it back on; the
+control loop never stops (odom ticks without a gap)."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+from mcap.writer import CompressionType, Writer
+
+from robotd.logs.budget import Budget, enforce, finished_logs
+from robotd.logs.salvage import salvage
+from tests.daemon.harness import running_daemon
+from tests.daemon.helpers import wait_for
+
+MiB = 2**20
+
+
+@pytest.fixture
+def small_disk(tmp_path: Path) -> Iterator[Path]:
+    disk = tmp_path / "logs"
+    disk.mkdir()
+    if os.geteuid() != 0:
+        pytest.skip("mounting a tmpfs needs root")
+    subprocess.run(["mount", "-t", "tmpfs", "-o", "size=8m", "tmpfs", str(disk)], check=True)
+    try:
+        yield disk
+    finally:
+        subprocess.run(["umount", "-l", str(disk)], check=True)
+
+
+def old_log(directory: Path, stamp: str, size: int) -> Path:
+    """A finished log of about `size` bytes (incompressible)."""
+    path = directory / f"robotd-{stamp}.mcap"
+    with path.open("wb") as f:
+        w = Writer(f, compression=CompressionType.NONE)
+        w.start()
+        channel = w.register_channel("/blob", "octet-stream", 0)
+        w.add_message(channel, log_time=1, data=os.urandom(size), publish_time=1)
+        w.finish()
+    return path
+
+
+def test_enforce_deletes_oldest_first_never_others(tmp_path: Path) -> None:
+    logs = [old_log(tmp_path, f"2020010{d}T000000Z", 100_000) for d in (3, 1, 2)]
+    other = tmp_path / "notes.mcap"
+    other.write_bytes(b"x" * 100_000)
+    active = tmp_path / "robotd-20200104T000000Z.mcap.active"
+    active.write_bytes(b"y" * 100_000)
+    gone: list[str] = []
+    usage = enforce(tmp_path, Budget(250_000, 0), on_delete=lambda p, n: gone.append(p.name))
+    assert gone == [logs[1].name, logs[2].name]  # 01 then 02: by the time in the name
+    assert [p.name for p in finished_logs(tmp_path)] == [logs[0].name]
+    assert other.exists() and active.exists() and usage.within(Budget(250_000, 0))
+    assert enforce(tmp_path, Budget(1, 0), keep_prefixes=("robotd-20200103",)).deleted == ()
+
+
+def test_budget_full_disk_and_recovery_without_stopping_control(
+    tmp_path: Path, small_disk: Path
+) -> None:
+    old = [old_log(small_disk, f"2020010{d}T000000Z", MiB) for d in range(1, 6)]  # 5 MiB
+    config = tmp_path / "robotd.toml"
+    config.write_text(f"[log]\nmax_total_bytes = {int(3.5 * MiB)}\nmin_free_bytes = "
+                      f"{MiB // 2}\nretry_seconds = 0.5\n")
+    with running_daemon(tmp_path, "/nonexistent", "--sim", "--config", str(config),
+                        name="diskbot") as (daemon, client):
+        # At start (before the bus is up: the events go to stderr and the log): the two
+        # oldest go (5 MiB -> 3 MiB + the new file), one event each.
+        lines = [ln for ln in daemon.stderr().splitlines() if "event log_deleted" in ln]
+        assert [ln.split()[9] for ln in lines] == [old[0].name, old[1].name], lines
+        assert [p.name for p in finished_logs(small_disk)] == [p.name for p in old[2:]]
+        # Fill the disk with something that is not a log: logging has to stop.
+        filler = tmp_path / "logs" / "filler"
+        with filler.open("wb") as f, pytest.raises(OSError):
+            while True:
+                f.write(b"\0" * 65536)
+                f.flush()
+        wait_for(lambda: client.events_since(0, "log_off"), 20)
+        assert not [p for p in small_disk.glob("*.mcap.active") if p.stat().st_size == 0]
+        filler.unlink()  # space is back: logging resumes by itself
+        wait_for(lambda: client.events_since(0, "log_on"), 20)
+        status = wait_for(lambda: (s := client.rec["status"].latest()) and
+                          s["log"]["state"] == "ok" and s, 10)
+        assert status["log"]["deleted"] >= 2
+        ticks = [o["tick"] for _, o in client.rec["odom"].snapshot()]
+        assert ticks == list(range(ticks[0], ticks[0] + len(ticks)))  # no tick missed
+        assert status["loop"]["missed"] == 0
+        assert daemon.stop() == 0
+    # A file the full disk cut may stay .active with what was flushed (salvaged at the next
+    # start); nothing empty is left behind.
+    for n, cut in enumerate(small_disk.glob("*.mcap.active")):
+        assert salvage(cut, tmp_path / f"cut{n}.mcap").messages > 0
