@@ -55,6 +55,7 @@ def test_burst_is_one_wakeup_and_queries_are_answered_on_the_loop() -> None:
 
         bus = Bus(settings, "unit", loop, handler)
         bus.open()
+        bus.declare()
         client = zenoh.open(client_config(settings.listen[0]))
         try:
             await asyncio.sleep(0.3)  # subscriptions propagate
@@ -95,6 +96,7 @@ def test_publish_never_raises_after_close() -> None:
     async def main() -> None:
         bus = Bus(_settings(), "unit2", asyncio.get_running_loop(), lambda items: None)
         bus.open()
+        bus.declare()
         bus.publish("odom", {"x": 1.0})
         bus.publish("odom", {"x": float("nan")})  # not JSON: counted, not raised
         assert bus.stats.publish_errors == 1

@@ -53,16 +53,43 @@ class SalvageReport:
 
 
 class _CountingReader:
-    """A read-only stream wrapper that remembers how many bytes were consumed."""
+    """A read-only stream wrapper that remembers how many bytes were consumed, and ends (as a
+    torn file does) at ``limit``."""
 
-    def __init__(self, raw: IO[bytes]) -> None:
+    def __init__(self, raw: IO[bytes], limit: int) -> None:
         self._raw = raw
         self.position = 0
+        self._limit = limit
 
     def read(self, n: int = -1) -> bytes:
-        data = self._raw.read(n)
+        left = self._limit - self.position
+        data = self._raw.read(left if n < 0 else min(n, left))
         self.position += len(data)
         return data
+
+
+_RECORD_HEADER = struct.Struct("<BQ")
+_KNOWN_OPCODES = frozenset(range(0x01, 0x10))
+"""Header .. DataEnd. The reader skips records of unknown opcodes, as the format allows; in a
+file this sink wrote, one is a corrupted header (a chunk's opcode flipped), and skipping it
+would drop that chunk silently and keep what follows: not a prefix of what was logged."""
+
+
+def _framing_end(raw: IO[bytes], size: int) -> tuple[int, str | None]:
+    """Where the well-framed records end (known opcodes, whole lengths), and why if early."""
+    pos = len(MCAP_MAGIC)
+    while pos + _RECORD_HEADER.size <= size:
+        raw.seek(pos)
+        opcode, length = _RECORD_HEADER.unpack(raw.read(_RECORD_HEADER.size))
+        if opcode not in _KNOWN_OPCODES:
+            return pos, f"unknown record opcode 0x{opcode:02x} at byte {pos}"
+        end = pos + _RECORD_HEADER.size + length
+        if end > size:
+            break
+        pos = end
+        if opcode == 0x02:  # Footer: the closing magic follows
+            return min(size, pos + len(MCAP_MAGIC)), None
+    return pos, None
 
 
 @dataclass
@@ -83,8 +110,9 @@ def _read_whole_records(path: Path) -> _Salvaged:
         if head != MCAP_MAGIC:
             out.error = "not an MCAP file (bad magic)" if head else "empty file"
             return out
+        limit, framing_error = _framing_end(raw, size)
         raw.seek(0)
-        counting = _CountingReader(raw)
+        counting = _CountingReader(raw, limit)
         reader = StreamReader(counting, emit_chunks=True, record_size_limit=2**31)  # type: ignore[arg-type]
         try:
             for record in reader.records:
@@ -106,6 +134,8 @@ def _read_whole_records(path: Path) -> _Salvaged:
                 )
         else:
             out.good_bytes = counting.position
+        if framing_error is not None and out.error is None:
+            out.error = framing_error
     return out
 
 
