@@ -218,7 +218,7 @@ class Daemon:
     def _zero_motors(self, why: str) -> None:
         link = self.link
         if link is not None and link.up:
-            seq = link.send_motor(0, 0)
+            seq = link.zero_motors(why)
             self.sink.log("/serial/motor", {"seq": seq, "left": 0, "right": 0, "why": why},
                           _now_ns())
 

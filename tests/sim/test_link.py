@@ -10,19 +10,59 @@ from typing import Any
 
 import pytest
 
-from robotd.link import Link, LinkCounters, LinkError, LinkState, Receiver, TelemetrySample
+from robotd.link import Link, LinkCounters, LinkError, LinkState, TelemetrySample
 from robotd.protocol import (
     PROTOCOL_VERSION,
     Configure,
     Decoder,
+    Frame,
     MotorCommand,
     Telemetry,
     TelemetryFlags,
     encode,
 )
+from robotd.protocol.receiver import Receiver
 from robotd.sim import ByteFaults, SimBase, SimDevice
 
 Factory = Callable[..., Any]
+
+
+async def until(predicate: Callable[[], bool], timeout: float = 5.0) -> None:
+    """Poll `predicate` until it holds; TimeoutError after `timeout` s."""
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"condition not met within {timeout} s")
+        await asyncio.sleep(0.005)
+
+
+def receive(receiver: Receiver, data: bytes) -> list[Frame]:
+    frames = receiver.feed(data)
+    for frame in frames:
+        receiver.track(frame)
+    return frames
+
+
+def applied(h: Any, seq: int | None) -> Callable[[], bool]:
+    """The device's telemetry names MotorCommand `seq` as its last."""
+
+    def check() -> bool:
+        latest = h.link.latest_telemetry()
+        return latest is not None and latest.telemetry.last_motor_seq == seq
+
+    return check
+
+
+def newer_than(h: Any, sample: TelemetrySample | None) -> Callable[[], bool]:
+    """A sample newer than `sample` (or any, if None) is the link's latest."""
+
+    def check() -> bool:
+        latest = h.link.latest_telemetry()
+        return latest is not None and (
+            sample is None or latest.telemetry.mcu_us != sample.telemetry.mcu_us
+        )
+
+    return check
 
 
 # ---------------------------------------------------------------- sans-I/O receiver
@@ -41,7 +81,9 @@ def test_receiver_with_1e3_corruption_accepts_no_bad_frame() -> None:
         wire = device.take_output()
         sent += [f.message for f in clean.feed(wire) if isinstance(f.message, Telemetry)]
         accepted += [
-            f.message for f in receiver.feed(faults.apply(wire)) if isinstance(f.message, Telemetry)
+            f.message
+            for f in receive(receiver, faults.apply(wire))
+            if isinstance(f.message, Telemetry)
         ]
     c = receiver.counters
     assert len(sent) == 5000
@@ -61,17 +103,17 @@ def test_receiver_with_1e3_corruption_accepts_no_bad_frame() -> None:
 def test_receiver_counts_sequence_gaps_and_restarts_on_hello() -> None:
     device = SimDevice()
     receiver = Receiver()
-    receiver.feed(device.take_output())
+    receive(receiver, device.take_output())
     device.advance(0.1)
     out = device.take_output()
     frames = Decoder().feed(out)
     assert len(frames) == 5
     # Drop the 2nd and 3rd frames on the floor.
     chunks = out.split(b"\x00")
-    receiver.feed(b"\x00".join([chunks[0], chunks[3], chunks[4], b""]))
+    receive(receiver, b"\x00".join([chunks[0], chunks[3], chunks[4], b""]))
     assert receiver.counters.frames_missing == 2
     device.reboot()  # new Hello, seq restarts at 0: not a gap
-    receiver.feed(device.take_output())
+    assert receiver.track(receive(receiver, device.take_output())[0]) is True
     assert receiver.counters.frames_missing == 2
 
 
@@ -79,20 +121,17 @@ def test_receiver_counts_sequence_gaps_and_restarts_on_hello() -> None:
 def test_link_reads_telemetry_at_the_telemetry_rate(sim_link: Factory) -> None:
     async def main() -> None:
         async with sim_link() as h:
-            q = h.link.subscribe(maxsize=1000)
-            callback: list[TelemetrySample] = []
-            h.link.on_telemetry = callback.append
+            got: list[TelemetrySample] = []
+            h.link.on_telemetry = got.append
             start = h.sim.snapshot().telemetry_sent
-            await asyncio.sleep(1.0)
+            await h.wait_for(lambda: h.sim.snapshot().telemetry_sent - start >= 50)
             sent = h.sim.snapshot().telemetry_sent - start
-            got = q.qsize()
-            assert sent >= 40  # the sim's own 20 ms clock
-            assert got >= 0.8 * sent
-            assert len(callback) == got
+            assert len(got) >= 0.8 * sent  # the rest still in flight
             latest = h.link.latest_telemetry()
             assert latest is not None and isinstance(latest.telemetry, Telemetry)
-            sample = await h.link.next_telemetry(timeout=2.0)
-            assert sample.telemetry.mcu_us > latest.telemetry.mcu_us
+            await h.wait_for(newer_than(h, latest))
+            mcu = [s.telemetry.mcu_us for s in got]
+            assert mcu == sorted(mcu) and not any(s.rebooted for s in got)
             assert h.link.counters.crc_errors == 0 and h.link.counters.frames_missing == 0
 
     asyncio.run(main())
@@ -111,33 +150,37 @@ def test_motor_commands_reach_the_base_with_seq(sim_link: Factory) -> None:
                 )
             )
             assert h.sim.snapshot().pwm == (180, -90)
-            for _ in range(10):
-                h.link.send_motor(180, -90)
-                await asyncio.sleep(0.05)
-            snap = h.sim.snapshot()
-            assert snap.counts[0] > 0 > snap.counts[1]  # both wheels' own forward sense
-            assert h.link.counters.writes >= 12  # HelloRequest + commands
+
+            def moved() -> bool:  # both wheels' own forward sense
+                counts = h.sim.snapshot().counts
+                return counts[0] > 50 and counts[1] < -25
+
+            # Keep commanding, as the control loop does, each one once it has been applied.
+            while not moved():
+                await h.wait_for(applied(h, h.link.send_motor(180, -90)))
+            assert h.link.counters.writes >= 3  # HelloRequest + commands
+            assert h.link.firmware_report.applying
             with pytest.raises(ValueError, match="left"):
                 h.link.send_motor(40000, 0)
 
     asyncio.run(main())
 
 
-def test_requests_configure_ping_reset(sim_link: Factory) -> None:
+def test_configure_request(sim_link: Factory) -> None:
     async def main() -> None:
         async with sim_link() as h:
-            assert await h.link.ping() >= 0
-            await h.link.configure(10, 1000)
+            ack = await h.link.configure(10, 1000)
+            assert ack.acked_type == 0x03
             assert h.sim.snapshot().pwm == (0, 0)
             assert h.sim.device.telemetry_period_ms == 10
             with pytest.raises(LinkError, match="BAD_VALUE"):
                 await h.link.configure(1, 300)
             assert any(kind == "device_error" for _, kind, _ in h.events)
-            h.link.send_motor(200, 200)
-            await asyncio.sleep(0.2)
-            await h.link.reset_counts()
-            assert abs(h.sim.snapshot().counts[0]) < 30
+            assert h.link.counters.acks_unmatched == 0
             assert h.link.up
+            await h.link.close()
+            with pytest.raises(LinkError, match="cannot send Configure"):
+                await h.link.configure(20, 300)
 
     asyncio.run(main())
 
@@ -145,6 +188,11 @@ def test_requests_configure_ping_reset(sim_link: Factory) -> None:
 def test_unplug_reports_down_and_replug_reports_up(sim_link: Factory) -> None:
     async def main() -> None:
         async with sim_link(loss_timeout=0.5) as h:
+            # Up long enough that the replugged device's clock restarts below this one's.
+            await h.wait_for(
+                lambda: (s := h.link.latest_telemetry()) is not None
+                and s.telemetry.mcu_us >= 300_000
+            )
             t_unplug = time.monotonic()
             h.sim.unplug()
             t_down = await h.wait_state(up=False, after=t_unplug)
@@ -153,7 +201,7 @@ def test_unplug_reports_down_and_replug_reports_up(sim_link: Factory) -> None:
             assert not h.link.up
             assert h.link.send_motor(10, 10) is None
             assert h.link.counters.writes_dropped == 1
-            await asyncio.sleep(0.3)  # a few failed reopen attempts
+            await h.wait_for(lambda: h.link.counters.open_failures >= 2)
             t_replug = time.monotonic()
             h.sim.replug()
             t_up = await h.wait_state(up=True, after=t_replug)
@@ -162,7 +210,10 @@ def test_unplug_reports_down_and_replug_reports_up(sim_link: Factory) -> None:
             assert t_up - t_replug < 5.0  # measured: well under 1 s
             assert h.link.counters.reconnects == 1
             assert h.link.counters.losses == 1
-            await h.link.next_telemetry(timeout=2.0)
+            await h.wait_for(newer_than(h, None))
+            # The replugged device booted: its counts restarted, the sample says so.
+            await h.wait_for(lambda: h.link.counters.device_reboots == 1)
+            assert any(kind == "device_rebooted" for _, kind, _ in h.events)
 
     asyncio.run(main())
 
@@ -176,7 +227,8 @@ def test_silent_telemetry_is_a_loss(sim_link: Factory) -> None:
             assert "telemetry silent" in h.states[-1][2]
             h.sim.stall_telemetry(False)
             await h.wait_state(up=True, after=time.monotonic())
-            await h.link.next_telemetry(timeout=2.0)
+            await h.wait_for(newer_than(h, None))
+            assert h.link.counters.device_reboots == 0  # its clock went on: not a reboot
 
     asyncio.run(main())
 
@@ -206,23 +258,68 @@ def test_version_mismatch_is_reported_not_fatal(sim_base: SimBase, sim_link: Fac
 def test_reboot_while_up_is_an_event(sim_link: Factory) -> None:
     async def main() -> None:
         async with sim_link(configure=Configure(telemetry_period_ms=10, watchdog_ms=300)) as h:
+            got: list[TelemetrySample] = []
+            h.link.on_telemetry = got.append
             await h.wait_for(lambda: h.sim.device.telemetry_period_ms == 10)
             h.sim.reboot()
             await h.wait_for(lambda: h.link.counters.device_reboots == 1)
             assert any(kind == "device_rebooted" for _, kind, _ in h.events)
             # The link said hello again (clearing JUST_BOOTED) and re-sent its Configure.
             await h.wait_for(lambda: h.sim.device.telemetry_period_ms == 10)
-            sample = await h.link.next_telemetry(timeout=2.0)
-            assert not sample.telemetry.flags & TelemetryFlags.JUST_BOOTED
+            await h.wait_for(
+                lambda: bool(got) and not got[-1].telemetry.flags & TelemetryFlags.JUST_BOOTED
+            )
             assert h.link.counters.device_reboots == 1  # the re-hello reply is not a reboot
             assert h.link.up
             assert h.link.counters.frames_missing == 0
+            # Exactly one sample says the counts restarted; all later ones carry the epoch.
+            assert [s.epoch for s in got if s.rebooted] == [1]
+            first = next(i for i, s in enumerate(got) if s.rebooted)
+            assert all(s.epoch == 1 for s in got[first:])
+            assert h.link.firmware_report.reboots == 1
             # A reboot whose Hello is lost is still seen, from the JUST_BOOTED flag.
             h.sim.set_drop(1.0)
+            sent = h.sim.snapshot().telemetry_sent
             h.sim.reboot()
-            await asyncio.sleep(0.05)
+            await h.wait_for(lambda: h.sim.snapshot().telemetry_sent >= sent + 3)
             h.sim.set_drop(0.0)
             await h.wait_for(lambda: h.link.counters.device_reboots == 2)
+            assert [s.epoch for s in got if s.rebooted] == [1, 2]
+
+    asyncio.run(main())
+
+
+def test_lost_host_commands_are_reported_then_recovery(sim_link: Factory) -> None:
+    """The firmware's own telemetry shows its watchdog tripping while the host keeps sending:
+    event firmware_not_applying and the report; when commands get through again, recovery."""
+
+    async def main() -> None:
+        async with sim_link() as h:
+            async def control_loop() -> None:  # 10 Hz, as the daemon's
+                while True:
+                    h.link.send_motor(80, 80)
+                    await asyncio.sleep(0.1)
+
+            loop = asyncio.create_task(control_loop())
+            try:
+                await h.wait_for(lambda: h.sim.snapshot().pwm == (80, 80))
+                h.sim.set_drop(1.0, to_device=True)
+                await h.wait_for(lambda: not h.link.firmware_report.applying)
+                report = h.link.firmware_report
+                assert report.watchdog_tripped and not report.pwm_mismatch
+                assert [k for _, k, _ in h.events if k.startswith("firmware")] == [
+                    "firmware_not_applying"
+                ]
+                assert h.link.up  # telemetry still flows: the link itself is fine
+                h.sim.set_drop(0.0, to_device=True)
+                await h.wait_for(lambda: h.link.firmware_report.applying)
+                assert [k for _, k, _ in h.events if k.startswith("firmware")] == [
+                    "firmware_not_applying",
+                    "firmware_applying",
+                ]
+                assert not h.link.firmware_report.watchdog_tripped
+            finally:
+                loop.cancel()
 
     asyncio.run(main())
 
@@ -231,16 +328,18 @@ def test_corrupted_line_over_the_pty(sim_link: Factory) -> None:
     async def main() -> None:
         async with sim_link() as h:
             h.sim.set_corruption(1e-2)
-            q = h.link.subscribe(maxsize=1000)
-            await asyncio.sleep(1.0)
+            samples: list[TelemetrySample] = []
+            h.link.on_telemetry = samples.append
             c = h.link.counters
-            assert c.crc_errors + c.cobs_errors + c.decode_errors > 0
-            assert c.frames_missing > 0
-            samples = [q.get_nowait() for _ in range(q.qsize())]
-            assert len(samples) > 20
+            await h.wait_for(
+                lambda: len(samples) > 20
+                and c.crc_errors + c.cobs_errors + c.decode_errors > 0
+                and c.frames_missing > 0
+            )
             mcu = [s.telemetry.mcu_us for s in samples]
             assert mcu == sorted(mcu)
             assert all(s.telemetry.mcu_us % 20_000 == 0 for s in samples)
+            assert not any(s.rebooted for s in samples)
             assert h.link.up
 
     asyncio.run(main())
@@ -258,9 +357,9 @@ def test_close_sends_zero_pwm_first(sim_link: Factory) -> None:
             await h.wait_for(lambda: h.sim.snapshot().pwm == (0, 0), timeout=2.0)
             assert h.sim.counters().motor_commands == commands + 1  # not the 5 s watchdog
             assert h.sim.counters().watchdog_trips == 0
-            await asyncio.sleep(0.2)
-            assert h.link.state is LinkState.CLOSED  # run() ended: no reconnect
+            assert h.link.state is LinkState.CLOSED  # run() ended (close awaited it)
             assert h.link.counters.connects == 1
+            assert h.link.zero_motors("again") is None  # the port is closed
 
     asyncio.run(main())
 
@@ -270,8 +369,7 @@ def test_cancelling_run_closes_the_port(sim_base: SimBase) -> None:
         states: list[tuple[bool, str]] = []
         link = Link(sim_base.path, on_state=lambda up, r: states.append((up, r)))
         task = asyncio.create_task(link.run())
-        while not link.up:
-            await asyncio.sleep(0.01)
+        await until(lambda: link.up)
         task.cancel()
         with pytest.raises(asyncio.CancelledError):
             await task
@@ -296,8 +394,7 @@ def test_missing_device_keeps_retrying(tmp_path: Path) -> None:
             on_state=lambda up, r: states.append((up, r)),
         )
         task = asyncio.create_task(link.run())
-        while link.counters.open_failures < 3:
-            await asyncio.sleep(0.01)
+        await until(lambda: link.counters.open_failures >= 3)
         assert not task.done()
         assert link.state is LinkState.DOWN
         assert len(states) == 1 and "cannot open" in states[0][1]  # reported once, not spammed
@@ -308,7 +405,9 @@ def test_missing_device_keeps_retrying(tmp_path: Path) -> None:
     asyncio.run(main())
 
 
-@pytest.mark.parametrize("name", ["loss_timeout", "handshake_timeout", "backoff_initial"])
+@pytest.mark.parametrize(
+    "name", ["loss_timeout", "handshake_timeout", "backoff_initial", "request_timeout"]
+)
 def test_bad_link_arguments(name: str) -> None:
     with pytest.raises(ValueError, match=name):
         Link("/dev/null", **{name: 0})
@@ -341,23 +440,15 @@ def test_cancelling_run_while_driving_sends_zero_first(sim_base: SimBase) -> Non
     async def main() -> None:
         link = Link(sim_base.path, configure=Configure(telemetry_period_ms=20, watchdog_ms=5000))
         task = asyncio.create_task(link.run())
-        while not (link.up and sim_base.snapshot().pwm == (0, 0)):
-            await asyncio.sleep(0.01)
-        while sim_base.device.watchdog_ms != 5000:
-            await asyncio.sleep(0.01)
+        await until(lambda: link.up and sim_base.device.watchdog_ms == 5000)
         link.send_motor(120, -120)
-        while sim_base.snapshot().pwm != (120, -120):
-            await asyncio.sleep(0.01)
+        await until(lambda: sim_base.snapshot().pwm == (120, -120))
         commands = sim_base.counters().motor_commands
         task.cancel()
         with pytest.raises(asyncio.CancelledError):
             await task
         assert link.send_motor(50, 50) is None  # the port is closed: nothing claims success
-        for _ in range(200):
-            if sim_base.snapshot().pwm == (0, 0):
-                break
-            await asyncio.sleep(0.01)
-        assert sim_base.snapshot().pwm == (0, 0)
+        await until(lambda: sim_base.snapshot().pwm == (0, 0))
         assert sim_base.counters().motor_commands == commands + 1
         assert sim_base.counters().watchdog_trips == 0
 

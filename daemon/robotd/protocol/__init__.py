@@ -1,9 +1,12 @@
-"""The robot base serial protocol, sans-I/O (bytes in -> frames out; messages -> bytes).
+"""The robot base serial protocol, sans-I/O (bytes in -> frames out; messages -> bytes), and
+the link's policy over it (``session.LinkSession``).
 
 Spec: ``schemas/serial-protocol.md``; shared test vectors: ``schemas/serial-vectors.json``.
 """
 
+from .actions import LinkCounters, LinkState, TelemetrySample
 from .cobs import CobsError, cobs_decode, cobs_encode
+from .firmware import FirmwareReport
 from .framing import (
     DELIMITER,
     Decoder,
@@ -45,6 +48,7 @@ from .messages import (
     TelemetryFlags,
     configure_problem,
 )
+from .session import LinkSession
 
 __all__ = [
     "BAUD",
@@ -68,10 +72,14 @@ __all__ = [
     "DecoderStats",
     "Error",
     "ErrorCode",
+    "FirmwareReport",
     "Frame",
     "FrameError",
     "Hello",
     "HelloRequest",
+    "LinkCounters",
+    "LinkSession",
+    "LinkState",
     "Message",
     "MessageType",
     "MotorCommand",
@@ -80,6 +88,7 @@ __all__ = [
     "ResetCounts",
     "Telemetry",
     "TelemetryFlags",
+    "TelemetrySample",
     "cobs_decode",
     "cobs_encode",
     "configure_problem",

@@ -1,0 +1,50 @@
+"""Device bytes -> good frames, with the link's receive counters and sequence-gap tracking."""
+
+from __future__ import annotations
+
+from .actions import LinkCounters
+from .framing import Decoder, Frame
+from .messages import Hello, Telemetry
+
+
+class Receiver:
+    """Sans-I/O. ``feed`` decodes and counts what was rejected; ``track`` is called for each
+    good frame (fed or not) and tells whether it is a boot Hello."""
+
+    def __init__(self, counters: LinkCounters | None = None) -> None:
+        self.counters = counters if counters is not None else LinkCounters()
+        self.reset()
+
+    def reset(self) -> None:
+        """A new connection: partial frames and the sequence expectation are forgotten."""
+        self.decoder = Decoder()
+        self._seen = self.decoder.stats.as_dict()
+        self._last_seq: int | None = None
+
+    def feed(self, data: bytes) -> list[Frame]:
+        """Good frames in `data` (any chunking); never raises."""
+        frames = self.decoder.feed(data)
+        stats = self.decoder.stats.as_dict()
+        delta = {k: stats[k] - self._seen[k] for k in stats}
+        self._seen = stats
+        c = self.counters
+        c.bytes_rx += len(data)
+        c.crc_errors += delta["bad_crc"]
+        c.cobs_errors += delta["bad_cobs"]
+        c.decode_errors += delta["bad_length"] + delta["unknown_type"] + delta["oversized"]
+        return frames
+
+    def track(self, frame: Frame) -> bool:
+        """Count one good frame and the device frames lost before it; True for a boot Hello."""
+        c = self.counters
+        c.frames += 1
+        if isinstance(frame.message, Telemetry):
+            c.telemetry += 1
+        # The boot Hello has seq 0 (spec §3); a reply numbered 0 follows a 255.
+        boot = isinstance(frame.message, Hello) and frame.seq == 0 and self._last_seq != 255
+        if boot:
+            self._last_seq = None  # a boot restarts the device's numbering
+        elif self._last_seq is not None:
+            c.frames_missing += (frame.seq - self._last_seq - 1) % 256
+        self._last_seq = frame.seq
+        return boot

@@ -1,0 +1,473 @@
+"""The serial link's policy as a sans-I/O state machine: what to send, when, and what it means.
+
+``LinkSession`` holds everything the host decides about the device (spec
+``schemas/serial-protocol.md`` §5): the handshake (HelloRequest re-sent until a Hello, a stale
+boot Hello confirmed by a reply, the version check), requests matched to their Ack/Error by
+sequence number, the loss of telemetry, device reboots, and whether the firmware applies the
+host's commands (``FirmwareWatch``). It performs no I/O and reads no clock: the shell
+(``robotd.link``) passes bytes and the time in, and carries out the returned actions
+(``robotd.protocol.actions``) in order.
+
+Transport events come in as ``opening``, ``open_failed``, ``connected``, ``receive``/
+``on_frame``, ``disconnected`` and ``closed``; the shell calls ``on_timer`` by
+``next_deadline``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from .actions import (
+    Action,
+    Close,
+    Deliver,
+    LinkCounters,
+    LinkState,
+    Rebooted,
+    Report,
+    Resolve,
+    Send,
+    StateChanged,
+    TelemetrySample,
+)
+from .firmware import FirmwareReport, FirmwareWatch
+from .framing import DELIMITER, Frame, encode
+from .messages import (
+    DEFAULT_TELEMETRY_PERIOD_MS,
+    DEFAULT_WATCHDOG_MS,
+    PROTOCOL_VERSION,
+    TELEMETRY_PERIOD_MS_RANGE,
+    Ack,
+    Configure,
+    Error,
+    ErrorCode,
+    Hello,
+    HelloRequest,
+    Message,
+    MessageType,
+    MotorCommand,
+    Telemetry,
+    TelemetryFlags,
+)
+from .receiver import Receiver
+
+
+@dataclass
+class _Pending:
+    request: int | None  # None: the session's own Configure (on connect, after a reboot)
+    message: Configure
+    deadline: float
+
+
+def _int32(value: int) -> int:
+    return (value + 0x8000_0000) % 0x1_0000_0000 - 0x8000_0000
+
+
+class LinkSession:
+    """One link's policy over its whole life (all connections)."""
+
+    def __init__(
+        self,
+        port: str,
+        *,
+        configure: Configure | None = None,
+        handshake_timeout: float = 0.5,
+        handshake_deadline: float = 5.0,
+        loss_timeout: float = 0.5,
+        request_timeout: float = 0.5,
+        report_samples: int = 2,
+    ) -> None:
+        for name, value in (
+            ("handshake_timeout", handshake_timeout),
+            ("handshake_deadline", handshake_deadline),
+            ("loss_timeout", loss_timeout),
+            ("request_timeout", request_timeout),
+        ):
+            if not value > 0:
+                raise ValueError(f"Link {name} must be > 0 s, got {value!r}")
+        self.port = port
+        self.configure_on_connect = configure
+        self.handshake_timeout = handshake_timeout
+        self.handshake_deadline = handshake_deadline
+        self.loss_timeout = loss_timeout
+        self.request_timeout = request_timeout
+        self.counters = LinkCounters()
+        self._receiver = Receiver(self.counters)
+        self.state = LinkState.CLOSED
+        self.reason = "not started"
+        self.last_error: str | None = None  # the most recent failure, for status
+        self.hello: Hello | None = None  # the device's last good Hello
+        self._firmware = FirmwareWatch(report_samples)
+        self._reported_up: bool | None = None
+        self._tx_seq = 0
+        self._requests = 0
+        self._epoch = 0
+        self._flag_next = False  # the next delivered sample is the first after a reboot
+        self._baseline_mcu: int | None = None  # mcu_us of the last delivered sample
+        self._connected = False
+        self._new_connection()
+
+    def _new_connection(self) -> None:
+        self._receiver.reset()
+        self._pending: dict[int, _Pending] = {}
+        self._may_drive = False  # up on this connection with a compatible device
+        self._last_hello: Hello | None = None  # newest Hello on this connection
+        self._mismatch_error = False  # the device answered Error VERSION_MISMATCH
+        self._confirm_at: float | None = None  # re-asked after a boot Hello; decide by then
+        self._retry_at = 0.0
+        self._give_up_at = 0.0
+        self._booted_cleared = False  # saw JUST_BOOTED cleared on this connection
+        self._delivered = False  # a sample was delivered on this connection
+        self._last_rx = 0.0
+        self._telemetry_period = DEFAULT_TELEMETRY_PERIOD_MS / 1000
+        self._watchdog = DEFAULT_WATCHDOG_MS / 1000
+        self._firmware.forget_commands()
+
+    # ------------------------------------------------------------------ reading
+    @property
+    def up(self) -> bool:
+        return self.state is LinkState.UP
+
+    @property
+    def firmware_report(self) -> FirmwareReport:
+        return self._firmware.report(self.counters.device_reboots)
+
+    @property
+    def loss_after(self) -> float:
+        """Telemetry silence that is a loss: never shorter than 3 telemetry periods."""
+        return max(self.loss_timeout, 3 * self._telemetry_period)
+
+    @property
+    def next_deadline(self) -> float | None:
+        """When ``on_timer`` must run next (host time), or None while nothing is due."""
+        times = [p.deadline for p in self._pending.values()]
+        if self.state is LinkState.HANDSHAKE:
+            times += [self._retry_at, self._give_up_at]
+            if self._confirm_at is not None:
+                times.append(self._confirm_at)
+        elif self.state is LinkState.UP:
+            times.append(self._last_rx + self.loss_after)
+        return min(times) if times else None
+
+    # ------------------------------------------------------------------ transport events
+    def opening(self, now: float) -> list[Action]:
+        return self._set(LinkState.CONNECTING, f"opening {self.port}", report=False)
+
+    def open_failed(self, reason: str, now: float) -> list[Action]:
+        self.counters.open_failures += 1
+        return self._set(LinkState.DOWN, reason)
+
+    def connected(self, now: float) -> list[Action]:
+        """The port is open: say hello. A leading 0x00 ends whatever partial frame the device
+        holds (spec §2)."""
+        self._new_connection()
+        self._connected = True
+        self._give_up_at = now + self.handshake_deadline
+        self._retry_at = now + self.handshake_timeout
+        actions = self._set(LinkState.HANDSHAKE, "waiting for Hello", report=False)
+        return [*actions, Send(DELIMITER), self._send(HelloRequest(PROTOCOL_VERSION))]
+
+    def disconnected(self, reason: str, now: float) -> list[Action]:
+        """The port is closed (error, device gone, or after our own Close)."""
+        if not self._connected:
+            return []
+        actions = self._end_connection()
+        if self.state is LinkState.UP:
+            self.counters.losses += 1
+            actions += self._set(LinkState.DOWN, reason)
+        elif self.state is LinkState.HANDSHAKE:
+            self.counters.handshake_failures += 1
+            actions += self._set(LinkState.DOWN, f"port closed during handshake: {reason}")
+        return actions
+
+    def closed(self) -> list[Action]:
+        """The link is stopped for good."""
+        return [*self._end_connection(), *self._set(LinkState.CLOSED, "closed")]
+
+    def receive(self, data: bytes, now: float) -> list[Action]:
+        """Device bytes, any chunking; never raises."""
+        frames = self._receiver.feed(data)
+        actions: list[Action] = []
+        for frame in frames:
+            actions += self.on_frame(frame, now)
+        return actions
+
+    def on_frame(self, frame: Frame, now: float) -> list[Action]:
+        """One good frame from the device."""
+        boot = self._receiver.track(frame)
+        msg = frame.message
+        if isinstance(msg, Telemetry):
+            return self._telemetry(frame, msg, now)
+        if isinstance(msg, Hello):
+            return self._hello(msg, boot, now)
+        if isinstance(msg, Ack):
+            return self._answer(msg.acked_type, msg.acked_seq, msg, None)
+        if isinstance(msg, Error):
+            return self._error(msg, now)
+        return []  # Pong (never asked for) or a host->device type echoed back: nothing to do
+
+    def on_timer(self, now: float) -> list[Action]:
+        actions: list[Action] = []
+        for seq, p in list(self._pending.items()):
+            if now >= p.deadline:
+                del self._pending[seq]
+                error = f"no answer to Configure within {self.request_timeout} s"
+                actions.append(self._failed(p, error))
+        if self.state is LinkState.HANDSHAKE:
+            if self._confirm_at is not None and now >= self._confirm_at:
+                return actions + self._decide(now)
+            if now >= self._give_up_at:
+                if self._mismatch_error:
+                    return actions + self._incompatible(self._last_hello)
+                self.counters.handshake_failures += 1
+                msg = f"no Hello from {self.port} within {self.handshake_deadline} s"
+                return [
+                    *actions,
+                    Report("handshake_timeout", msg),
+                    *self._set(LinkState.DOWN, msg),
+                    Close(msg),
+                ]
+            if now >= self._retry_at:
+                # Re-ask: an Uno reboots when the port opens and is deaf for about 1 s.
+                self._retry_at = now + self.handshake_timeout
+                actions.append(self._send(HelloRequest(PROTOCOL_VERSION)))
+        elif self.state is LinkState.UP:
+            silent = now - self._last_rx
+            if silent >= self.loss_after:
+                self.counters.losses += 1
+                reason = f"telemetry silent for {silent:.2f} s (loss timeout {self.loss_after} s)"
+                actions += [*self._set(LinkState.DOWN, reason), Close(reason)]
+        return actions
+
+    # ------------------------------------------------------------------ host requests
+    def motor(self, left: int, right: int, now: float) -> list[Action]:
+        """A MotorCommand if the link is up (else counted as dropped and nothing is sent)."""
+        message = MotorCommand(left=left, right=right)  # ValueError if not int16: a caller bug
+        if self.state is not LinkState.UP:
+            self.counters.writes_dropped += 1
+            return []
+        return [self._motor(message, now)]
+
+    def zero_motors(self, now: float) -> list[Action]:
+        """PWM 0 now, while the port is open and the device is one we may drive (also in the
+        moment between our own Close and the port closing)."""
+        if not (self._connected and self._may_drive):
+            return []
+        return [self._motor(MotorCommand(left=0, right=0), now)]
+
+    def configure(self, message: Configure, now: float) -> tuple[int, list[Action]]:
+        """Ask the device for a telemetry period and watchdog; answered by a ``Resolve`` with
+        the returned request number (Ack, or an error: refused, no answer, link down)."""
+        self._requests += 1
+        request = self._requests
+        if self.state is not LinkState.UP:
+            error = f"link is {self.state.value}: cannot send Configure"
+            return request, [Resolve(request, None, error)]
+        return request, [self._request(message, request, now)]
+
+    # ------------------------------------------------------------------ internals
+    def _send(self, message: Message) -> Send:
+        seq = self._tx_seq
+        self._tx_seq = (seq + 1) % 256
+        return Send(encode(message, seq), Frame(seq, message))
+
+    def _motor(self, message: MotorCommand, now: float) -> Send:
+        send = self._send(message)
+        assert send.frame is not None
+        self._firmware.sent(send.frame.seq, message.left, message.right, now)
+        return send
+
+    def _request(self, message: Configure, request: int | None, now: float) -> Send:
+        send = self._send(message)
+        assert send.frame is not None
+        self._pending[send.frame.seq] = _Pending(request, message, now + self.request_timeout)
+        return send
+
+    def _failed(self, p: _Pending, error: str) -> Action:
+        if p.request is None:
+            return Report("configure_rejected", error)
+        return Resolve(p.request, None, error)
+
+    def _end_connection(self) -> list[Action]:
+        self._connected = False
+        self._may_drive = False
+        pending, self._pending = self._pending, {}
+        return [self._failed(p, "link lost") for p in pending.values() if p.request is not None]
+
+    def _set(self, state: LinkState, reason: str, *, report: bool = True) -> list[Action]:
+        self.state, self.reason = state, reason
+        if report and state is not LinkState.UP:
+            self.last_error = reason
+        up = state is LinkState.UP
+        # Changes of up-ness are reported (and the first failure after start), not every
+        # retry; each failure is still in last_error, and mismatches/timeouts are events too.
+        if report and self._reported_up is not up:
+            self._reported_up = up
+            return [StateChanged(up, reason)]
+        return []
+
+    def _hello(self, msg: Hello, boot: bool, now: float) -> list[Action]:
+        if self.state is LinkState.HANDSHAKE:
+            self._last_hello = msg
+            if boot and self._confirm_at is None:
+                # A boot Hello may be stale (buffered before a reflash or a reboot): ask once
+                # more and prefer the reply, which proves what answers now.
+                self._confirm_at = now + self.handshake_timeout
+                return [self._send(HelloRequest(PROTOCOL_VERSION))]
+            return self._decide(now)
+        if self.state is not LinkState.UP:
+            return []
+        self._last_hello = msg
+        if msg.protocol_version != PROTOCOL_VERSION:
+            # Reflashed under us with another protocol: drop; the next handshake re-checks.
+            self.counters.device_reboots += 1
+            return self._incompatible(msg, "device rebooted: ")
+        self.hello = msg
+        if boot:  # only a boot Hello means a reboot; the others are replies
+            return self._rebooted("boot Hello", now, resend=True)
+        return []
+
+    def _decide(self, now: float) -> list[Action]:
+        """End of the handshake: the newest Hello wins."""
+        hello = self._last_hello
+        self._confirm_at = None
+        if hello is None or hello.protocol_version != PROTOCOL_VERSION or self._mismatch_error:
+            return self._incompatible(hello)
+        self.hello = hello
+        lo, hi = TELEMETRY_PERIOD_MS_RANGE
+        self._telemetry_period = min(max(hello.telemetry_period_ms, lo), hi) / 1000
+        self._watchdog = hello.watchdog_ms / 1000
+        self.counters.connects += 1
+        if self.counters.connects > 1:
+            self.counters.reconnects += 1
+        self._last_rx = now
+        self._may_drive = True
+        actions = self._set(
+            LinkState.UP,
+            f"connected to {self.port}: firmware {hello.fw_major}.{hello.fw_minor}."
+            f"{hello.fw_patch}, protocol {hello.protocol_version}, telemetry every "
+            f"{hello.telemetry_period_ms} ms",
+        )
+        if self.configure_on_connect is not None:
+            actions.append(self._request(self.configure_on_connect, None, now))
+        return actions
+
+    def _incompatible(self, hello: Hello | None, prefix: str = "") -> list[Action]:
+        """The device speaks another protocol: never drive it, retry only slowly (spec §5)."""
+        c = self.counters
+        c.version_mismatches += 1
+        if self.state is LinkState.UP:
+            c.losses += 1
+        else:
+            c.handshake_failures += 1
+        self._may_drive = False
+        if hello is not None:
+            msg = (
+                f"version mismatch: device on {self.port} (firmware {hello.fw_major}."
+                f"{hello.fw_minor}.{hello.fw_patch}) speaks serial protocol version "
+                f"{hello.protocol_version}, this host speaks version {PROTOCOL_VERSION}: "
+                f"update robotd or reflash the firmware"
+            )
+        else:
+            msg = f"version mismatch: device on {self.port} rejected protocol {PROTOCOL_VERSION}"
+        reason = prefix + msg
+        return [
+            Report("version_mismatch", msg),
+            *self._set(LinkState.VERSION_MISMATCH, reason),
+            Close(reason, incompatible=True),
+        ]
+
+    def _error(self, msg: Error, now: float) -> list[Action]:
+        self.counters.device_errors += 1
+        detail = (
+            f"device rejected {_name(MessageType, msg.rejected_type)} seq {msg.rejected_seq}: "
+            f"{_name(ErrorCode, msg.code)}"
+        )
+        self.last_error = detail
+        actions: list[Action] = [Report("device_error", detail)]
+        actions += self._answer(msg.rejected_type, msg.rejected_seq, None, detail)
+        if (
+            msg.rejected_type == MessageType.HELLO_REQUEST
+            and msg.code == ErrorCode.VERSION_MISMATCH
+        ):
+            self._mismatch_error = True  # in the handshake the Hello decides (it names versions)
+            if self.state is LinkState.UP:
+                # We went up on a stale Hello; the device disagrees: drop, handshake again.
+                actions += self._incompatible(self._last_hello)
+        return actions
+
+    def _answer(self, type_: int, seq: int, ack: Ack | None, error: str | None) -> list[Action]:
+        """An Ack or Error for the request sent with `seq`, matched on seq and type."""
+        p = self._pending.get(seq)
+        if p is None or type_ != p.message.TYPE:
+            if ack is not None:
+                self.counters.acks_unmatched += 1
+            return []
+        del self._pending[seq]
+        if error is not None:
+            return [self._failed(p, error)]
+        # The device now runs these settings: loss detection and judging follow them.
+        lo, hi = TELEMETRY_PERIOD_MS_RANGE
+        self._telemetry_period = min(max(p.message.telemetry_period_ms, lo), hi) / 1000
+        self._watchdog = p.message.watchdog_ms / 1000
+        return [] if p.request is None else [Resolve(p.request, ack)]
+
+    def _telemetry(self, frame: Frame, t: Telemetry, now: float) -> list[Action]:
+        if self.state is not LinkState.UP:
+            return []  # stale or pre-handshake: not for the control loop
+        self._last_rx = now
+        actions: list[Action] = []
+        why = None
+        if not t.flags & TelemetryFlags.JUST_BOOTED:
+            self._booted_cleared = True
+        elif self._booted_cleared:  # cleared by our HelloRequest, now set again
+            why = "Telemetry with JUST_BOOTED"
+        if (
+            why is None
+            and self._baseline_mcu is not None
+            and _int32(t.mcu_us - self._baseline_mcu) < 0
+        ):
+            why = f"device clock went back (mcu_us {self._baseline_mcu} -> {t.mcu_us})"
+        if why is not None:
+            # On a connection's first sample the handshake already said hello and configured.
+            actions += self._rebooted(why, now, resend=self._delivered)
+        sample = TelemetrySample(
+            telemetry=t, seq=frame.seq, received=now, rebooted=self._flag_next, epoch=self._epoch
+        )
+        self._flag_next = False
+        self._baseline_mcu = t.mcu_us
+        self._delivered = True
+        actions.append(Deliver(sample))
+        verdict = self._firmware.observe(t, now, self._watchdog)
+        if verdict is not None:
+            kind = "firmware_applying" if verdict.applying else "firmware_not_applying"
+            actions.append(Report(kind, verdict.detail))
+        return actions
+
+    def _rebooted(self, why: str, now: float, *, resend: bool) -> list[Action]:
+        """The device restarted: counts from 0, default settings. Say hello again (clears
+        JUST_BOOTED) and re-send the configuration (spec §5.4)."""
+        self.counters.device_reboots += 1
+        self._epoch += 1
+        self._flag_next = True
+        self._booted_cleared = False
+        self._baseline_mcu = None
+        self._firmware.forget_commands()
+        actions: list[Action] = [
+            Report("device_rebooted", f"{why} from {self.port}: counts restarted from 0"),
+            Rebooted(why, self.counters.device_reboots),
+        ]
+        if resend:
+            self._telemetry_period = DEFAULT_TELEMETRY_PERIOD_MS / 1000
+            self._watchdog = DEFAULT_WATCHDOG_MS / 1000
+            actions.append(self._send(HelloRequest(PROTOCOL_VERSION)))
+            if self.configure_on_connect is not None:
+                actions.append(self._request(self.configure_on_connect, None, now))
+        return actions
+
+
+def _name(kind: type[ErrorCode] | type[MessageType], value: int) -> str:
+    try:
+        return kind(value).name
+    except ValueError:
+        return f"{kind.__name__} {value:#04x}"
