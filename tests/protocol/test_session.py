@@ -577,3 +577,34 @@ def test_pong_and_echoed_host_frames_are_ignored() -> None:
     assert s.on_frame(dev.frame(Pong(5)), 0.1) == []
     assert s.on_frame(dev.frame(MotorCommand(1, 2)), 0.1) == []
     assert s.up
+
+
+def test_a_clock_compared_after_half_its_wrap_proves_nothing() -> None:
+    s, dev, _ = up_session()
+    deliver(s, dev, tel(0x9000_0000), 0.1)
+    s.disconnected("device vanished", 1.0)
+    s.connected(2400.0)  # 40 min later: the same device, its clock ran on past 2^31 us
+    s.on_frame(dev.frame(hello()), 2400.0)
+    sample, actions = deliver(s, dev, tel(0x9000_0000 + 2_400_000_000 - 2**32), 2400.1)
+    assert not kinds(actions) and not sample.rebooted
+
+
+def test_error_version_mismatch_and_no_hello_is_a_mismatch_at_the_deadline() -> None:
+    s = LinkSession("/dev/robot", handshake_deadline=1.0)
+    s.connected(0.0)
+    err = Error(int(MessageType.HELLO_REQUEST), 0, int(ErrorCode.VERSION_MISMATCH))
+    s.on_frame(Frame(3, err), 0.01)
+    s.on_timer(0.5)
+    actions = s.on_timer(1.0)
+    assert kinds(actions) == ["version_mismatch"] and s.state is LinkState.VERSION_MISMATCH
+    assert of(actions, Close)[0].incompatible
+
+
+@pytest.mark.parametrize(("period_ms", "loss_after"), [(0, 0.5), (65535, 3.0)])
+def test_a_hostile_hello_period_cannot_disable_loss_detection(
+    period_ms: int, loss_after: float
+) -> None:
+    s = LinkSession("/dev/robot")
+    s.connected(0.0)
+    s.on_frame(Frame(1, hello(period_ms=period_ms)), 0.0)
+    assert s.up and s.loss_after == pytest.approx(loss_after)

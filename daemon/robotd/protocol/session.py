@@ -3,10 +3,10 @@
 ``LinkSession`` holds everything the host decides about the device (spec
 ``schemas/serial-protocol.md`` §5): the handshake (HelloRequest re-sent until a Hello, a stale
 boot Hello confirmed by a reply, the version check), requests matched to their Ack/Error by
-sequence number, the loss of telemetry, device reboots, and whether the firmware applies the
-host's commands (``FirmwareWatch``). It performs no I/O and reads no clock: the shell
-(``robotd.link``) passes bytes and the time in, and carries out the returned actions
-(``robotd.protocol.actions``) in order.
+sequence number, the loss of telemetry, device reboots (``RebootWatch``), and whether the
+firmware applies the host's commands (``FirmwareWatch``). It performs no I/O and reads no
+clock: the shell (``robotd.link``) passes bytes and the time in, and carries out the returned
+actions (``robotd.protocol.actions``) in order.
 
 Transport events come in as ``opening``, ``open_failed``, ``connected``, ``receive``/
 ``on_frame``, ``disconnected`` and ``closed``; the shell calls ``on_timer`` by
@@ -28,7 +28,6 @@ from .actions import (
     Resolve,
     Send,
     StateChanged,
-    TelemetrySample,
 )
 from .firmware import FirmwareReport, FirmwareWatch
 from .framing import DELIMITER, Frame, encode
@@ -47,8 +46,8 @@ from .messages import (
     MessageType,
     MotorCommand,
     Telemetry,
-    TelemetryFlags,
 )
+from .reboots import RebootWatch
 from .receiver import Receiver
 
 
@@ -57,10 +56,6 @@ class _Pending:
     request: int | None  # None: the session's own Configure (on connect, after a reboot)
     message: Configure
     deadline: float
-
-
-def _int32(value: int) -> int:
-    return (value + 0x8000_0000) % 0x1_0000_0000 - 0x8000_0000
 
 
 class LinkSession:
@@ -101,9 +96,7 @@ class LinkSession:
         self._reported_up: bool | None = None
         self._tx_seq = 0
         self._requests = 0
-        self._epoch = 0
-        self._flag_next = False  # the next delivered sample is the first after a reboot
-        self._baseline_mcu: int | None = None  # mcu_us of the last delivered sample
+        self._reboots = RebootWatch()
         self._connected = False
         self._new_connection()
 
@@ -116,12 +109,18 @@ class LinkSession:
         self._confirm_at: float | None = None  # re-asked after a boot Hello; decide by then
         self._retry_at = 0.0
         self._give_up_at = 0.0
-        self._booted_cleared = False  # saw JUST_BOOTED cleared on this connection
         self._delivered = False  # a sample was delivered on this connection
         self._last_rx = 0.0
-        self._telemetry_period = DEFAULT_TELEMETRY_PERIOD_MS / 1000
-        self._watchdog = DEFAULT_WATCHDOG_MS / 1000
+        self._adopt(DEFAULT_TELEMETRY_PERIOD_MS, DEFAULT_WATCHDOG_MS)
         self._firmware.forget_commands()
+        self._reboots.new_connection()
+
+    def _adopt(self, telemetry_period_ms: int, watchdog_ms: int) -> None:
+        """The device runs these settings: loss detection and the firmware watch follow them
+        (a hostile period cannot stretch the loss timeout beyond the valid range)."""
+        lo, hi = TELEMETRY_PERIOD_MS_RANGE
+        self._telemetry_period = min(max(telemetry_period_ms, lo), hi) / 1000
+        self._watchdog = watchdog_ms / 1000
 
     # ------------------------------------------------------------------ reading
     @property
@@ -334,9 +333,7 @@ class LinkSession:
         if hello is None or hello.protocol_version != PROTOCOL_VERSION or self._mismatch_error:
             return self._incompatible(hello)
         self.hello = hello
-        lo, hi = TELEMETRY_PERIOD_MS_RANGE
-        self._telemetry_period = min(max(hello.telemetry_period_ms, lo), hi) / 1000
-        self._watchdog = hello.watchdog_ms / 1000
+        self._adopt(hello.telemetry_period_ms, hello.watchdog_ms)
         self.counters.connects += 1
         if self.counters.connects > 1:
             self.counters.reconnects += 1
@@ -406,10 +403,7 @@ class LinkSession:
         del self._pending[seq]
         if error is not None:
             return [self._failed(p, error)]
-        # The device now runs these settings: loss detection and judging follow them.
-        lo, hi = TELEMETRY_PERIOD_MS_RANGE
-        self._telemetry_period = min(max(p.message.telemetry_period_ms, lo), hi) / 1000
-        self._watchdog = p.message.watchdog_ms / 1000
+        self._adopt(p.message.telemetry_period_ms, p.message.watchdog_ms)
         return [] if p.request is None else [Resolve(p.request, ack)]
 
     def _telemetry(self, frame: Frame, t: Telemetry, now: float) -> list[Action]:
@@ -417,27 +411,12 @@ class LinkSession:
             return []  # stale or pre-handshake: not for the control loop
         self._last_rx = now
         actions: list[Action] = []
-        why = None
-        if not t.flags & TelemetryFlags.JUST_BOOTED:
-            self._booted_cleared = True
-        elif self._booted_cleared:  # cleared by our HelloRequest, now set again
-            why = "Telemetry with JUST_BOOTED"
-        if (
-            why is None
-            and self._baseline_mcu is not None
-            and _int32(t.mcu_us - self._baseline_mcu) < 0
-        ):
-            why = f"device clock went back (mcu_us {self._baseline_mcu} -> {t.mcu_us})"
+        why = self._reboots.check(t, now)
         if why is not None:
             # On a connection's first sample the handshake already said hello and configured.
             actions += self._rebooted(why, now, resend=self._delivered)
-        sample = TelemetrySample(
-            telemetry=t, seq=frame.seq, received=now, rebooted=self._flag_next, epoch=self._epoch
-        )
-        self._flag_next = False
-        self._baseline_mcu = t.mcu_us
         self._delivered = True
-        actions.append(Deliver(sample))
+        actions.append(Deliver(self._reboots.sample(frame.seq, t, now)))
         verdict = self._firmware.observe(t, now, self._watchdog)
         if verdict is not None:
             kind = "firmware_applying" if verdict.applying else "firmware_not_applying"
@@ -448,18 +427,14 @@ class LinkSession:
         """The device restarted: counts from 0, default settings. Say hello again (clears
         JUST_BOOTED) and re-send the configuration (spec §5.4)."""
         self.counters.device_reboots += 1
-        self._epoch += 1
-        self._flag_next = True
-        self._booted_cleared = False
-        self._baseline_mcu = None
+        self._reboots.rebooted()
         self._firmware.forget_commands()
         actions: list[Action] = [
             Report("device_rebooted", f"{why} from {self.port}: counts restarted from 0"),
             Rebooted(why, self.counters.device_reboots),
         ]
         if resend:
-            self._telemetry_period = DEFAULT_TELEMETRY_PERIOD_MS / 1000
-            self._watchdog = DEFAULT_WATCHDOG_MS / 1000
+            self._adopt(DEFAULT_TELEMETRY_PERIOD_MS, DEFAULT_WATCHDOG_MS)
             actions.append(self._send(HelloRequest(PROTOCOL_VERSION)))
             if self.configure_on_connect is not None:
                 actions.append(self._request(self.configure_on_connect, None, now))
