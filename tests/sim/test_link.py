@@ -221,10 +221,14 @@ def test_unplug_reports_down_and_replug_reports_up(sim_link: Factory) -> None:
 def test_silent_telemetry_is_a_loss(sim_link: Factory) -> None:
     async def main() -> None:
         async with sim_link(loss_timeout=0.3) as h:
+            commands = h.sim.counters().motor_commands
             t0 = time.monotonic()
             h.sim.stall_telemetry(True)
             await h.wait_state(up=False, after=t0)
             assert "telemetry silent" in h.states[-1][2]
+            # The port was still open: the link stopped the motors before closing it.
+            await h.wait_for(lambda: h.sim.counters().motor_commands == commands + 1)
+            assert h.sim.snapshot().pwm == (0, 0)
             h.sim.stall_telemetry(False)
             await h.wait_state(up=True, after=time.monotonic())
             await h.wait_for(newer_than(h, None))
