@@ -32,15 +32,18 @@ away. The experiment's PWM never leaves its amplitude limit; it ends at its dura
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
-from typing import Literal
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
 
-from robotd.core import goto
+from robotd.core import controller_state, experiments, goto
+from robotd.core.controller_state import ControllerState
+from robotd.core.experiments import TuneRun, TuneState
 from robotd.core.kinematics import wheel_speeds
 from robotd.core.limits import BodyLimiterState
-from robotd.core.odometry import Odometry, OdometryState, Pose
+from robotd.core.odometry import Odometry, Pose
 from robotd.core.params import ControllerParams
-from robotd.core.pid import Pid, PidOutput, PidParams, PidState
+from robotd.core.pid import Pid
 from robotd.core.tick_io import (
     ULTIMATE_SETTLE,
     ULTIMATE_START,
@@ -59,9 +62,10 @@ from robotd.core.tick_io import (
     WheelOutput,
     all_finite,
 )
-from robotd.core.tuning import relay_feedback
 
 __all__ = [
+    "ULTIMATE_SETTLE",
+    "ULTIMATE_START",
     "CmdVel",
     "Command",
     "Controller",
@@ -81,69 +85,18 @@ __all__ = [
     "WheelOutput",
 ]
 
-Side = Literal["left", "right"]
-TUNE_EXPERIMENTS = ("step", "relay", "ultimate")
-WHEELS: tuple[Side, Side] = ("left", "right")
-
 
 # --- state ----------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True, slots=True)
-class TuneState:
-    """What the controller remembers of a running experiment."""
-
-    command: Tune
-    start: float
-    """TickInput.now of its first tick."""
-    bias: float
-    pid: PidState | None
-    """step / ultimate: the experiment's own PID state."""
-    relay_output: float
-    settle: PidState | None = None
-    """ultimate: the settle phase's PID state."""
-
-
-@dataclass(frozen=True, slots=True)
-class ControllerState:
-    """A snapshot of everything the controller remembers (for logging and inspection)."""
-
-    mode: Mode
-    odometry: OdometryState
-    pid_left: PidState
-    pid_right: PidState
-    limiter: BodyLimiterState
-    velocity: CmdVel | None
-    goal: Goal | None
-    goal_direction: int | None
-    stopped: bool
-    last_now: float | None
-    last_telemetry_now: float | None
-    link_ok: bool
-    measured: tuple[float, float]
-    counts: tuple[int, int]
-    tune: TuneState | None = None
-
-
-@dataclass(slots=True)
-class _TuneRun:
-    command: Tune
-    start: float
-    bias: float
-    pid: Pid | None
-    relay_output: float
-    settle: Pid | None = None
-
-    def snapshot(self) -> TuneState:
-        pid = None if self.pid is None else self.pid.state
-        settle = None if self.settle is None else self.settle.state
-        return TuneState(self.command, self.start, self.bias, pid, self.relay_output, settle)
 
 
 @dataclass(slots=True)
 class _Wheels:
     left: Pid
     right: Pid
+
+    def reset(self) -> None:
+        self.left.reset()
+        self.right.reset()
 
 
 @dataclass(slots=True)
@@ -159,7 +112,31 @@ class _Mutable:
     limiter: BodyLimiterState = field(default_factory=BodyLimiterState)
     measured: tuple[float, float] = (0.0, 0.0)
     counts: tuple[int, int] = (0, 0)
-    tune: _TuneRun | None = None
+    tune: TuneRun | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class _Demand:
+    """What the mode that rules this tick asks of the body, before limits."""
+
+    mode: Mode
+    v: float = 0.0
+    w: float = 0.0
+    goal: GoalStatus | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class _Targets:
+    """The body command after the limiter, and the wheel speed targets (rad/s) from it."""
+
+    v: float
+    w: float
+    left: float
+    right: float
+
+
+_AT_REST = _Targets(0.0, 0.0, 0.0, 0.0)
+_HOLD: frozenset[Mode] = frozenset({"stop", "link_down"})
 
 
 def _int32(x: int) -> int:
@@ -202,6 +179,39 @@ class Controller:
             tune=None if s.tune is None else s.tune.snapshot(),
         )
 
+    def export_state(self) -> dict[str, Any]:
+        """Everything the controller remembers as plain JSON values, floats exact (a versioned
+        dict, :mod:`robotd.core.controller_state`): :meth:`restore` continues from it."""
+        return controller_state.to_dict(self.state)
+
+    @classmethod
+    def restore(cls, params: ControllerParams, state: Mapping[str, Any]) -> Controller:
+        """A controller that goes on exactly as the one whose :meth:`export_state` gave
+        ``state``, with ``params`` its parameters then. ValueError naming the field for a
+        state of another schema version, with a missing or extra key, or a wrong value."""
+        snap = controller_state.from_dict(state)
+        ctl = cls(params)
+        ctl._pids = _Wheels(
+            Pid(params.wheel_pid("left"), snap.pid_left),
+            Pid(params.wheel_pid("right"), snap.pid_right),
+        )
+        ctl._odometry.restore(snap.odometry)
+        ctl._s = _Mutable(
+            mode=snap.mode,
+            velocity=snap.velocity,
+            goal=snap.goal,
+            goal_direction=snap.goal_direction,
+            stopped=snap.stopped,
+            last_now=snap.last_now,
+            last_telemetry_now=snap.last_telemetry_now,
+            link_ok=snap.link_ok,
+            limiter=snap.limiter,
+            measured=snap.measured,
+            counts=snap.counts,
+            tune=None if snap.tune is None else TuneRun.from_state(snap.tune),
+        )
+        return ctl
+
     def _new_odometry(self, pose: Pose) -> Odometry:
         g = self._params.geometry
         return Odometry(
@@ -213,7 +223,77 @@ class Controller:
             pose,
         )
 
-    # -- the steps of a tick ----------------------------------------------------------------
+    # -- the tick ----------------------------------------------------------------------------
+
+    def tick(self, inp: TickInput) -> TickOutput:
+        """One control period: see the module docstring for the order of the steps."""
+        events: list[Event] = []
+        dt = self._take_inputs(inp, events)
+        demand = self._select_mode(events)
+        targets = self._wheel_targets(demand, dt)
+        left, right, tune = self._drive_wheels(demand.mode, targets, inp.now, dt)
+        g = self._params.geometry
+        pose = self._odometry.pose
+        odo = self._odometry.state
+        link_ok = self._s.link_ok
+        return TickOutput(
+            now=inp.now,
+            pwm_left=-left.pwm if g.invert_left else left.pwm,
+            pwm_right=-right.pwm if g.invert_right else right.pwm,
+            mode=demand.mode,
+            x=pose.x,
+            y=pose.y,
+            theta=pose.theta,
+            v=odo.v if link_ok else 0.0,
+            w=odo.w if link_ok else 0.0,
+            cmd_v=demand.v,
+            cmd_w=demand.w,
+            limited_v=targets.v,
+            limited_w=targets.w,
+            left=left,
+            right=right,
+            events=tuple(events),
+            goal=demand.goal,
+            dt=dt,
+            tune=tune,
+        )
+
+    # -- 1.-3. parameters, commands, odometry, link, expiries ----------------------------------
+
+    def _take_inputs(self, inp: TickInput, events: list[Event]) -> float:
+        """Everything the tick learns before choosing a mode; returns the tick's dt."""
+        s = self._s
+        if inp.params is not None:
+            self._apply_params(inp.params, events)
+        p = self._params
+
+        # dt of this tick from the host's monotonic times: bounded so a stalled loop does not
+        # dump one huge step into the integrators, and never <= 0 (first tick: the period).
+        if s.last_now is None or inp.now <= s.last_now:
+            dt = p.period
+        else:
+            dt = min(inp.now - s.last_now, 5.0 * p.period)
+        s.last_now = inp.now
+
+        for c in inp.commands:
+            self._apply_command(c, inp.now, events)
+        self._odometry_update(inp)
+        if not self._link_state(inp, events):
+            self._abort_goal("link down", events)
+            self._end_tune("tune_aborted", "link down", events)
+        run = s.tune
+        if run is not None and run.over(inp.now):
+            self._end_tune(
+                "tune_done", f"duration {float(run.command.duration)!r} s reached", events
+            )
+
+        # deadman: a velocity command only lives cmd_timeout after it was received
+        if s.velocity is not None and inp.now - s.velocity.t > p.cmd_timeout:
+            # a zero command expiring (a released teleop) is no news
+            if s.velocity.linear != 0.0 or s.velocity.angular != 0.0:
+                events.append(Event("cmd_timeout", f"no cmd_vel for {p.cmd_timeout!r} s"))
+            s.velocity = None
+        return dt
 
     def _apply_params(self, params: ControllerParams, events: list[Event]) -> None:
         old = self._params
@@ -239,9 +319,7 @@ class Controller:
         c = run.command
         events.append(Event(kind, f"{c.experiment} {c.wheel}: {reason}"))
         self._s.tune = None
-        # the wheel PIDs start again from rest, as after a stop
-        self._pids.left.reset()
-        self._pids.right.reset()
+        self._pids.reset()  # the wheel PIDs start again from rest, as after a stop
 
     def _apply_command(self, c: Command, now: float, events: list[Event]) -> None:
         s = self._s
@@ -275,7 +353,7 @@ class Controller:
                 events.append(Event("stop"))
             s.stopped = True
         elif isinstance(c, Tune):
-            problem = self._tune_problem(c)
+            problem = experiments.tune_problem(self._params, c)
             if problem is not None:
                 events.append(Event("rejected", f"tune: {problem}"))
                 return
@@ -283,137 +361,11 @@ class Controller:
             self._end_tune("tune_aborted", "preempted by a new tune", events)
             s.stopped = False
             s.velocity = None
-            s.tune = self._start_tune(c, now)
-            events.append(
-                Event(
-                    "tune_started",
-                    # float(): the same text whether the numbers came as ints or via JSON
-                    f"{c.experiment} {c.wheel} target={float(c.target)!r} "
-                    f"amplitude={float(c.amplitude)!r} duration={float(c.duration)!r} "
-                    f"kp={None if c.kp is None else float(c.kp)!r} bias={s.tune.bias!r}",
-                )
-            )
+            s.tune = experiments.start(self._params, c, now)
+            self._pids.reset()
+            events.append(Event("tune_started", s.tune.describe()))
         else:
             events.append(Event("rejected", f"unknown command {c!r}"))
-
-    # -- tuning ------------------------------------------------------------------------------
-
-    def _feedforward(self, side: Side, target: float) -> float:
-        pid = self._params.pid_left if side == "left" else self._params.pid_right
-        return pid.ff_static * ((target > 0) - (target < 0)) + pid.ff_velocity * target
-
-    def _tune_problem(self, c: Tune) -> str | None:
-        """Why this Tune cannot run (None when it can); never raises on odd field types."""
-        p = self._params
-        if c.wheel not in WHEELS:
-            return f"wheel must be 'left' or 'right', got {c.wheel!r}"
-        if c.experiment not in TUNE_EXPERIMENTS:
-            return f"experiment must be one of {', '.join(TUNE_EXPERIMENTS)}, got {c.experiment!r}"
-        for name in ("target", "amplitude", "duration", "t", "hysteresis"):
-            if not all_finite(getattr(c, name)):
-                return f"{name} must be a finite number, got {getattr(c, name)!r}"
-        for name in ("kp", "bias"):
-            value = getattr(c, name)
-            if value is not None and not all_finite(value):
-                return f"{name} must be a finite number, got {value!r}"
-        if c.target == 0.0:
-            return "target must be a non-zero wheel speed (rad/s)"
-        if p.max_wheel_speed is not None and abs(c.target) > p.max_wheel_speed:
-            return f"target {c.target!r} is beyond max_wheel_speed {p.max_wheel_speed!r}"
-        if not 0.0 < c.amplitude <= p.pwm_max:
-            return f"amplitude must be in (0, pwm_max={p.pwm_max}], got {c.amplitude!r}"
-        if c.duration <= 0.0:
-            return f"duration must be > 0 s, got {c.duration!r}"
-        if c.hysteresis < 0.0:
-            return f"hysteresis must be >= 0, got {c.hysteresis!r}"
-        if c.experiment == "ultimate" and (c.kp is None or c.kp <= 0.0):
-            return f"kp must be > 0 for the ultimate experiment, got {c.kp!r}"
-        if c.experiment == "relay":
-            side: Side = "left" if c.wheel == "left" else "right"
-            bias = self._feedforward(side, c.target) if c.bias is None else c.bias
-            if abs(bias) + c.amplitude > p.pwm_max:
-                return f"bias {bias!r} +- amplitude {c.amplitude!r} is beyond pwm_max {p.pwm_max}"
-        return None
-
-    def _start_tune(self, c: Tune, now: float) -> _TuneRun:
-        side: Side = "left" if c.wheel == "left" else "right"
-        limit = float(c.amplitude)
-        pid: Pid | None = None
-        settle: Pid | None = None
-        bias = 0.0
-        own = self._params.wheel_pid(side).model_copy(
-            update={"output_min": -limit, "output_max": limit}
-        )
-        if c.experiment == "step":
-            pid = Pid(own)
-        elif c.experiment == "ultimate":
-            settle = Pid(own)
-            wheel = self._params.wheel_pid(side)
-            assert c.kp is not None
-            pid = Pid(
-                PidParams(
-                    kp=c.kp,
-                    ff_static=wheel.ff_static,
-                    ff_velocity=wheel.ff_velocity,
-                    output_min=-limit,
-                    output_max=limit,
-                )
-            )
-        else:
-            bias = self._feedforward(side, c.target) if c.bias is None else float(c.bias)
-        self._pids.left.reset()
-        self._pids.right.reset()
-        return _TuneRun(c, now, bias, pid, bias, settle)
-
-    def _tune_wheel(
-        self, run: _TuneRun, measured: float, dt: float
-    ) -> tuple[WheelOutput, TuneStatus, int]:
-        """The experiment's PWM for its wheel this tick (within its amplitude limit)."""
-        c, limit = run.command, self._params.pwm_max
-        elapsed = self._s.last_now - run.start if self._s.last_now is not None else 0.0
-        relay = 0
-        phase = c.experiment
-        if run.pid is not None:
-            pid, target = run.pid, float(c.target)
-            if run.settle is not None:
-                phase = "trial"
-                if elapsed < ULTIMATE_SETTLE * c.duration:
-                    phase, pid, target = "settle", run.settle, ULTIMATE_START * c.target
-            out = pid.step(target, measured, dt)
-            cap = min(limit, math.floor(c.amplitude))
-            pwm = 0 if not math.isfinite(out.output) else max(-cap, min(cap, round(out.output)))
-            wheel = WheelOutput(
-                0, target, measured, out.p, out.i, out.d, out.ff, pwm, out.saturated
-            )
-        else:
-            run.relay_output = relay_feedback(
-                c.target - measured, run.relay_output, c.amplitude, c.hysteresis, run.bias
-            )
-            relay = (run.relay_output > run.bias) - (run.relay_output < run.bias)
-            # integer PWM that stays inside bias +- amplitude
-            if relay > 0:
-                pwm = math.floor(run.bias + c.amplitude)
-            elif relay < 0:
-                pwm = math.ceil(run.bias - c.amplitude)
-            else:
-                pwm = round(run.bias)
-            pwm = max(-limit, min(limit, pwm))
-            wheel = WheelOutput(
-                0, float(c.target), measured, p=pwm - run.bias, ff=run.bias, pwm=pwm
-            )
-        status = TuneStatus(
-            experiment=c.experiment,
-            wheel=c.wheel,
-            phase=phase,
-            target=float(c.target),
-            amplitude=float(c.amplitude),
-            duration=float(c.duration),
-            elapsed=elapsed,
-            kp=None if c.kp is None else float(c.kp),
-            bias=run.bias if c.experiment == "relay" else None,
-            relay=relay,
-        )
-        return wheel, status, pwm
 
     def _odometry_update(self, inp: TickInput) -> None:
         s, g = self._s, self._params.geometry
@@ -446,7 +398,27 @@ class Controller:
         s.link_ok = ok
         return ok
 
-    def _goal_command(self, events: list[Event]) -> tuple[float, float, GoalStatus | None]:
+    # -- 4. which command rules --------------------------------------------------------------
+
+    def _select_mode(self, events: list[Event]) -> _Demand:
+        """The mode, highest first, and the body velocity it asks for."""
+        s = self._s
+        if s.stopped:
+            demand = _Demand("stop")
+        elif not s.link_ok:
+            demand = _Demand("link_down")
+        elif s.tune is not None:
+            demand = _Demand("tuning")
+        elif s.goal is not None:
+            demand = self._goal_demand(events)
+        elif s.velocity is not None:
+            demand = _Demand("velocity", s.velocity.linear, s.velocity.angular)
+        else:
+            demand = _Demand("idle")
+        s.mode = demand.mode
+        return demand
+
+    def _goal_demand(self, events: list[Event]) -> _Demand:
         s, p = self._s, self._params
         goal = s.goal
         assert goal is not None
@@ -467,153 +439,74 @@ class Controller:
             events.append(Event("goal_reached", f"x={goal.x!r} y={goal.y!r} theta={goal.theta!r}"))
             s.goal = None
             s.goal_direction = None
-            return 0.0, 0.0, status
-        return v, w, status
+            return _Demand("goal", 0.0, 0.0, status)
+        return _Demand("goal", v, w, status)
 
-    def _wheel(self, pid: Pid, target: float, measured: float, dt: float) -> PidOutput | None:
-        """PID step, or None for 'PWM exactly 0' (target 0 and wheel at rest)."""
+    # -- 5.-6. limits and inverse kinematics -------------------------------------------------
+
+    def _wheel_targets(self, demand: _Demand, dt: float) -> _Targets:
+        s, p = self._s, self._params
+        if demand.mode in _HOLD or demand.mode == "tuning":
+            # Immediate zero, not ramped; the next start ramps up from rest.
+            s.limiter = BodyLimiterState()
+            if demand.mode in _HOLD:
+                return _AT_REST
+            assert s.tune is not None
+            c = s.tune.command
+            if c.wheel == "left":
+                return _Targets(0.0, 0.0, c.target, 0.0)
+            return _Targets(0.0, 0.0, 0.0, c.target)
+        s.limiter, (v, w) = p.limits.step(s.limiter, demand.v, demand.w, dt)
+        g = p.geometry
+        left, right = wheel_speeds(v, w, g.radius, g.track)
+        if p.max_wheel_speed is not None:
+            peak = max(abs(left), abs(right))
+            if peak > p.max_wheel_speed:
+                scale = p.max_wheel_speed / peak  # both together: keep the curvature
+                left, right = left * scale, right * scale
+        return _Targets(v, w, left, right)
+
+    # -- 7. one PID (or the experiment) per wheel -> PWM ---------------------------------------
+
+    def _drive_wheels(
+        self, mode: Mode, targets: _Targets, now: float, dt: float
+    ) -> tuple[WheelOutput, WheelOutput, TuneStatus | None]:
+        s = self._s
+        (counts_l, counts_r), (measured_l, measured_r) = s.counts, s.measured
+        if mode in _HOLD:
+            self._pids.reset()
+            return (
+                WheelOutput(counts_l, targets.left, measured_l),
+                WheelOutput(counts_r, targets.right, measured_r),
+                None,
+            )
+        if mode == "tuning":
+            # the experiment drives its wheel; the other one is held at 0 by its own PID
+            run = s.tune
+            assert run is not None
+            pwm_max = self._params.pwm_max
+            if run.command.wheel == "left":
+                left, status = run.step(now, counts_l, measured_l, dt, pwm_max)
+                right = self._wheel(self._pids.right, counts_r, targets.right, measured_r, dt)
+            else:
+                right, status = run.step(now, counts_r, measured_r, dt, pwm_max)
+                left = self._wheel(self._pids.left, counts_l, targets.left, measured_l, dt)
+            return left, right, status
+        left = self._wheel(self._pids.left, counts_l, targets.left, measured_l, dt)
+        right = self._wheel(self._pids.right, counts_r, targets.right, measured_r, dt)
+        return left, right, None
+
+    def _wheel(
+        self, pid: Pid, counts: int, target: float, measured: float, dt: float
+    ) -> WheelOutput:
+        """PID step -> PWM in [-pwm_max, pwm_max]; PWM exactly 0 and the PID reset for a
+        wheel whose target is 0 and which stands still (no integrator creep at rest)."""
         if target == 0.0 and abs(measured) <= self._params.standstill_speed:
             pid.reset()
-            return None
-        return pid.step(target, measured, dt)
-
-    def tick(self, inp: TickInput) -> TickOutput:
-        """One control period: see the module docstring for the order of the steps."""
-        s = self._s
-        events: list[Event] = []
-        if inp.params is not None:
-            self._apply_params(inp.params, events)
-        p = self._params
-
-        # dt of this tick from the host's monotonic times: bounded so a stalled loop does not
-        # dump one huge step into the integrators, and never <= 0 (first tick: the period).
-        if s.last_now is None or inp.now <= s.last_now:
-            dt = p.period
-        else:
-            dt = min(inp.now - s.last_now, 5.0 * p.period)
-        s.last_now = inp.now
-
-        for c in inp.commands:
-            self._apply_command(c, inp.now, events)
-        self._odometry_update(inp)
-        link_ok = self._link_state(inp, events)
-        if not link_ok:
-            self._abort_goal("link down", events)
-            self._end_tune("tune_aborted", "link down", events)
-        run = s.tune
-        if run is not None and inp.now - run.start >= run.command.duration:
-            self._end_tune(
-                "tune_done", f"duration {float(run.command.duration)!r} s reached", events
-            )
-
-        # deadman: a velocity command only lives cmd_timeout after it was received
-        if s.velocity is not None and inp.now - s.velocity.t > p.cmd_timeout:
-            # a zero command expiring (a released teleop) is no news
-            if s.velocity.linear != 0.0 or s.velocity.angular != 0.0:
-                events.append(Event("cmd_timeout", f"no cmd_vel for {p.cmd_timeout!r} s"))
-            s.velocity = None
-
-        goal_status: GoalStatus | None = None
-        cmd_v = cmd_w = 0.0
-        mode: Mode
-        if s.stopped:
-            mode = "stop"
-        elif not link_ok:
-            mode = "link_down"
-        elif s.tune is not None:
-            mode = "tuning"
-        elif s.goal is not None:
-            mode = "goal"
-            cmd_v, cmd_w, goal_status = self._goal_command(events)
-        elif s.velocity is not None:
-            mode = "velocity"
-            cmd_v, cmd_w = s.velocity.linear, s.velocity.angular
-        else:
-            mode = "idle"
-        s.mode = mode
-
-        measured_l, measured_r = s.measured
-        out_l = out_r = None
-        tune_status: TuneStatus | None = None
-        tuned: tuple[WheelOutput, int] | None = None
-        if mode == "tuning":
-            assert s.tune is not None
-            lim_v = lim_w = 0.0
-            s.limiter = BodyLimiterState()
-            if s.tune.command.wheel == "left":
-                target_l, target_r = s.tune.command.target, 0.0
-                wheel_out, tune_status, pwm = self._tune_wheel(s.tune, measured_l, dt)
-                out_r = self._wheel(self._pids.right, 0.0, measured_r, dt)
-            else:
-                target_l, target_r = 0.0, s.tune.command.target
-                wheel_out, tune_status, pwm = self._tune_wheel(s.tune, measured_r, dt)
-                out_l = self._wheel(self._pids.left, 0.0, measured_l, dt)
-            tuned = (wheel_out, pwm)
-        elif mode in ("stop", "link_down"):
-            # Immediate zero, not ramped; the next start ramps up from rest.
-            lim_v = lim_w = 0.0
-            s.limiter = BodyLimiterState()
-            target_l = target_r = 0.0
-            self._pids.left.reset()
-            self._pids.right.reset()
-        else:
-            s.limiter, (lim_v, lim_w) = p.limits.step(s.limiter, cmd_v, cmd_w, dt)
-            g = p.geometry
-            target_l, target_r = wheel_speeds(lim_v, lim_w, g.radius, g.track)
-            if p.max_wheel_speed is not None:
-                peak = max(abs(target_l), abs(target_r))
-                if peak > p.max_wheel_speed:
-                    scale = p.max_wheel_speed / peak  # both together: keep the curvature
-                    target_l, target_r = target_l * scale, target_r * scale
-            out_l = self._wheel(self._pids.left, target_l, measured_l, dt)
-            out_r = self._wheel(self._pids.right, target_r, measured_r, dt)
-
-        pwm_l, pwm_r = self._pwm(out_l), self._pwm(out_r)
-        wheel_l = self._wheel_output(s.counts[0], target_l, measured_l, out_l, pwm_l)
-        wheel_r = self._wheel_output(s.counts[1], target_r, measured_r, out_r, pwm_r)
-        if tuned is not None:
-            assert tune_status is not None
-            if tune_status.wheel == "left":
-                pwm_l, wheel_l = tuned[1], replace(tuned[0], counts=s.counts[0])
-            else:
-                pwm_r, wheel_r = tuned[1], replace(tuned[0], counts=s.counts[1])
-        g = p.geometry
-        pose = self._odometry.pose
-        odo = self._odometry.state
-        return TickOutput(
-            now=inp.now,
-            pwm_left=-pwm_l if g.invert_left else pwm_l,
-            pwm_right=-pwm_r if g.invert_right else pwm_r,
-            mode=mode,
-            x=pose.x,
-            y=pose.y,
-            theta=pose.theta,
-            v=odo.v if link_ok else 0.0,
-            w=odo.w if link_ok else 0.0,
-            cmd_v=cmd_v,
-            cmd_w=cmd_w,
-            limited_v=lim_v,
-            limited_w=lim_w,
-            left=wheel_l,
-            right=wheel_r,
-            events=tuple(events),
-            goal=goal_status,
-            dt=dt,
-            tune=tune_status,
-        )
-
-    def _pwm(self, out: PidOutput | None) -> int:
-        if out is None or not math.isfinite(out.output):
-            return 0
+            return WheelOutput(counts, target, measured)
+        out = pid.step(target, measured, dt)
         limit = self._params.pwm_max
-        return max(-limit, min(limit, round(out.output)))
-
-    @staticmethod
-    def _wheel_output(
-        counts: int, target: float, measured: float, out: PidOutput | None, pwm: int
-    ) -> WheelOutput:
-        if out is None:
-            return WheelOutput(counts, target, measured, pwm=pwm)
+        pwm = 0 if not math.isfinite(out.output) else max(-limit, min(limit, round(out.output)))
         return WheelOutput(
             counts, target, measured, out.p, out.i, out.d, out.ff, pwm, out.saturated
         )
