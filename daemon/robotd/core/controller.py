@@ -3,7 +3,8 @@
 The daemon, the simulator tests and log replay all call :meth:`Controller.tick`; it reads no
 clock (``TickInput.now`` is the host's monotonic time of the tick) and draws on nothing but
 its inputs and its own state, so feeding a run's logged inputs to a fresh ``Controller`` with
-the same parameters gives the logged outputs bit for bit.
+the same parameters gives the logged outputs bit for bit; :meth:`Controller.export_state` and
+:meth:`Controller.restore` let a replay start at any tick instead of the first.
 
 One tick, in order (the course's "second approach" plus arbitration and safety):
 
@@ -11,35 +12,29 @@ One tick, in order (the course's "second approach" plus arbitration and safety):
 2. apply the commands received since the last tick, in arrival order; non-finite values are
    rejected with an event and change nothing;
 3. odometry from the newest telemetry sample (cumulative counts, MCU microseconds): pose and
-   the real wheel speeds w_L, w_R ("Calculate Pose 2");
+   the real wheel speeds w_L, w_R ("Calculate Pose 2"); link state; expiries (a tuning run's
+   duration, the cmd_vel deadman ``cmd_timeout``);
 4. mode, highest first: ``stop`` (held until a new cmd_vel, goal or tune), ``link_down`` (link
    down or telemetry stale: PWM 0, goal and tuning dropped, PIDs reset), ``tuning`` (a
-   :class:`Tune` experiment on one wheel, until its duration), ``goal``, ``velocity`` (until
-   the cmd_vel deadman ``cmd_timeout``), ``idle``;
-5. the desired (v, w) of that mode, limited (ROS-2 ``SpeedLimiter`` rules);
-6. inverse kinematics to the desired wheel speeds w_L^d, w_R^d (``wheel_speeds``);
-7. one PID per wheel -> PWM, an int in [-pwm_max, pwm_max]; PWM exactly 0 for a wheel whose
-   target is 0 and which stands still (no integrator creep at rest).
-
-Tuning (only when asked, by a :class:`Tune` command) drives ONE wheel by the experiment's law
-(a speed step under the wheel's PID, a relay around a target speed, or P-only control) while
-the other wheel is held at 0 rad/s: the robot pivots about the held wheel, it does not drive
-away. The experiment's PWM never leaves its amplitude limit; it ends at its duration
-(``tune_done``) and is aborted by stop, link down, a cmd_vel, a goal or another tune
-(``tune_aborted``).
+   :mod:`~robotd.core.experiments` run on one wheel, the other held at 0 rad/s), ``goal``,
+   ``velocity``, ``idle``; and the desired (v, w) of that mode;
+5. that (v, w) limited (ROS-2 ``SpeedLimiter`` rules), inverse kinematics to the wheel
+   targets w_L^d, w_R^d (:mod:`robotd.core.drive`);
+6. one PID per wheel -> PWM, an int in [-pwm_max, pwm_max]; PWM exactly 0 for a wheel whose
+   target is 0 and which stands still (no integrator creep at rest). In ``tuning`` the
+   experiment gives its wheel's PWM.
 """
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 from robotd.core import controller_state, experiments, goto
 from robotd.core.controller_state import ControllerState
+from robotd.core.drive import AT_REST, WheelTargets, body_to_wheels, wheel_pwm
 from robotd.core.experiments import TuneRun, TuneState
-from robotd.core.kinematics import wheel_speeds
 from robotd.core.limits import BodyLimiterState
 from robotd.core.odometry import Odometry, Pose
 from robotd.core.params import ControllerParams
@@ -101,6 +96,9 @@ class _Wheels:
 
 @dataclass(slots=True)
 class _Mutable:
+    """The tick's memory besides the PIDs and the odometry; each field is the
+    ControllerState field of the same name (the tuning run as its TuneState there)."""
+
     mode: Mode = "idle"
     velocity: CmdVel | None = None
     goal: Goal | None = None
@@ -115,6 +113,9 @@ class _Mutable:
     tune: TuneRun | None = None
 
 
+_PLAIN = tuple(f.name for f in fields(_Mutable) if f.name != "tune")
+
+
 @dataclass(frozen=True, slots=True)
 class _Demand:
     """What the mode that rules this tick asks of the body, before limits."""
@@ -125,17 +126,6 @@ class _Demand:
     goal: GoalStatus | None = None
 
 
-@dataclass(frozen=True, slots=True)
-class _Targets:
-    """The body command after the limiter, and the wheel speed targets (rad/s) from it."""
-
-    v: float
-    w: float
-    left: float
-    right: float
-
-
-_AT_REST = _Targets(0.0, 0.0, 0.0, 0.0)
 _HOLD: frozenset[Mode] = frozenset({"stop", "link_down"})
 
 
@@ -162,21 +152,11 @@ class Controller:
     def state(self) -> ControllerState:
         s = self._s
         return ControllerState(
-            mode=s.mode,
             odometry=self._odometry.snapshot(),
             pid_left=self._pids.left.state,
             pid_right=self._pids.right.state,
-            limiter=s.limiter,
-            velocity=s.velocity,
-            goal=s.goal,
-            goal_direction=s.goal_direction,
-            stopped=s.stopped,
-            last_now=s.last_now,
-            last_telemetry_now=s.last_telemetry_now,
-            link_ok=s.link_ok,
-            measured=s.measured,
-            counts=s.counts,
             tune=None if s.tune is None else s.tune.snapshot(),
+            **{name: getattr(s, name) for name in _PLAIN},
         )
 
     def export_state(self) -> dict[str, Any]:
@@ -197,18 +177,8 @@ class Controller:
         )
         ctl._odometry.restore(snap.odometry)
         ctl._s = _Mutable(
-            mode=snap.mode,
-            velocity=snap.velocity,
-            goal=snap.goal,
-            goal_direction=snap.goal_direction,
-            stopped=snap.stopped,
-            last_now=snap.last_now,
-            last_telemetry_now=snap.last_telemetry_now,
-            link_ok=snap.link_ok,
-            limiter=snap.limiter,
-            measured=snap.measured,
-            counts=snap.counts,
             tune=None if snap.tune is None else TuneRun.from_state(snap.tune),
+            **{name: getattr(snap, name) for name in _PLAIN},
         )
         return ctl
 
@@ -442,71 +412,46 @@ class Controller:
             return _Demand("goal", 0.0, 0.0, status)
         return _Demand("goal", v, w, status)
 
-    # -- 5.-6. limits and inverse kinematics -------------------------------------------------
+    # -- 5. limits and inverse kinematics -------------------------------------------------
 
-    def _wheel_targets(self, demand: _Demand, dt: float) -> _Targets:
-        s, p = self._s, self._params
+    def _wheel_targets(self, demand: _Demand, dt: float) -> WheelTargets:
+        s = self._s
         if demand.mode in _HOLD or demand.mode == "tuning":
             # Immediate zero, not ramped; the next start ramps up from rest.
             s.limiter = BodyLimiterState()
             if demand.mode in _HOLD:
-                return _AT_REST
+                return AT_REST
             assert s.tune is not None
             c = s.tune.command
             if c.wheel == "left":
-                return _Targets(0.0, 0.0, c.target, 0.0)
-            return _Targets(0.0, 0.0, 0.0, c.target)
-        s.limiter, (v, w) = p.limits.step(s.limiter, demand.v, demand.w, dt)
-        g = p.geometry
-        left, right = wheel_speeds(v, w, g.radius, g.track)
-        if p.max_wheel_speed is not None:
-            peak = max(abs(left), abs(right))
-            if peak > p.max_wheel_speed:
-                scale = p.max_wheel_speed / peak  # both together: keep the curvature
-                left, right = left * scale, right * scale
-        return _Targets(v, w, left, right)
+                return WheelTargets(0.0, 0.0, c.target, 0.0)
+            return WheelTargets(0.0, 0.0, 0.0, c.target)
+        s.limiter, targets = body_to_wheels(self._params, s.limiter, demand.v, demand.w, dt)
+        return targets
 
-    # -- 7. one PID (or the experiment) per wheel -> PWM ---------------------------------------
+    # -- 6. one PID (or the experiment) per wheel -> PWM ---------------------------------------
 
     def _drive_wheels(
-        self, mode: Mode, targets: _Targets, now: float, dt: float
+        self, mode: Mode, targets: WheelTargets, now: float, dt: float
     ) -> tuple[WheelOutput, WheelOutput, TuneStatus | None]:
-        s = self._s
-        (counts_l, counts_r), (measured_l, measured_r) = s.counts, s.measured
+        s, p = self._s, self._params
         if mode in _HOLD:
             self._pids.reset()
             return (
-                WheelOutput(counts_l, targets.left, measured_l),
-                WheelOutput(counts_r, targets.right, measured_r),
+                WheelOutput(s.counts[0], targets.left, s.measured[0]),
+                WheelOutput(s.counts[1], targets.right, s.measured[1]),
                 None,
             )
-        if mode == "tuning":
-            # the experiment drives its wheel; the other one is held at 0 by its own PID
-            run = s.tune
-            assert run is not None
-            pwm_max = self._params.pwm_max
-            if run.command.wheel == "left":
-                left, status = run.step(now, counts_l, measured_l, dt, pwm_max)
-                right = self._wheel(self._pids.right, counts_r, targets.right, measured_r, dt)
+        # tuning: the experiment drives its wheel; the other one is held at 0 by its own PID
+        run = s.tune if mode == "tuning" else None
+        status: TuneStatus | None = None
+        wheels: list[WheelOutput] = []
+        for k, (side, pid, target) in enumerate(
+            (("left", self._pids.left, targets.left), ("right", self._pids.right, targets.right))
+        ):
+            if run is not None and run.command.wheel == side:
+                wheel, status = run.step(now, s.counts[k], s.measured[k], dt, p.pwm_max)
             else:
-                right, status = run.step(now, counts_r, measured_r, dt, pwm_max)
-                left = self._wheel(self._pids.left, counts_l, targets.left, measured_l, dt)
-            return left, right, status
-        left = self._wheel(self._pids.left, counts_l, targets.left, measured_l, dt)
-        right = self._wheel(self._pids.right, counts_r, targets.right, measured_r, dt)
-        return left, right, None
-
-    def _wheel(
-        self, pid: Pid, counts: int, target: float, measured: float, dt: float
-    ) -> WheelOutput:
-        """PID step -> PWM in [-pwm_max, pwm_max]; PWM exactly 0 and the PID reset for a
-        wheel whose target is 0 and which stands still (no integrator creep at rest)."""
-        if target == 0.0 and abs(measured) <= self._params.standstill_speed:
-            pid.reset()
-            return WheelOutput(counts, target, measured)
-        out = pid.step(target, measured, dt)
-        limit = self._params.pwm_max
-        pwm = 0 if not math.isfinite(out.output) else max(-limit, min(limit, round(out.output)))
-        return WheelOutput(
-            counts, target, measured, out.p, out.i, out.d, out.ff, pwm, out.saturated
-        )
+                wheel = wheel_pwm(p, pid, s.counts[k], target, s.measured[k], dt)
+            wheels.append(wheel)
+        return wheels[0], wheels[1], status

@@ -153,10 +153,6 @@ class TuneRun:
             self.command, self.start, self.bias, self.wheel_pid, pid, self.relay_output, settle
         )
 
-    @property
-    def side(self) -> Side:
-        return side_of(self.command)
-
     def over(self, now: float) -> bool:
         """The duration has run out at ``now``."""
         return now - self.start >= self.command.duration
