@@ -18,8 +18,10 @@ from robotd.core.controller import (
     Stop,
     Telemetry,
     TickInput,
+    TickOutput,
     Tune,
 )
+from robotd.core.pid import PidParams
 from robotd.sim import plant
 from robotd.tuning_session import simulate
 
@@ -234,3 +236,49 @@ def test_tuning_replays_bit_for_bit_through_json() -> None:
         json.dumps(o.to_dict()) for o in outputs
     ]
     assert again.state == ctl.state
+
+
+def closed_loop(
+    ctl: Controller, ticks: range, script: dict[int, TickInput], state: plant.PlantState
+) -> tuple[list[TickOutput], plant.PlantState]:
+    """Ticks of ``ctl`` on the simulated base; ``script`` replaces the input of some ticks."""
+    pp, outputs = plant.PlantParams(), []
+    for k in ticks:
+        inp = TickInput(k * T, Telemetry(k * 100_000, *plant.encoder_counts(pp, state)), True)
+        scripted = script.get(k)
+        if scripted is not None:
+            inp = TickInput(inp.now, inp.telemetry, True, scripted.commands, scripted.params)
+        out = ctl.tick(inp)
+        outputs.append(out)
+        state = plant.step(pp, state, plant.PlantInput(out.pwm_left, out.pwm_right), T)
+    return outputs, state
+
+
+def test_a_parameter_change_during_an_experiment_leaves_the_experiment_alone() -> None:
+    """The run keeps the wheel PID of its start; the held wheel's PID takes the change."""
+    start = TickInput(0.0, commands=(Tune("left", "step", 8.0, 200.0, 3.0, 0.0),))
+    slower = ControllerParams(pid_left=PidParams(kp=1.0), pid_right=PidParams(kp=2.0, ki=5.0))
+    plain, _ = closed_loop(Controller(), range(30), {0: start}, plant.PlantState())
+    changed, _ = closed_loop(
+        Controller(), range(30), {0: start, 10: TickInput(1.0, params=slower)}, plant.PlantState()
+    )
+    assert [o.left for o in changed] == [o.left for o in plain]
+    assert [e.kind for e in changed[10].events] == ["config_applied"]
+    assert all(o.mode == "tuning" for o in changed)
+
+
+@pytest.mark.parametrize("experiment", ["step", "relay", "ultimate"])
+def test_restored_mid_experiment_the_run_goes_on_identically(experiment: str) -> None:
+    tune = Tune("right", experiment, -7.0, 150.0, 4.0, 0.0, kp=25.0, hysteresis=0.1)
+    script = {0: TickInput(0.0, commands=(tune,))}
+    whole, _ = closed_loop(Controller(), range(50), script, plant.PlantState())
+    ctl = Controller()
+    first, state = closed_loop(ctl, range(17), script, plant.PlantState())
+    saved = json.loads(json.dumps(ctl.export_state()))
+    assert saved["tune"]["command"]["experiment"] == experiment
+    restored = Controller.restore(ctl.params, saved)
+    rest, _ = closed_loop(restored, range(17, 50), script, state)
+    assert [json.dumps(o.to_dict()) for o in first + rest] == [
+        json.dumps(o.to_dict()) for o in whole
+    ]
+    assert kinds(whole, "tune_done") == [(40, f"{experiment} right: duration 4.0 s reached")]
