@@ -292,7 +292,9 @@ def _delete(path: str) -> Edit:
 REFUSED: list[tuple[Edit, str]] = [
     (_set("version", 2), "schema version 2 is not 1"),
     (_set("version", "1"), "schema version '1'"),
-    (_delete("version"), "schema version None"),
+    (_delete("version"), "missing key(s) version"),
+    (_set("pid_left.integral", 10**400), "state.pid_left.integral must be a number, got 1000"),
+    (_set("last_now", -(10**400)), "state.last_now must be a finite number, got -1000"),
     (_delete("limiter"), "state: missing key(s) limiter"),
     (_set("extra", 1), "state: unknown key(s) 'extra'"),
     (_delete("odometry.pose.theta"), "state.odometry.pose: missing key(s) theta"),

@@ -63,23 +63,34 @@ def _num_out(x: float) -> float | int | str:
     return x if type(x) is int else _enc(x)
 
 
+def _a_float(x: object) -> bool:
+    """A real number a float can hold (a JSON int may have hundreds of digits)."""
+    if isinstance(x, bool) or not isinstance(x, int | float):
+        return False
+    try:
+        float(x)
+    except OverflowError:
+        return False
+    return True
+
+
 def _any_in(x: object, path: str) -> float:
     """A number, or the string of a non-finite float."""
-    if isinstance(x, bool) or not isinstance(x, int | float | str):
-        raise ValueError(f"{path} must be a number, got {x!r}")
     if isinstance(x, str):
         try:
             return _dec(x)
         except ValueError:
             raise ValueError(f"{path} must be a number, got {x!r}") from None
-    return x
+    if not _a_float(x):
+        raise ValueError(f"{path} must be a number, got {x!r}")
+    return x  # type: ignore[return-value]
 
 
 def _num_in(x: object, path: str) -> float:
     """A finite number, kept an int when it is one (the tick's arithmetic sees the same)."""
-    if isinstance(x, bool) or not isinstance(x, int | float) or not math.isfinite(x):
+    if not _a_float(x) or not math.isfinite(x):  # type: ignore[arg-type]
         raise ValueError(f"{path} must be a finite number, got {x!r}")
-    return x
+    return x  # type: ignore[return-value]
 
 
 def _int_in(x: object, path: str, low: int, high: int) -> int:
@@ -348,7 +359,9 @@ def from_dict(d: Mapping[str, Any]) -> ControllerState:
 def _from_dict(d: object) -> ControllerState:
     if not isinstance(d, Mapping):
         raise ValueError(f"must be an object, got {type(d).__name__}")
-    version = d.get("version")
+    if "version" not in d:
+        raise ValueError("missing key(s) version: not a controller state")
+    version = d["version"]
     if type(version) is not int or version != SCHEMA_VERSION:
         raise ValueError(f"schema version {version!r} is not {SCHEMA_VERSION} (this robotd's)")
     m = _keys(d, "state", _TOP_KEYS)
