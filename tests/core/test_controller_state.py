@@ -17,6 +17,8 @@ from dataclasses import dataclass
 from typing import Any
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from robotd.core import controller_state
 from robotd.core.controller import (
@@ -352,3 +354,65 @@ def test_a_bad_state_is_refused_with_a_clear_message(
 def test_not_a_dict_is_refused(bad: Any) -> None:
     with pytest.raises(ValueError, match="controller state: must be an object"):
         Controller.restore(ControllerParams(), bad)
+
+
+# --- any damage: refused, or a controller that ticks ----------------------------------------
+
+
+def _bases() -> list[dict[str, Any]]:
+    """States with each optional record set: a goal, a velocity, each experiment."""
+    out = []
+    for command in (
+        Goal(0.5, 0.2, 1.0, 0.0),
+        CmdVel(0.2, 0.5, 0.1),
+        *(Tune("left", e, 6.0, 100.0, 2.0, 0.0, kp=20.0) for e in ("step", "relay", "ultimate")),
+    ):
+        ctl = Controller()
+        ctl.tick(TickInput(0.0, Telemetry(0, 0, 0), True))
+        ctl.tick(TickInput(0.1, Telemetry(100_000, 40, 44), True, (command,)))
+        ctl.tick(TickInput(0.2, Telemetry(200_000, 80, 90), True))
+        out.append(ctl.export_state())
+    return out
+
+
+BASES = _bases()
+
+
+def _leaves(d: Any, path: tuple[Any, ...] = ()) -> list[tuple[Any, ...]]:
+    if isinstance(d, dict):
+        return [p for k, v in d.items() for p in _leaves(v, (*path, k))] + [path]
+    if isinstance(d, list):
+        return [p for i, v in enumerate(d) for p in _leaves(v, (*path, i))] + [path]
+    return [path]
+
+
+PLACES = [(b, p) for b, base in enumerate(BASES) for p in _leaves(base) if p]
+json_values = st.recursive(
+    st.none()
+    | st.booleans()
+    | st.integers(min_value=-(10**30), max_value=10**30)
+    | st.sampled_from([10**400, -(1 << 31) - 1, 1 << 32])
+    | st.floats()
+    | st.sampled_from(["NaN", "Infinity", "-Infinity", "left", "ultimate", "idle", "x", ""]),
+    lambda inner: st.lists(inner, max_size=3) | st.dictionaries(st.text(max_size=3), inner),
+    max_leaves=4,
+)
+
+
+@settings(max_examples=400, deadline=None)
+@given(place=st.sampled_from(PLACES), value=json_values)
+def test_any_damaged_state_is_refused_or_ticks(place: tuple[int, tuple[Any, ...]], value: Any):
+    base, path = place
+    bad = copy.deepcopy(BASES[base])
+    target = bad
+    for key in path[:-1]:
+        target = target[key]
+    target[path[-1]] = value
+    try:
+        ctl = Controller.restore(ControllerParams(), bad)
+    except ValueError as exc:
+        assert str(exc).startswith("controller state: ")
+        return
+    for k in range(3, 6):
+        out = ctl.tick(TickInput(k * T, Telemetry(k * 100_000, 40 * k, 45 * k), True))
+        assert abs(out.pwm_left) <= 255 and abs(out.pwm_right) <= 255

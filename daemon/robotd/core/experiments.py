@@ -102,6 +102,7 @@ class TuneState:
     pid: PidState | None
     """step / ultimate: the experiment's own PID state."""
     relay_output: float
+    """relay: the relay's output of the last tick (the bias before the first)."""
     settle: PidState | None
     """ultimate: the settle phase's PID state."""
 
