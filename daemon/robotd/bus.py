@@ -1,11 +1,8 @@
 """The Zenoh side of the daemon: session, keys, and the thread -> asyncio hand-off.
 
-Keys (DESIGN.md "Bus contract"), all under ``robot/<name>/``:
-
-- in: ``cmd_vel``, ``goal``, ``stop``, ``tune`` (subscribers); ``config`` and ``status``
-  (queryables);
-- out: ``odom``, ``wheels`` (every tick), ``status`` (1 Hz), ``events``;
-- ``alive``: a liveliness token held while the session is open.
+Keys: the table of :mod:`robotd.contract`, all under ``robot/<name>/`` (inputs are
+subscribers, queries queryables, outputs publishers; ``alive`` is a liveliness token held while
+the session is open).
 
 Zenoh runs callbacks on its own threads. They do nothing but copy the payload and append an
 :class:`Inbound` to a deque; the first append after a drain schedules one
@@ -32,6 +29,7 @@ from typing import TYPE_CHECKING, Any
 
 import zenoh
 
+from robotd.contract import INPUTS, OUTPUTS, QUERYABLES
 from robotd.messages import MAX_PAYLOAD_BYTES
 
 if TYPE_CHECKING:
@@ -39,14 +37,9 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
-INPUT_KEYS = ("cmd_vel", "goal", "stop", "tune")
-OUTPUT_KEYS = ("odom", "wheels", "status", "events")
-QUERY_KEYS = ("config", "status")
-"""Queryables: ``config`` (get / change), ``status`` (the current status, so a client need
-not wait for the 1 Hz publication)."""
 QUEUE_LIMIT = 4096
 """Inbound items waiting for the loop; beyond this, samples are dropped and counted (a stop
-is never dropped: it also raises a flag the loop checks every tick)."""
+or an e-stop is never dropped: each also raises a flag the loop checks every tick)."""
 
 JSON = zenoh.Encoding.APPLICATION_JSON
 
@@ -56,7 +49,7 @@ class Inbound:
     """One sample or query handed from a Zenoh thread to the loop."""
 
     key: str
-    """Short key: ``cmd_vel``, ``goal``, ``stop``, ``tune``, ``config`` or ``status``."""
+    """Short key: one of the contract's inputs or queryables."""
     payload: bytes | None
     """The payload, or None when it was too large to copy (``size`` tells how large)."""
     size: int
@@ -103,21 +96,30 @@ class Bus:
         name: str,
         loop: asyncio.AbstractEventLoop,
         handler: Callable[[list[Inbound]], None],
+        on_twin: Callable[[str, bool], None] | None = None,
     ) -> None:
         self.settings = settings
         self.prefix = f"robot/{name}/"
         self._loop = loop
         self._handler = handler
+        self._on_twin = on_twin
         self._queue: deque[Inbound] = deque()
         self._lock = threading.Lock()
         self._wake_pending = False
         self.stop_flag = threading.Event()
-        """Set from the Zenoh thread on any ``stop`` sample; the control loop clears it."""
+        """Set from the Zenoh thread on any ``stop`` sample; the loop clears it."""
+        self.estop_flag = threading.Event()
+        """Set from the Zenoh thread on any ``estop`` sample; the loop clears it."""
         self.stats = BusStats()
         self._session: zenoh.Session | None = None
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._entities: list[Any] = []
         self._closed = False
+        self.zid = ""
+        self._instances: set[str] = set()
+        self._master = False
+        self.twins: set[str] = set()
+        """Other instances seen under this name while this daemon is the master."""
 
     def key(self, short: str) -> str:
         return self.prefix + short
@@ -125,21 +127,55 @@ class Bus:
     # ------------------------------------------------------------ lifecycle
 
     def open(self) -> None:
-        """Open the session and declare everything (raises zenoh.ZError on failure)."""
+        """Open the session and declare this instance's token and the watch on its twins
+        (raises zenoh.ZError on failure). Nothing else until :meth:`declare`: a daemon that
+        loses the election (:mod:`robotd.election`) must not obey or publish anything."""
         session = zenoh.open(zenoh_config(self.settings))
         self._session = session
+        self.zid = str(session.zid())
         try:
-            for short in INPUT_KEYS:
+            lv = session.liveliness()
+            self._entities.append(lv.declare_token(self.key(f"instance/{self.zid}")))
+            self._entities.append(lv.declare_subscriber(
+                self.key("instance/*"), self._instance_callback, history=True))
+        except BaseException:
+            self.close()
+            raise
+
+    def connected(self) -> bool:
+        """Whether any other Zenoh node is connected (no one connected: no twin can be seen)."""
+        assert self._session is not None
+        info = self._session.info
+        return bool(list(info.peers_zid()) or list(info.routers_zid()))
+
+    def instances(self) -> set[str]:
+        """Zids of every instance token under this robot's name (this one's included)."""
+        with self._lock:
+            return set(self._instances)
+
+    def alive_present(self, timeout: float = 0.2) -> bool:
+        """Does some daemon already hold ``robot/<name>/alive``? (blocks up to ``timeout``)"""
+        assert self._session is not None
+        replies = self._session.liveliness().get(self.key("alive"), timeout=timeout)
+        return any(reply.ok is not None for reply in replies)
+
+    def declare(self) -> None:
+        """Declare the contract's subscribers, queryables, publishers and ``alive``: this
+        daemon is the robot's master from now on."""
+        session = self._session
+        assert session is not None
+        try:
+            for short in INPUTS:
                 self._entities.append(
                     session.declare_subscriber(self.key(short), self._sample_callback(short))
                 )
-            for short in QUERY_KEYS:
+            for short in QUERYABLES:
                 self._entities.append(
                     session.declare_queryable(
                         self.key(short), self._query_callback(short), complete=True
                     )
                 )
-            for short in OUTPUT_KEYS:
+            for short in OUTPUTS:
                 self._publishers[short] = session.declare_publisher(
                     self.key(short), encoding=JSON
                 )
@@ -147,6 +183,8 @@ class Bus:
         except BaseException:
             self.close()
             raise
+        with self._lock:
+            self._master = True
 
     def close(self) -> None:
         """Answer pending queries, undeclare, close the session. Idempotent."""
@@ -181,9 +219,32 @@ class Bus:
         def callback(sample: zenoh.Sample) -> None:
             if short == "stop":
                 self.stop_flag.set()
+            elif short == "estop":
+                self.estop_flag.set()
             self._enqueue(short, sample.payload, None)
 
         return callback
+
+    def _instance_callback(self, sample: zenoh.Sample) -> None:
+        zid = str(sample.key_expr).rsplit("/", 1)[-1]
+        appeared = sample.kind == zenoh.SampleKind.PUT
+        with self._lock:
+            if appeared:
+                self._instances.add(zid)
+            else:
+                self._instances.discard(zid)
+            announce = self._master and zid != self.zid and self._on_twin is not None
+        if announce:
+            with contextlib.suppress(RuntimeError):  # loop closed: shutting down
+                self._loop.call_soon_threadsafe(self._twin, zid, appeared)
+
+    def _twin(self, zid: str, appeared: bool) -> None:
+        if appeared:
+            self.twins.add(zid)
+        else:
+            self.twins.discard(zid)
+        assert self._on_twin is not None
+        self._on_twin(zid, appeared)
 
     def _query_callback(self, short: str) -> Callable[[zenoh.Query], None]:
         def callback(query: zenoh.Query) -> None:
