@@ -235,20 +235,6 @@ def test_ints_in_commands_come_back_as_ints() -> None:
     assert exact(b.tick(nxt)) == exact(out)
 
 
-def test_non_finite_pid_memory_survives() -> None:
-    ctl = Controller()
-    ctl.tick(TickInput(0.0, Telemetry(0, 0, 0), True, (CmdVel(0.2, 0.0, 0.0),)))
-    state = ctl.export_state()
-    state["pid_left"]["integral"] = "NaN"
-    state["pid_right"]["integral"] = "-Infinity"
-    restored = Controller.restore(ctl.params, state)
-    assert math.isnan(restored.state.pid_left.integral)
-    assert through_json(restored.export_state()) == state
-    out = restored.tick(TickInput(0.1, Telemetry(100_000, 10, 10), True))
-    assert out.pwm_left == 0  # a NaN PID output never reaches the motor
-    assert out.pwm_right == -255  # -inf: the output limit
-
-
 # --- refused state dicts --------------------------------------------------------------------
 
 
@@ -295,16 +281,18 @@ REFUSED: list[tuple[Edit, str]] = [
     (_set("version", 2), "schema version 2 is not 1"),
     (_set("version", "1"), "schema version '1'"),
     (_delete("version"), "missing key(s) version"),
-    (_set("pid_left.integral", 10**400), "state.pid_left.integral must be a number, got 1000"),
+    (_set("pid_left.integral", 10**400), "pid_left.integral must be a finite number, got 1000"),
     (_set("last_now", -(10**400)), "state.last_now must be a finite number, got -1000"),
     (_delete("limiter"), "state: missing key(s) limiter"),
     (_set("extra", 1), "state: unknown key(s) 'extra'"),
     (_delete("odometry.pose.theta"), "state.odometry.pose: missing key(s) theta"),
     (_set("tune.command.colour", "red"), "state.tune.command: unknown key(s) 'colour'"),
     (_delete("tune.wheel_pid.kp"), "state.tune.wheel_pid: missing key(s) kp"),
-    (_set("pid_left.integral", "lots"), "state.pid_left.integral must be a number, got 'lots'"),
-    (_set("pid_left.integral", True), "state.pid_left.integral must be a number"),
-    (_set("pid_right.prev_error", [1.0]), "state.pid_right.prev_error must be a number"),
+    (_set("pid_left.integral", "lots"), "state.pid_left.integral must be a finite number, got"),
+    (_set("pid_left.integral", True), "state.pid_left.integral must be a finite number"),
+    (_set("pid_left.integral", "NaN"), "state.pid_left.integral must be a finite number"),
+    (_set("pid_right.d_filtered", math.inf), "state.pid_right.d_filtered must be a finite"),
+    (_set("pid_right.prev_error", [1.0]), "state.pid_right.prev_error must be a finite number"),
     (_set("odometry.v", "NaN"), "state.odometry.v must be a finite number, got 'NaN'"),
     (_set("odometry.pose.x", None), "state.odometry.pose.x must be a finite number"),
     (

@@ -2,11 +2,11 @@
 
 :class:`ControllerState` is everything :class:`~robotd.core.controller.Controller` remembers
 between ticks. :func:`to_dict` writes it as plain JSON values: floats as themselves (so they
-survive ``json.dumps`` bit for bit), non-finite floats as the strings of
-:mod:`robotd.core.tick_io`, ints as ints (a command given in ints replays as ints).
+survive ``json.dumps`` bit for bit), ints as ints (a command given in ints replays as ints).
 :func:`from_dict` reads it back and refuses, with a ValueError naming the field, a dict of
-another schema version, with a missing or an extra key, or a value of the wrong type. A log
-stores this dict, so a run can be recomputed from any point where it was written.
+another schema version, with a missing or an extra key, or a value of the wrong type (every
+number must be finite). A log stores this dict, so a run can be recomputed from any point
+where it was written.
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ from robotd.core.experiments import TUNE_EXPERIMENTS, WHEELS, TuneState
 from robotd.core.limits import BodyLimiterState
 from robotd.core.odometry import OdometryState, Pose
 from robotd.core.pid import PidParams, PidState
-from robotd.core.tick_io import CmdVel, Goal, Mode, Tune, _dec, _enc
+from robotd.core.tick_io import CmdVel, Goal, Mode, Tune, _enc
 
 __all__ = ["SCHEMA_VERSION", "ControllerState", "from_dict", "to_dict"]
 
@@ -54,9 +54,9 @@ class ControllerState:
 
 
 # --- one value each way -------------------------------------------------------------------
-# Every number the controller holds is finite except, in principle, a PID's memory (an
-# integral can overflow; the tick turns a non-finite output into PWM 0), so only the PID
-# states take the non-finite strings; anything else non-finite would fail a later tick.
+# Every number the controller holds is finite (a PID step refuses to remember anything else),
+# so a non-finite number is refused on the way in; on the way out _enc would still write one
+# as valid JSON (a string) rather than as the NaN that json.dumps emits.
 
 
 def _num_out(x: float) -> float | int | str:
@@ -72,18 +72,6 @@ def _a_float(x: object) -> bool:
     except OverflowError:
         return False
     return True
-
-
-def _any_in(x: object, path: str) -> float:
-    """A number, or the string of a non-finite float."""
-    if isinstance(x, str):
-        try:
-            return _dec(x)
-        except ValueError:
-            raise ValueError(f"{path} must be a number, got {x!r}") from None
-    if not _a_float(x):
-        raise ValueError(f"{path} must be a number, got {x!r}")
-    return x  # type: ignore[return-value]
 
 
 def _num_in(x: object, path: str) -> float:
@@ -111,10 +99,6 @@ def _int32_in(x: object, path: str) -> int:
 
 def _opt_num_in(x: object, path: str) -> float | None:
     return None if x is None else _num_in(x, path)
-
-
-def _opt_any_in(x: object, path: str) -> float | None:
-    return None if x is None else _any_in(x, path)
 
 
 def _bool_in(x: object, path: str) -> bool:
@@ -153,28 +137,24 @@ def _keys(d: object, path: str, keys: Mapping[str, object] | tuple[str, ...]) ->
 _OUT: dict[str, Callable[[Any], Any]] = {
     "num": _num_out,
     "num?": lambda x: None if x is None else _num_out(x),
-    "any": _num_out,
-    "any?": lambda x: None if x is None else _num_out(x),
     "u32?": lambda x: x,
     "str": str,
 }
 _IN: dict[str, Callable[[object, str], Any]] = {
     "num": _num_in,
     "num?": _opt_num_in,
-    "any": _any_in,
-    "any?": _opt_any_in,
     "u32?": _u32_in,
     "str": _str_in,
 }
 
 _POSE = {"x": "num", "y": "num", "theta": "num"}
 _PID_STATE = {
-    "integral": "any",
-    "prev_error": "any",
-    "prev_measured": "any?",
-    "d_filtered": "any?",
-    "model_speed": "any?",
-    "model_setpoint": "any?",
+    "integral": "num",
+    "prev_error": "num",
+    "prev_measured": "num?",
+    "d_filtered": "num?",
+    "model_speed": "num?",
+    "model_setpoint": "num?",
 }
 _PID_PARAMS = {
     "kp": "num",
