@@ -19,6 +19,7 @@ from typing import Literal
 
 from robotd.core.params import ControllerParams
 from robotd.core.pid import Pid, PidParams, PidState
+from robotd.core.relay import relay_feedback
 from robotd.core.tick_io import (
     ULTIMATE_SETTLE,
     ULTIMATE_START,
@@ -27,7 +28,6 @@ from robotd.core.tick_io import (
     WheelOutput,
     all_finite,
 )
-from robotd.core.tuning import relay_feedback
 
 __all__ = [
     "TUNE_EXPERIMENTS",

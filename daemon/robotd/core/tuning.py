@@ -23,6 +23,8 @@ from typing import Literal, NamedTuple
 import numpy as np
 import numpy.typing as npt
 
+from robotd.core.relay import relay_feedback as relay_feedback  # part of the tuning API
+
 ControllerType = Literal["P", "PI", "PID"]
 ArrayLike = Sequence[float] | npt.NDArray[np.floating]
 
@@ -108,21 +110,6 @@ def tyreus_luyben(k_u: float, p_u: float, controller: str = "PID") -> TuningGain
 
 
 # --- relay feedback ----------------------------------------------------------------------------
-
-
-def relay_feedback(
-    error: float, previous: float, amplitude: float, hysteresis: float = 0.0, bias: float = 0.0
-) -> float:
-    """One step of a relay with hysteresis: bias + d when error > eps, bias - d when < -eps.
-
-    Inside the band it keeps its previous output (``previous``; pass ``bias`` at start, which
-    then switches on the first error outside the band).
-    """
-    if error > hysteresis:
-        return bias + amplitude
-    if error < -hysteresis:
-        return bias - amplitude
-    return previous
 
 
 @dataclass(frozen=True, slots=True)
