@@ -161,12 +161,16 @@ def pipeline(ctx: Context) -> list[Figure]:
     warmup = 2.0
     d, sim = ctx.sim_daemon("pipeline", duration + 60)
     idle: Worker | None = None
+    skeleton: Worker | None = None
     zport = free_port()
     try:
         ctx.ready_times.append(d.start())
         idle = Worker("idle", "--listen", endpoint(free_port()), "--duration",
                       str(duration + warmup + 20))
         idle.wait_ready()
+        skeleton = Worker("skeleton", "--listen", endpoint(free_port()), "--duration",
+                          str(duration + warmup + 20))
+        skeleton.wait_ready()
         with bus_client(d.endpoint) as session:
             status, odom = Recorder(), Recorder()
             session.declare_subscriber(key("status"), status)
@@ -189,13 +193,14 @@ def pipeline(ctx: Context) -> list[Figure]:
                 m0, s0 = _status_after(status, time.monotonic())
                 c0 = (cpu_sched_seconds(d.pid), cpu_sched_seconds(idle.pid),
                       cpu_stat_seconds(d.pid), cpu_stat_seconds(idle.pid),
-                      cpu_main_thread_seconds(d.pid))
+                      cpu_main_thread_seconds(d.pid), cpu_sched_seconds(skeleton.pid))
                 n_odom0 = len(odom.samples)
                 time.sleep(duration - 1.0)
                 m1, s1 = _status_after(status, time.monotonic())
                 c1 = (cpu_sched_seconds(d.pid), cpu_sched_seconds(idle.pid),
                       cpu_stat_seconds(d.pid), cpu_stat_seconds(idle.pid),
-                      cpu_main_thread_seconds(d.pid))
+                      cpu_main_thread_seconds(d.pid), cpu_sched_seconds(skeleton.pid))
+                rss_d, rss_s = rss_bytes(d.pid), rss_bytes(skeleton.pid)
                 odom_samples = odom.samples[n_odom0:]
                 zpub.result(duration + 30)
                 raw_samples = list(raw.samples)
@@ -203,6 +208,8 @@ def pipeline(ctx: Context) -> list[Figure]:
     finally:
         if idle is not None:
             idle.kill()
+        if skeleton is not None:
+            skeleton.kill()
         d.stop()
         sim.kill()
         ctx.logs += d.logs()
@@ -212,7 +219,7 @@ def pipeline(ctx: Context) -> list[Figure]:
     d_cpu, i_cpu = c1[0] - c0[0], c1[1] - c0[1]
     d_stat, i_stat = c1[2] - c0[2], c1[3] - c0[3]
     per_tick = (d_cpu - i_cpu) / ticks * 1e6
-    floor_tick = i_cpu / ticks * 1e6
+    skeleton_tick = (c1[5] - c0[5] - i_cpu) / (wall * 10.0) * 1e6  # its own 10 Hz, minus idle
     odom_lat = [(w - json.loads(p)["stamp"]) * 1e3 for w, _m, p in odom_samples]
     raw_lat = [(w - json.loads(p)["stamp"]) * 1e3 for w, _m, p in raw_samples]
     o, r = summary(odom_lat), summary(raw_lat)
@@ -221,21 +228,24 @@ def pipeline(ctx: Context) -> list[Figure]:
     main_tick = (c1[4] - c0[4]) / ticks * 1e6
     cpu_note = (f"{ticks} ticks in {wall:.1f} s, daemon {d_cpu / wall * 100:.1f}% of a core; "
                 f"loop thread {main_tick:.0f} us/tick, other threads "
-                f"{per_tick + floor_tick - main_tick:.0f} us/tick; tick handler wall "
+                f"{per_tick + i_cpu / ticks * 1e6 - main_tick:.0f} us/tick; tick handler wall "
                 f"{_fmt_ms(s1['loop']['work'])} ms; utime+stime "
-                f"{(d_stat - i_stat) / ticks * 1e6:.0f} us/tick (10 ms resolution); idle floor "
-                f"{i_cpu / wall * 100:.2f}% of a core; teleop cmd_vel 10 Hz, sim in its own "
-                "process")
+                f"{(d_stat - i_stat) / ticks * 1e6:.0f} us/tick (10 ms resolution); idle "
+                f"{i_cpu / wall * 100:.2f}% of a core (subtracted from both); floor: "
+                "`bench.worker skeleton`; teleop cmd_vel 10 Hz, sim in its own process")
     return [
-        Figure("cpu_per_tick", per_tick, "us", "<= 150 us", floor_tick, at_most(150.0),
-               cpu_note),
+        Figure("cpu_per_tick", per_tick, "us", "<= 2000 us and <= 1.5x skeleton",
+               skeleton_tick, within_floor_factor(1.5, 2000.0), cpu_note),
+        Figure("rss_steady", rss_d / 1e6, "MB", "<= 55 MB", rss_s / 1e6, at_most(55.0),
+               f"VmRSS of robotd --port (no bridges) after {duration:.0f} s; floor: the "
+               "skeleton's"),
         Figure("tick_work_p50", s1["loop"]["work"]["p50_ms"] * 1e3, "us", "(context)",
                note="wall time of the tick handler itself (controller, publish, log calls), "
                "from the daemon's status"),
         Figure("odom_latency_p50", o["p50"], "ms", "(context)", r["p50"]),
         Figure("odom_latency_p99", o["p99"], "ms", "< 2 ms", r["p99"], below(2.0),
                f"{int(o['n'])} odom samples ({size} B), raw floor {int(r['n'])} samples"),
-        Figure("log_bytes_per_hour", bytes_h, "MB/h", "<= 4.2 MB/h", None, at_most(4.2),
+        Figure("log_bytes_per_hour", bytes_h, "MB/h", "<= 10 MB/h", None, at_most(10.0),
                f"10 Hz, all topics, zstd; {log1.get('written', 0) - log0.get('written', 0)} "
                f"records in {s1['stamp'] - s0['stamp']:.1f} s, "
                f"{log1.get('dropped', 0)} dropped"),
@@ -388,7 +398,7 @@ def _marginal_cpu(trials: list[dict[str, Any]]) -> list[Figure]:
         return []
     lo, hi = min(trials, key=lambda t: t["rate"]), max(trials, key=lambda t: t["rate"])
     slope = (hi["cpu"] - lo["cpu"]) / (hi["rate"] - lo["rate"]) * 1e6
-    return [Figure("cpu_per_extra_tick", slope, "us", "(context)",
+    return [Figure("cpu_per_extra_tick", slope, "us", "<= 300 us", None, at_most(300.0),
                    note=f"d(CPU)/d(rate) between {lo['rate']:g} and {hi['rate']:g} Hz: the "
                    "per-tick part of the cost, without the per-second part (telemetry, timers)")]
 

@@ -8,7 +8,12 @@ Each prints ``ready`` once it is set up, then, when done, one JSON line with its
 - ``flood``: cmd_vel publisher at a fixed rate (the 1 kHz flood, or a 10 Hz teleop);
 - ``zpub``:  raw Zenoh publisher of stamped payloads of a given size (the pub/sub floor);
 - ``sim``:   the simulated base on a pty, in its own process (so the daemon's CPU and GIL
-             are its own).
+             are its own);
+- ``skeleton``: what Python can reach for a daemon's tick with none of its logic (the CPU and
+             RSS floor): the daemon's libraries imported, a 10 Hz asyncio loop on absolute
+             deadlines, per tick one telemetry-sized ``struct`` decode, two Zenoh puts of
+             odom/wheels-sized JSON and five JSON records handed to a writer thread that
+             writes them into an MCAP file (zstd chunks closed every second).
 """
 
 from __future__ import annotations
@@ -146,6 +151,78 @@ def cmd_sim(args: argparse.Namespace) -> None:
     _done({"ok": True})
 
 
+def cmd_skeleton(args: argparse.Namespace) -> None:
+    import queue
+    import struct
+    import tempfile
+    import threading
+    from pathlib import Path
+
+    import pydantic  # noqa: F401  (the daemon's libraries: the same interpreter footprint)
+    import zenoh
+    from mcap.writer import CompressionType, Writer
+
+    from bench.procs import peer_config
+
+    records: queue.Queue[tuple[int, str, dict[str, Any]] | None] = queue.Queue()
+
+    def writer(path: Path) -> None:
+        with path.open("wb") as f:
+            w = Writer(f, compression=CompressionType.ZSTD)
+            w.start()
+            channels: dict[str, int] = {}
+            next_flush = time.monotonic() + 1.0
+            while (item := records.get()) is not None:
+                t, topic, payload = item
+                if topic not in channels:
+                    channels[topic] = w.register_channel(topic, "json", 0)
+                w.add_message(channels[topic], log_time=t, publish_time=t,
+                              data=json.dumps(payload, separators=(",", ":")).encode())
+                if time.monotonic() >= next_flush:
+                    w.flush()
+                    f.flush()
+                    next_flush += 1.0
+            w.finish()
+
+    frame = struct.pack("<BBIiiBBhh", 1, 7, 123456, 1000, -1000, 0, 3, 50, -50)
+    session = zenoh.open(peer_config(args.listen))
+    with tempfile.TemporaryDirectory(prefix="bench-skeleton-") as tmp:
+        thread = threading.Thread(target=writer, args=(Path(tmp) / "s.mcap",))
+        thread.start()
+        try:
+            pubs = [session.declare_publisher(f"bench/skeleton/{k}") for k in ("odom", "wheels")]
+
+            async def run() -> int:
+                loop = asyncio.get_running_loop()
+                period, n = 1.0 / args.rate, round(args.duration * args.rate)
+                t0 = loop.time() + period
+                for k in range(n):
+                    await asyncio.sleep(max(0.0, t0 + k * period - loop.time()))
+                    _typ, seq, mcu_us, left, right, *_ = struct.unpack_from("<BBIiiBBhh", frame)
+                    t = time.time_ns()
+                    odom = {"stamp": t / 1e9, "tick": k, "x": left * 1e-4, "y": right * 1e-4,
+                            "theta": mcu_us * 1e-9, "v": 0.2, "w": 0.8, "mode": "velocity"}
+                    wheel = {"counts": left, "target": 1.5, "measured": 1.4, "p": 0.1, "i": 2.0,
+                             "d": 0.0, "ff": 30.0, "pwm": 50}
+                    wheels = {"stamp": t / 1e9, "tick": k, "left": wheel, "right": wheel}
+                    pubs[0].put(json.dumps(odom))
+                    pubs[1].put(json.dumps(wheels))
+                    for topic, payload in (("/control/input", {"tick": k, "seq": seq}),
+                                           ("/serial/motor", {"left": 50, "right": -50}),
+                                           ("/odom", odom), ("/wheels", wheels),
+                                           ("/tf", {"x": odom["x"], "y": odom["y"]})):
+                        records.put((t, topic, payload))
+                return n
+
+            _ready()
+            ticks = asyncio.run(run())
+        finally:
+            records.put(None)
+            thread.join()
+            session.close()
+    _done({"ticks": ticks})
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m bench.worker")
     sub = parser.add_subparsers(dest="kind", required=True)
@@ -178,6 +255,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--link", required=True, help="symlink to create for the pty")
     p.add_argument("--duration", type=float, required=True)
     p.set_defaults(func=cmd_sim)
+    p = sub.add_parser("skeleton")
+    p.add_argument("--listen", required=True)
+    p.add_argument("--rate", type=float, default=10.0)
+    p.add_argument("--duration", type=float, required=True)
+    p.set_defaults(func=cmd_skeleton)
     args = parser.parse_args(argv)
     args.func(args)
     return 0
