@@ -40,10 +40,12 @@ class BusOutput:
 class LogOutput:
     """The MCAP topics a tick produces, at the tick's Unix time, each value written once.
 
-    Per tick: ``/control/input`` (exact, with the telemetry frames of the tick), ``/serial/motor``
-    (the PWM sent), ``/odom``, ``/wheels`` and ``/tf`` (derived, rounded: see
-    :mod:`robotd.logs.records`). ``/status`` is written when it changes beyond its clocks and
-    work counters, and at least every :data:`STATUS_HEARTBEAT_S`.
+    Per tick: ``/control/input`` (exact, with the telemetry frames of the tick and the seq of
+    the MotorCommand sent, whose PWM is in ``/wheels``), ``/odom``, ``/wheels`` and ``/tf``
+    (derived, rounded: see :mod:`robotd.logs.records`). Every record is framed and indexed in
+    the file (~25 bytes each), so fewer records per tick is most of the size. ``/status`` is
+    written when it changes beyond its clocks and work counters, and at least every
+    :data:`STATUS_HEARTBEAT_S`.
     """
 
     def __init__(self, sink: LogSink) -> None:
@@ -53,11 +55,8 @@ class LogOutput:
 
     def on_tick(self, snap: Snapshot) -> None:
         sink, t, out = self.sink, snap.stamp_ns, snap.output
-        sink.log("/control/input",
-                 records.control_input(snap.tick, snap.tick_input.to_dict(), snap.serial), t)
-        if snap.motor_seq is not None:
-            sink.log("/serial/motor", records.motor_record(snap.motor_seq, out.pwm_left,
-                                                           out.pwm_right), t)
+        sink.log("/control/input", records.control_input(
+            snap.tick, snap.tick_input.to_dict(), snap.serial, snap.motor_seq), t)
         sink.log("/odom", records.odom_record(snap.odom), t)
         sink.log("/wheels", records.wheels_record(snap.wheels), t)
         sink.log("/tf", records.tf_record(t, out.x, out.y, out.theta), t)

@@ -80,10 +80,12 @@ def test_signal_zeroes_motors_closes_logs_exits_0(
         rx.close()
     import json
 
+    wheels = [json.loads(m) for m in _messages(daemon.log_dir, "/wheels")]
+    assert any(w["left"]["pwm"] > 0 for w in wheels)  # the PWM each tick sent
     motor = [json.loads(m) for m in _messages(daemon.log_dir, "/serial/motor")]
-    assert any(m["left"] > 0 for m in motor)
-    assert (motor[-1]["left"], motor[-1]["right"]) == (0, 0)
+    assert (motor[-1]["left"], motor[-1]["right"]) == (0, 0)  # the stop's zero
     inputs = [json.loads(m) for m in _messages(daemon.log_dir, "/control/input")]
+    assert sum(i["motor_seq"] is not None for i in inputs) >= len(inputs) - 1
     frames = [f for i in inputs for f in i["serial"]]  # every telemetry frame, in order
     assert len(frames) >= len(inputs) // 2 and {"seq", "mcu_us", "left", "right"} <= set(frames[0])
     received = [f["received"] for f in frames]

@@ -106,8 +106,8 @@ def controller_run(
     """A run of the real core Controller against a toy motor plant, logged the way the daemon
     logs it: a /control/state record (tick, params, Controller.export_state()) before tick 1
     and, with `state_every`, before every such number of ticks (where the daemon would rotate);
-    then per tick /serial/motor, /control/input, /odom, /wheels, /tf (robotd.logs.records), and
-    /status at 1 Hz; `legacy`: as older daemons did (/control/output, full precision, /pose).
+    then per tick /control/input, /odom, /wheels, /tf (robotd.logs.records), and /status at
+    1 Hz; `legacy`: as older daemons did (/serial/motor, /control/output, full precision, /pose).
     Ticks count from 1, like the daemon's."""
     from robotd.core.controller import CmdVel, Controller, Goal, Telemetry, TickInput
     from robotd.logs import records
@@ -144,16 +144,18 @@ def controller_run(
         out = controller.tick(inp)
         pwm = (out.pwm_left, out.pwm_right)
         # the daemon's order: the motor command goes out (and is logged) first
-        yield "/serial/motor", records.motor_record(k % 256, out.pwm_left, out.pwm_right), t_ns
-        yield "/control/input", records.control_input(k, inp.to_dict(), ()), t_ns
         stamp = t_ns / 1e9
-        if legacy:  # what older daemons logged: full precision, /control/output, /pose
+        if legacy:  # what older daemons logged: /serial/motor, full precision, /control/output
+            yield "/serial/motor", {"seq": k % 256, "left": out.pwm_left,
+                                    "right": out.pwm_right}, t_ns
+            yield "/control/input", {"tick": k, **inp.to_dict()}, t_ns
             yield "/control/output", out.to_dict(), t_ns
             yield "/odom", odom_payload(stamp, k, out), t_ns
             yield "/wheels", wheels_payload(stamp, k, out), t_ns
             yield "/tf", foxglove.frame_transform(t_ns, out.x, out.y, out.theta), t_ns
             yield "/pose", foxglove.pose_in_frame(t_ns, out.x, out.y, out.theta), t_ns
         else:
+            yield "/control/input", records.control_input(k, inp.to_dict(), (), k % 256), t_ns
             yield "/odom", records.odom_record(odom_payload(stamp, k, out)), t_ns
             yield "/wheels", records.wheels_record(wheels_payload(stamp, k, out)), t_ns
             yield "/tf", records.tf_record(t_ns, out.x, out.y, out.theta), t_ns

@@ -24,12 +24,12 @@ TOPICS = {
     "/events",
     "/tf",
     "/log",
-    "/serial/motor",
     "/control/input",
     "/control/state",
 }
 NOT_LOGGED = {"/pose", "/control/output", "/serial/telemetry"}
-"""Repeats of other topics (``/tf``; ``/odom`` + ``/wheels``; ``/control/input.serial``)."""
+"""Repeats of other topics (``/tf``; ``/odom`` + ``/wheels``; ``/control/input.serial``).
+``/serial/motor`` is only the zero PWM of a stop (per tick: ``/control/input.motor_seq``)."""
 
 
 def start_daemon(log_dir: Path, endpoint: str, *options: str) -> subprocess.Popen[str]:
@@ -98,7 +98,6 @@ def test_a_clean_run_is_complete_and_recomputes_exactly(tmp_path: Path) -> None:
     assert report["ok"] is True and report["first_tick"] == 1
     assert report["ticks"] == counts["/control/input"]
     assert report["compared"]["/odom"] == report["compared"]["/wheels"] == report["ticks"]
-    assert report["compared"]["/serial/motor"] >= report["ticks"] - 1
     png = tmp_path / "run.png"
     assert robotctl(endpoint, "plot", str(files[0]), "-o", str(png)).returncode == 0
     assert png.stat().st_size > 10_000
@@ -137,7 +136,7 @@ def test_sigkill_then_restart_salvages_all_but_the_last_second(
     salvaged = min(files, key=lambda p: p.stat().st_mtime)
     counts, times = read(salvaged)
     assert counts.get("/control/input", 0) >= 20
-    assert {"/odom", "/serial/motor", "/control/input"} <= set(counts)
+    assert {"/odom", "/wheels", "/control/input"} <= set(counts)
     lost_s = (killed_ns - max(times)) / 1e9
     assert lost_s < flush_s + 1.0, f"salvage lost {lost_s:.2f} s"  # flush period + slack
     assert "salvaged" in stderr, stderr[-2000:]

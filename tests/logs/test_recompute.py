@@ -70,7 +70,7 @@ def test_every_file_of_a_rotated_run_verifies_on_its_own(
         assert report.ok, report.to_dict()
         assert (report.first_tick, report.last_tick, report.ticks) == (first, first + 39, 40)
         assert report.compared == {"/control/output": 0, "/wheels": 40, "/odom": 40,
-                                   "/serial/motor": 40}
+                                   "/serial/motor": 0}  # the PWM is /wheels' pwm
     rc, out, err = run(capsys, "recompute", str(rotated[2]), str(rotated[1]), "--json")
     assert rc == 0, out + err
     result = json.loads(out)
@@ -109,11 +109,22 @@ def test_a_tampered_motor_command_is_found(tmp_path: Path) -> None:
             return r[0], {**r[1], "right": r[1]["right"] + 1}, r[2]
         return r
 
-    path = raw_file(tmp_path / "motor.mcap", edited(controller_run(60), tamper))
+    path = raw_file(tmp_path / "motor.mcap", edited(controller_run(60, legacy=True), tamper))
     report = recompute_file(path)
     assert report.difference is not None and report.error is None
     d = report.difference
     assert (d.tick, d.topic, d.field, d.logged) == (42, "/serial/motor", "right", d.recomputed + 1)
+
+
+def test_a_tampered_pwm_is_found(tmp_path: Path) -> None:
+    def tamper(r: Record) -> Record:
+        if r[0] == "/wheels" and r[1]["tick"] == 42:
+            return r[0], {**r[1], "right": {**r[1]["right"], "pwm": r[1]["right"]["pwm"] + 1}}, r[2]
+        return r
+
+    report = recompute_file(raw_file(tmp_path / "pwm.mcap", edited(controller_run(60), tamper)))
+    d = report.difference
+    assert d is not None and (d.tick, d.topic, d.field) == (42, "/wheels", "right.pwm")
 
 
 def test_a_derived_value_off_by_its_precision_is_found(tmp_path: Path) -> None:
@@ -133,8 +144,9 @@ def test_derived_floats_are_logged_at_their_precision_inputs_exactly() -> None:
     assert all(f"{p[k]!r}"[::-1].find(".") <= 6 for p in odom for k in ("x", "y", "theta"))
     assert any(p["x"] != 0.0 for p in odom)
     frame = {"seq": 3, "received": 12.345678912345}
-    logged = records.control_input(7, {"now": 5000.123456789123}, [frame])
-    assert logged == {"tick": 7, "now": 5000.123456789123, "serial": [frame]}  # exact
+    logged = records.control_input(7, {"now": 5000.123456789123}, [frame], 12)
+    assert logged == {"tick": 7, "now": 5000.123456789123, "serial": [frame],
+                      "motor_seq": 12}  # exact
 
 
 def test_an_older_file_with_control_output_still_verifies(tmp_path: Path) -> None:

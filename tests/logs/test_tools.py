@@ -99,7 +99,7 @@ def test_bad_file_exits_1_naming_file_and_reason(
 def test_info_text_and_json(capsys: pytest.CaptureFixture[str], run_file: Path) -> None:
     rc, out, _ = run(capsys, "info", str(run_file))
     assert rc == 0
-    for topic in ("/control/input", "/odom", "/wheels", "/tf", "/serial/motor"):
+    for topic in ("/control/input", "/odom", "/wheels", "/tf"):
         assert topic in out
     assert "foxglove.FrameTransform" in out and "testbot" in out
     rc, out, _ = run(capsys, "info", str(run_file), "--json")
@@ -216,10 +216,10 @@ def test_replay_with_name_topic_and_speed(
     endpoint, heard = zenoh_listener
     short = write_log(tmp_path / "l", controller_run(5), controller_metadata())
     rc, _, err = run(capsys, "--connect", endpoint, "replay", str(short), "--speed", "20",
-                     "--name", "ghost", "--topic", "/serial/motor")
+                     "--name", "ghost", "--topic", "/control/input")
     assert rc == 0, err
-    wait_for(lambda: len(heard) >= 5, "five motor commands")
-    assert [k for k, _ in heard] == ["robot/ghost/serial/motor"] * 5
+    wait_for(lambda: len(heard) >= 5, "five tick inputs")
+    assert [k for k, _ in heard] == ["robot/ghost/control/input"] * 5
 
 
 def test_replay_unreachable_router(capsys: pytest.CaptureFixture[str], run_file: Path) -> None:

@@ -35,10 +35,13 @@ def rounded(value: Any, digits: int = DERIVED_DIGITS) -> Any:
 
 
 def control_input(tick: int, tick_input: Mapping[str, Any],
-                  serial: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
-    """``/control/input``: the tick number, ``TickInput.to_dict()`` and every telemetry frame
-    received since the previous tick (``serial``, in arrival order), all exact."""
-    return {"tick": tick, **tick_input, "serial": list(serial)}
+                  serial: Sequence[Mapping[str, Any]], motor_seq: int | None = None
+                  ) -> dict[str, Any]:
+    """``/control/input``: the tick number, ``TickInput.to_dict()``, every telemetry frame
+    received since the previous tick (``serial``, in arrival order) and the frame seq of the
+    MotorCommand the tick sent (``motor_seq``, None: link down, nothing sent; its PWM is
+    ``/wheels`` ``left.pwm``/``right.pwm``), all exact: the tick's serial traffic in one record."""
+    return {"tick": tick, **tick_input, "serial": list(serial), "motor_seq": motor_seq}
 
 
 def odom_record(odom: Mapping[str, Any]) -> dict[str, Any]:
@@ -62,11 +65,6 @@ def tf_record(stamp_ns: int, x: float, y: float, theta: float) -> dict[str, Any]
                          round(theta, DERIVED_DIGITS))
     tf["rotation"] = rounded(tf["rotation"], QUATERNION_DIGITS)
     return tf
-
-
-def motor_record(seq: int, left: int, right: int) -> dict[str, Any]:
-    """``/serial/motor``: one MotorCommand sent (exact)."""
-    return {"seq": seq, "left": left, "right": right}
 
 
 STATUS_VOLATILE: dict[str, tuple[str, ...]] = {

@@ -37,7 +37,7 @@ import time
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from robotd.foxglove import FOXGLOVE_SCHEMAS
 from robotd.logs import ACTIVE_SUFFIX
@@ -51,9 +51,11 @@ from robotd.logs.mcapfile import (
     metadata_strings,
     unique_stem,
 )
-from robotd.logs.salvage import SalvageReport, salvage
 
 SchemaMap = Mapping[str, tuple[str, JsonSchema]]
+
+if TYPE_CHECKING:
+    from robotd.logs.salvage import SalvageReport
 
 _log = logging.getLogger(__name__)
 
@@ -255,6 +257,8 @@ class McapLogSink:
                 self._salvaging.discard(leftover.name[: -len(ACTIVE_SUFFIX)])
 
     def _salvage(self, leftover: Path) -> SalvageReport:
+        from robotd.logs.salvage import salvage  # its reader (and lz4) only when needed
+
         report = salvage(leftover)
         if report.output is not None:
             with contextlib.suppress(OSError):
