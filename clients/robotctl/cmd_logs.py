@@ -103,7 +103,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     from rich.console import Console
     from rich.progress import Progress
 
-    from robotctl.session import Unreachable, endpoints, open_session
+    from robotctl.session import Unreachable, alive_robots, endpoints, open_session
 
     log = open_log(args.file)
     counts = log.topic_counts()
@@ -129,6 +129,12 @@ def cmd_replay(args: argparse.Namespace) -> int:
         with open_session(args) as session:
             import zenoh
 
+            if name in alive_robots(session, name):
+                raise CommandFailed(
+                    f"robot {name!r} is live on this bus: replaying its log would interleave "
+                    "with its own odometry, status and events; give --as NAME for a name that "
+                    "is not live"
+                )
             publishers = {
                 t: session.declare_publisher(
                     f"robot/{name}/{t.lstrip('/')}",
@@ -352,8 +358,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     pace.add_argument("--speed", type=positive, default=1.0, help="time scale (2 = twice)")
     pace.add_argument("--fast", action="store_true", help="as fast as possible, in order")
     p.add_argument(
-        "--name", dest="replay_name", default=None,
-        help="publish as robot/NAME/... (default: the name in the file's metadata)",
+        "--as", "--name", dest="replay_name", default=None, metavar="NAME",
+        help="publish as robot/NAME/... (default: the name in the file's metadata); "
+        "refused when a robot of that name is live",
     )
     p.add_argument(
         "--topic", action="append", default=None, metavar="TOPIC",

@@ -216,10 +216,36 @@ def test_replay_with_name_topic_and_speed(
     endpoint, heard = zenoh_listener
     short = write_log(tmp_path / "l", controller_run(5), controller_metadata())
     rc, _, err = run(capsys, "--connect", endpoint, "replay", str(short), "--speed", "20",
-                     "--name", "ghost", "--topic", "/serial/motor")
+                     "--as", "ghost", "--topic", "/serial/motor")
     assert rc == 0, err
     wait_for(lambda: len(heard) >= 5, "five motor commands")
     assert [k for k, _ in heard] == ["robot/ghost/serial/motor"] * 5
+
+
+def test_replay_onto_a_live_robot_is_refused(
+    capsys: pytest.CaptureFixture[str], run_file: Path, zenoh_listener: Any
+) -> None:
+    import zenoh
+
+    endpoint, heard = zenoh_listener
+    cfg = zenoh.Config()
+    cfg.insert_json5("mode", '"client"')
+    cfg.insert_json5("connect/endpoints", f'["{endpoint}"]')
+    live = zenoh.open(cfg)
+    try:
+        token = live.liveliness().declare_token("robot/testbot/alive")
+        rc, _, err = run(capsys, "--connect", endpoint, "replay", str(run_file), "--fast")
+        assert rc == 1 and "robot 'testbot' is live on this bus" in err and "--as NAME" in err
+        assert heard == []
+        rc, _, err = run(capsys, "--connect", endpoint, "replay", str(run_file), "--fast",
+                         "--as", "testbot")
+        assert rc == 1
+        rc, _, err = run(capsys, "--connect", endpoint, "replay", str(run_file), "--fast",
+                         "--as", "ghost")
+        assert rc == 0, err
+        token.undeclare()
+    finally:
+        live.close()
 
 
 def test_replay_unreachable_router(capsys: pytest.CaptureFixture[str], run_file: Path) -> None:
