@@ -116,6 +116,27 @@ class LogSettings(BaseModel):
     queue_size: int = Field(default=10000, gt=0, description="records buffered before drops")
 
 
+class WebSettings(BaseModel):
+    """The web console (``--web [HOST:]PORT``): a page to drive and watch the robot."""
+
+    model_config = _STRICT
+    enabled: bool = False
+    listen: str = Field(default="127.0.0.1:8080", description="[HOST:]PORT of page + socket")
+    token: str | None = Field(
+        default=None, min_length=16, max_length=256, pattern=r"^[\x21-\x7e]+$",
+        description="required of every page; unset beyond loopback: one is generated per run",
+    )
+    max_pages: int = Field(default=8, ge=1, le=64, description="sockets open at once")
+
+    @field_validator("listen")
+    @classmethod
+    def _listen(cls, value: str) -> str:
+        from robotd.web.address import parse_listen
+
+        parse_listen(value)
+        return value
+
+
 class Settings(BaseModel):
     """Everything the daemon reads at start-up."""
 
@@ -135,6 +156,7 @@ class Settings(BaseModel):
     simulation: SimSettings = SimSettings()
     zenoh: ZenohSettings = ZenohSettings()
     log: LogSettings = LogSettings()
+    web: WebSettings = WebSettings()
 
 
 class ConfigError(Exception):
@@ -161,6 +183,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--zenoh-config", metavar="FILE", help="Zenoh JSON5 config file")
     parser.add_argument("--period", metavar="SECONDS", type=float, help="control period, s")
+    parser.add_argument("--web", metavar="[HOST:]PORT",
+                        help="serve the web console there (default host 127.0.0.1)")
 
 
 _FLAG_PATHS: dict[str, tuple[str, ...]] = {
@@ -172,6 +196,7 @@ _FLAG_PATHS: dict[str, tuple[str, ...]] = {
     "connect": ("zenoh", "connect"),
     "zenoh_config": ("zenoh", "config_file"),
     "period": ("controller", "period"),
+    "web": ("web", "listen"),
 }
 
 
@@ -182,6 +207,8 @@ def flag_overrides(args: argparse.Namespace) -> dict[tuple[str, ...], Any]:
         value = getattr(args, attr, None)
         if value is not None:
             out[path] = list(value) if isinstance(value, list) else value
+    if getattr(args, "web", None) is not None:
+        out[("web", "enabled")] = True
     return out
 
 

@@ -1,0 +1,175 @@
+"""The console's WebSocket messages (pure: text in, values out, no clock of its own).
+
+Page -> daemon: one JSON object per text frame, at most :data:`MAX_MESSAGE_BYTES`, its
+``type`` one of ``hello`` (first, with the token), ``cmd_vel``, ``goal``, ``stop``, ``estop``,
+``release``. Strict: unknown types or keys, wrong JSON types, NaN and infinities are refused
+with a :class:`WireError` naming what was wrong.
+
+Daemon -> page: ``welcome`` (after a good hello), ``tick`` (every control tick), ``status``
+(the 1 Hz status payload as is), ``event``, ``verdict`` (a refused or newly accepted command),
+``error`` (a refused message). Close codes: :data:`CLOSE_TOKEN` for a wrong or missing token,
+1008 for a flood or a missing hello, 1009 (by the WebSocket library) for an oversized message,
+1013 when too many pages are open.
+"""
+
+from __future__ import annotations
+
+import json
+from collections import deque
+from collections.abc import Mapping
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
+
+MAX_MESSAGE_BYTES = 4096
+"""Larger frames close the socket (code 1009): no message of the page comes near this."""
+FLOOD_MESSAGES_PER_SECOND = 100
+"""A page sending more than this in any 1 s is disconnected: the joystick sends 10 a second.
+Dropping alone is not enough: decoding a flood costs the loop time whatever is done with it."""
+HELLO_TIMEOUT = 5.0
+"""s a new socket has to send its hello."""
+CLOSE_TOKEN = 4401
+CLOSE_POLICY = 1008
+CLOSE_BUSY = 1013
+
+_WIRE = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False, frozen=True)
+
+
+class Hello(BaseModel):
+    model_config = _WIRE
+    type: Literal["hello"]
+    token: str | None = Field(default=None, max_length=256)
+
+
+class CmdVel(BaseModel):
+    model_config = _WIRE
+    type: Literal["cmd_vel"]
+    linear: float
+    angular: float
+
+
+class Goal(BaseModel):
+    model_config = _WIRE
+    type: Literal["goal"]
+    x: float
+    y: float
+    theta: float | None = None
+
+
+class Stop(BaseModel):
+    model_config = _WIRE
+    type: Literal["stop"]
+
+
+class Estop(BaseModel):
+    model_config = _WIRE
+    type: Literal["estop"]
+    reason: str | None = Field(default=None, max_length=200)
+
+
+class Release(BaseModel):
+    model_config = _WIRE
+    type: Literal["release"]
+    reason: str | None = Field(default=None, max_length=200)
+
+
+ClientMessage = Hello | CmdVel | Goal | Stop | Estop | Release
+_ADAPTER: TypeAdapter[ClientMessage] = TypeAdapter(
+    Annotated[ClientMessage, Field(discriminator="type")]
+)
+_TYPES = ("hello", "cmd_vel", "goal", "stop", "estop", "release")
+
+
+class WireError(Exception):
+    """A message refused; the text says what was wrong, for the page and the daemon's events."""
+
+
+def parse_message(raw: str | bytes) -> ClientMessage:
+    if isinstance(raw, bytes):
+        raise WireError("binary frames are not accepted: send JSON text")
+    if len(raw.encode()) > MAX_MESSAGE_BYTES:  # the library enforces this; a check costs nothing
+        raise WireError(f"message larger than {MAX_MESSAGE_BYTES} bytes")
+    try:
+        data = json.loads(raw, parse_constant=_no_constant)
+    except ValueError as exc:
+        raise WireError(f"not JSON: {exc}") from None
+    if not isinstance(data, dict):
+        raise WireError(f"expected a JSON object, got {type(data).__name__}")
+    kind = data.get("type")
+    if kind not in _TYPES:
+        raise WireError(f"type: expected one of {', '.join(_TYPES)}, got {kind!r}")
+    try:
+        return _ADAPTER.validate_python(data)
+    except ValidationError as exc:
+        raise WireError(_describe(exc)) from None
+
+
+def _no_constant(name: str) -> float:
+    raise ValueError(f"{name} is not a finite number")
+
+
+def _describe(exc: ValidationError) -> str:
+    parts = []
+    for err in exc.errors(include_url=False):
+        loc = ".".join(str(p) for p in err["loc"][1:]) or "(message)"
+        if err["type"] == "extra_forbidden":
+            parts.append(f"{loc}: unknown key")
+        else:
+            parts.append(f"{loc}: {err['msg']}")
+    return "; ".join(parts)
+
+
+class FloodGate:
+    """More than ``limit`` messages within any ``window`` seconds trips it (for good)."""
+
+    def __init__(self, limit: int = FLOOD_MESSAGES_PER_SECOND, window: float = 1.0) -> None:
+        self.limit = limit
+        self.window = window
+        self._times: deque[float] = deque(maxlen=limit + 1)
+
+    def admit(self, now: float) -> bool:
+        """Count one message at ``now``; False once the rate is exceeded."""
+        self._times.append(now)
+        return not (len(self._times) > self.limit and now - self._times[0] < self.window)
+
+
+# ---------------------------------------------------------------- daemon -> page
+
+
+def encode(message: Mapping[str, Any]) -> str:
+    return json.dumps(message, separators=(",", ":"), allow_nan=False)
+
+
+def tick_message(odom: Mapping[str, Any], wheels: Mapping[str, Any], estop: Any) -> str:
+    """What a page draws each tick: pose, mode, goal, wheel targets vs measured, the latch."""
+    return encode({
+        "type": "tick",
+        "stamp": odom["stamp"],
+        "tick": odom["tick"],
+        "x": odom["x"], "y": odom["y"], "theta": odom["theta"],
+        "v": odom["v"], "w": odom["w"],
+        "mode": odom["mode"],
+        "goal": odom["goal"],
+        "left": {"target": wheels["left"]["target"], "measured": wheels["left"]["measured"]},
+        "right": {"target": wheels["right"]["target"], "measured": wheels["right"]["measured"]},
+        "estop": {"latched": bool(estop.latched), "source": estop.source,
+                  "reason": estop.reason, "since": estop.since},
+    })
+
+
+def welcome_message(name: str, config: Mapping[str, Any], token_required: bool) -> str:
+    """Sizes and speed limits the page needs (robot drawn to size, joystick full scale)."""
+    controller = config["controller"]
+    limits = controller["limits"]
+    return encode({
+        "type": "welcome",
+        "name": name,
+        "geometry": {"track": controller["geometry"]["track"],
+                     "radius": controller["geometry"]["radius"]},
+        "max_linear": limits["linear"]["max_velocity"],
+        "max_angular": limits["angular"]["max_velocity"],
+        "period": controller["period"],
+        "token_required": token_required,
+        "max_message": MAX_MESSAGE_BYTES,
+        "max_rate": FLOOD_MESSAGES_PER_SECOND,
+    })

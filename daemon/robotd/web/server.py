@@ -1,0 +1,248 @@
+"""The web console's server: the page and its WebSocket on one port, in the daemon's loop.
+
+``websockets`` serves both: plain GETs of the page's files are answered from memory by
+``process_request``, ``/ws`` upgrades to the socket. Every command of a page goes through the
+daemon's :class:`~robotd.commands.CommandPort` as source ``web`` (the same deadman, limits,
+e-stop latch and priorities as any other source); this module only checks the wire format,
+the token and the rate, and sends each tick, status and event to the pages that are listening.
+
+A page that drops while it was moving the robot (a cmd_vel or goal not followed by a stop) gets
+a stop on its behalf at once, not only when the deadman expires.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import hmac
+import secrets
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+from websockets.asyncio.server import ServerConnection, broadcast, serve
+from websockets.datastructures import Headers
+from websockets.exceptions import ConnectionClosed
+from websockets.http11 import Request, Response
+
+from robotd.frontends import FrontEndError
+from robotd.web import protocol as wire
+from robotd.web.address import access_token, check_request, parse_listen
+from robotd.web.static import SECURITY_HEADERS, SOCKET_PATH, StaticFile, load_files
+
+if TYPE_CHECKING:
+    from robotd.frontends import FrontEndContext
+    from robotd.snapshot import Snapshot
+
+SOURCE = "web"
+SLOW_PAGE_BYTES = 256 * 1024
+"""A page whose unsent data exceeds this misses ticks until it catches up (no backpressure on
+the control loop); one that stops answering pings is closed by the library."""
+GENERATED_TOKEN_BYTES = 18
+
+
+@dataclass(eq=False)
+class Page:
+    """One open socket."""
+
+    ws: ServerConnection
+    gate: wire.FloodGate = field(default_factory=wire.FloodGate)
+    ready: bool = False
+    moving: bool = False
+    last_cmd_verdict: tuple[bool, str | None] = (True, None)
+
+
+class Console:
+    """The pages, as one output adapter of the daemon."""
+
+    def __init__(self, ctx: FrontEndContext, token: str | None, max_pages: int,
+                 files: dict[str, StaticFile]) -> None:
+        self.ctx = ctx
+        self.commands = ctx.commands
+        self.token = token
+        self.max_pages = max_pages
+        self.files = files
+        self.pages: set[Page] = set()
+        self._status: str | None = None
+
+    # ------------------------------------------------------------ outputs (loop, each tick)
+
+    def on_tick(self, snap: Snapshot) -> None:
+        if self.pages:
+            self._broadcast(wire.tick_message(snap.odom, snap.wheels, snap.estop))
+
+    def on_status(self, status: dict[str, Any]) -> None:
+        self._status = wire.encode({"type": "status", "status": status})
+        self._broadcast(self._status)
+
+    def on_event(self, event: dict[str, Any]) -> None:
+        if self.pages:
+            self._broadcast(wire.encode({"type": "event", "event": event}))
+
+    def _broadcast(self, text: str) -> None:
+        targets = []
+        for page in self.pages:
+            transport = page.ws.transport
+            if page.ready and transport is not None and (
+                    transport.get_write_buffer_size() < SLOW_PAGE_BYTES):
+                targets.append(page.ws)
+        broadcast(targets, text)
+
+    # ------------------------------------------------------------ HTTP
+
+    def process_request(self, connection: ServerConnection, request: Request) -> Response | None:
+        path = request.path.partition("?")[0]
+        if path == SOCKET_PATH:
+            hosts = request.headers.get_all("Host")
+            origins = request.headers.get_all("Origin")
+            why = ("more than one Host or Origin header" if len(hosts) > 1 or len(origins) > 1
+                   else check_request(next(iter(hosts), None), next(iter(origins), None),
+                                      self.token is not None))
+            if why is None:
+                return None
+            self.commands.reject(SOURCE, "web", why)
+            return _response(403, "Forbidden", why.encode(), "text/plain; charset=utf-8")
+        file = self.files.get(path)
+        if file is None:
+            return _response(404, "Not Found", b"not found\n", "text/plain; charset=utf-8")
+        return _response(200, "OK", file.body, file.content_type)
+
+    # ------------------------------------------------------------ one socket
+
+    async def handle(self, ws: ServerConnection) -> None:
+        if len(self.pages) >= self.max_pages:
+            await ws.close(wire.CLOSE_BUSY, f"too many pages open (at most {self.max_pages})")
+            return
+        page = Page(ws)
+        self.pages.add(page)
+        loop = asyncio.get_running_loop()
+        try:
+            if not await self._hello(page):
+                return
+            async for raw in ws:
+                if not page.gate.admit(loop.time()):
+                    reason = f"flood: more than {page.gate.limit} messages in 1 s"
+                    self.commands.reject(SOURCE, "web", reason)
+                    await ws.close(wire.CLOSE_POLICY, reason)
+                    break
+                self._dispatch(page, raw)
+        except ConnectionClosed as exc:
+            if exc.sent is not None and exc.sent.code == 1009:
+                self.commands.reject(SOURCE, "web", f"message larger than "
+                                     f"{wire.MAX_MESSAGE_BYTES} bytes: socket closed")
+        finally:
+            self.pages.discard(page)
+            if page.moving:
+                self.commands.stop(SOURCE)
+
+    async def _hello(self, page: Page) -> bool:
+        ws = page.ws
+        try:
+            async with asyncio.timeout(wire.HELLO_TIMEOUT):
+                raw = await ws.recv()
+        except TimeoutError:
+            await ws.close(wire.CLOSE_POLICY, f"no hello within {wire.HELLO_TIMEOUT:g} s")
+            return False
+        try:
+            msg = wire.parse_message(raw)
+        except wire.WireError as exc:
+            self.commands.reject(SOURCE, "web", f"first message: {exc}")
+            await ws.close(wire.CLOSE_POLICY, _short(f"first message: {exc}"))
+            return False
+        if not isinstance(msg, wire.Hello):
+            await ws.close(wire.CLOSE_POLICY, "the first message must be a hello")
+            return False
+        if self.token is not None and not (
+                msg.token is not None
+                and hmac.compare_digest(msg.token.encode(), self.token.encode())):
+            self.commands.reject(SOURCE, "web", "wrong or missing token")
+            await ws.close(wire.CLOSE_TOKEN, "wrong or missing token")
+            return False
+        await ws.send(wire.welcome_message(self.ctx.settings.name, self.commands.live_config()
+                                           ["config"], self.token is not None))
+        if self._status is not None:
+            await ws.send(self._status)
+        page.ready = True
+        return True
+
+    def _dispatch(self, page: Page, raw: str | bytes) -> None:
+        try:
+            msg = wire.parse_message(raw)
+        except wire.WireError as exc:
+            self.commands.reject(SOURCE, "web", str(exc))
+            _send(page, {"type": "error", "text": str(exc)})
+            return
+        commands = self.commands
+        if isinstance(msg, wire.CmdVel):
+            verdict = commands.cmd_vel(SOURCE, msg.linear, msg.angular)
+            page.moving = page.moving or verdict.accepted
+            seen = (verdict.accepted, verdict.reason)
+            if seen != page.last_cmd_verdict:  # the stream is 10 Hz: report changes only
+                page.last_cmd_verdict = seen
+                _send(page, _verdict("cmd_vel", verdict))
+        elif isinstance(msg, wire.Goal):
+            verdict = commands.goal(SOURCE, msg.x, msg.y, msg.theta)
+            page.moving = page.moving or verdict.accepted
+            _send(page, _verdict("goal", verdict))
+        elif isinstance(msg, wire.Stop):
+            commands.stop(SOURCE)
+            page.moving = False
+        elif isinstance(msg, wire.Estop):
+            commands.estop(SOURCE, msg.reason or "E-STOP button of the web console")
+            page.moving = False
+        elif isinstance(msg, wire.Release):
+            commands.release(SOURCE, msg.reason)
+        else:
+            _send(page, {"type": "error", "text": "hello was already received"})
+
+
+def _verdict(command: str, verdict: Any) -> dict[str, Any]:
+    return {"type": "verdict", "command": command, "accepted": verdict.accepted,
+            "reason": verdict.reason}
+
+
+def _send(page: Page, message: dict[str, Any]) -> None:
+    broadcast([page.ws], wire.encode(message))
+
+
+def _short(reason: str) -> str:
+    """A close reason fits in 123 bytes of UTF-8."""
+    data = reason.encode()
+    return reason if len(data) <= 123 else data[:120].decode(errors="ignore") + "..."
+
+
+def _response(status: int, phrase: str, body: bytes, content_type: str) -> Response:
+    headers = Headers([("Content-Type", content_type), ("Content-Length", str(len(body))),
+                       ("Connection", "close"), *SECURITY_HEADERS])
+    return Response(status, phrase, headers, body)
+
+
+async def run(ctx: FrontEndContext) -> None:
+    """Serve the console until cancelled (a task of the daemon's TaskGroup)."""
+    cfg = ctx.settings.web
+    address = parse_listen(cfg.listen)
+    token, generated = access_token(cfg.token, address,
+                                    lambda: secrets.token_urlsafe(GENERATED_TOKEN_BYTES))
+    console = Console(ctx, token, cfg.max_pages, load_files())
+    try:
+        server = await serve(
+            console.handle, address.host, address.port,
+            process_request=console.process_request,
+            max_size=wire.MAX_MESSAGE_BYTES, max_queue=16, compression=None,
+            ping_interval=5.0, ping_timeout=10.0, close_timeout=1.0, server_header=None,
+            logger=ctx.log.getChild("web"),
+        )
+    except OSError as exc:
+        raise FrontEndError(f"web console: cannot listen on {cfg.listen}: "
+                            f"{exc.strerror or exc}") from None
+    ctx.add_output(console)
+    if generated:
+        ctx.log.warning("web console: no [web] token configured: generated one for this run; "
+                        "open %s", address.url(token))
+    else:
+        ctx.log.info("web console on %s%s", address.url(),
+                     " (token required)" if token is not None else "")
+    try:
+        await server.serve_forever()
+    finally:
+        ctx.remove_output(console)
+        server.close(reason="robotd is stopping")
+        await server.wait_closed()

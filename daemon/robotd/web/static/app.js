@@ -1,0 +1,214 @@
+// The console: one WebSocket to robotd (same host and port as this page), the controls that
+// send commands on it, and the views that draw what it sends back.
+// Relies on nothing that needs a secure context: plain HTTP on a LAN is not one.
+
+import { Driver } from "./drive.js";
+import { Joystick } from "./joystick.js";
+import { MapView } from "./map.js";
+import { WheelPlot } from "./plot.js";
+
+const TOKEN_KEY = "robotd-web-token";
+const CLOSE_TOKEN = 4401;
+const EVENTS_SHOWN = 8;
+const KEY_SPEED = 0.5;   // arrow keys: half of the joystick's full scale
+const STICK_DEAD = 0.15;
+
+const $ = (id) => document.getElementById(id);
+const field = (k) => document.querySelector(`#status [data-k="${k}"]`);
+
+function show(k, text, tone) {
+  const el = field(k);
+  el.textContent = text;
+  el.classList.toggle("good", tone === "good");
+  el.classList.toggle("bad", tone === "bad");
+}
+
+// A link printed by robotd (http://host:port/#token=...) hands the token over once.
+function tokenFromLink() {
+  const m = /(?:^#|&)token=([^&]+)/.exec(location.hash);
+  if (m) {
+    localStorage.setItem(TOKEN_KEY, decodeURIComponent(m[1]));
+    history.replaceState(null, "", location.pathname + location.search);
+  }
+}
+
+class Connection {
+  constructor(onMessage, onUp, onDown) {
+    this.onMessage = onMessage;
+    this.onUp = onUp;
+    this.onDown = onDown;
+    this.ws = null;
+    this.welcomed = false;
+    this.retry = 0;
+    this.timer = null;
+  }
+
+  open() {
+    clearTimeout(this.timer);
+    const scheme = location.protocol === "https:" ? "wss" : "ws";
+    const ws = new WebSocket(`${scheme}://${location.host}/ws`);
+    this.ws = ws;
+    this.welcomed = false;
+    ws.onopen = () => ws.send(JSON.stringify({ type: "hello", token: localStorage.getItem(TOKEN_KEY) }));
+    ws.onmessage = (e) => {
+      let msg;
+      try { msg = JSON.parse(e.data); } catch { return; }
+      if (msg.type === "welcome") { this.welcomed = true; this.retry = 0; this.onUp(msg); }
+      this.onMessage(msg);
+    };
+    ws.onclose = (e) => {
+      if (this.ws !== ws) return;
+      this.ws = null;
+      this.welcomed = false;
+      this.onDown(e.code, e.reason);
+      if (e.code !== CLOSE_TOKEN) {
+        this.retry = Math.min(this.retry + 1, 5);
+        this.timer = setTimeout(() => this.open(), 1000 * this.retry);
+      }
+    };
+  }
+
+  send(msg) {
+    if (!this.ws || !this.welcomed || this.ws.readyState !== WebSocket.OPEN) return false;
+    this.ws.send(JSON.stringify(msg));
+    return true;
+  }
+}
+
+function addEvent(ev) {
+  const li = document.createElement("li");
+  const t = document.createElement("time");
+  t.textContent = new Date(ev.stamp * 1000).toLocaleTimeString();
+  li.append(t, `${ev.kind}: ${ev.text}`);
+  const list = $("events");
+  list.prepend(li);
+  while (list.children.length > EVENTS_SHOWN) list.lastChild.remove();
+}
+
+function showStatus(s) {
+  $("name").textContent = s.name;
+  show("name", s.name);
+  show("link", s.link.state, s.link.state === "up" ? "good" : "bad");
+  const l = s.loop.lateness;
+  show("lateness", `p50 ${l.p50_ms.toFixed(1)} ms, p99 ${l.p99_ms.toFixed(1)} ms, ${s.loop.late} late`,
+       s.loop.late || s.loop.missed ? "bad" : undefined);
+}
+
+function showTick(t, map, plot) {
+  map.setPose(t);
+  map.setGoal(t.goal);
+  plot.add(t.stamp, t.left, t.right);
+  show("mode", t.mode);
+  const e = t.estop;
+  document.body.classList.toggle("latched", e.latched);
+  show("estop", e.latched ? `LATCHED (${e.source || "?"}${e.reason ? ": " + e.reason : ""})` : "released",
+       e.latched ? "bad" : "good");
+}
+
+function main() {
+  tokenFromLink();
+  const conn = new Connection(onMessage, onUp, onDown);
+  const driver = new Driver((m) => conn.send(m));
+  const joystick = new Joystick($("joystick"), $("knob"), (d) => driver.set("joystick", d));
+  const map = new MapView($("map"), (goal) => conn.send({ type: "goal", ...goal }));
+  const plot = new WheelPlot($("plot"));
+  const keys = new Set();
+
+  function onUp(welcome) {
+    driver.maxLinear = welcome.max_linear ?? driver.maxLinear;
+    driver.maxAngular = welcome.max_angular ?? driver.maxAngular;
+    map.geometry = welcome.geometry;
+    $("name").textContent = welcome.name;
+    show("name", welcome.name);
+    show("socket", "connected", "good");
+    $("conn").textContent = "connected";
+    $("conn").className = "pill on";
+    if ($("token-dialog").open) $("token-dialog").close();
+  }
+
+  function onDown(code, reason) {
+    stopAll(false);
+    $("conn").textContent = "disconnected";
+    $("conn").className = "pill off";
+    show("socket", `closed${reason ? ": " + reason : ""} (code ${code})`, "bad");
+    show("link", "unknown (no socket)", "bad");
+    if (code === CLOSE_TOKEN) {
+      $("token-error").textContent = localStorage.getItem(TOKEN_KEY) ? "That token was refused." : "";
+      $("token-dialog").showModal();
+    }
+  }
+
+  function onMessage(msg) {
+    if (msg.type === "tick") showTick(msg, map, plot);
+    else if (msg.type === "status") showStatus(msg.status);
+    else if (msg.type === "event") addEvent(msg.event);
+    else if (msg.type === "verdict") {
+      show("verdict", `${msg.command} ${msg.accepted ? "accepted" : "refused: " + msg.reason}`,
+           msg.accepted ? undefined : "bad");
+    } else if (msg.type === "error") show("verdict", `message refused: ${msg.text}`, "bad");
+  }
+
+  // Released, hidden, disconnected: nothing of this page keeps the robot moving.
+  function stopAll(sayStop = true) {
+    keys.clear();
+    joystick.release();
+    if (sayStop || driver.active) driver.halt();
+  }
+
+  $("token-form").addEventListener("submit", (e) => {
+    e.preventDefault();
+    localStorage.setItem(TOKEN_KEY, $("token").value.trim());
+    $("token").value = "";
+    $("token-dialog").close();
+    conn.open();
+  });
+
+  const estop = () => conn.send({ type: "estop" });
+  $("estop").addEventListener("pointerdown", estop);   // on touch, before the finger lifts
+  $("estop").addEventListener("click", estop);         // and from the keyboard
+  $("release").addEventListener("click", () => conn.send({ type: "release" }));
+  $("zoom-in").addEventListener("click", () => map.zoom(1.25));
+  $("zoom-out").addEventListener("click", () => map.zoom(0.8));
+  $("recenter").addEventListener("click", () => map.recenter());
+
+  document.addEventListener("visibilitychange", () => {
+    if (document.visibilityState === "hidden") stopAll();
+  });
+  window.addEventListener("pagehide", () => stopAll());
+  window.addEventListener("blur", () => { if (keys.size) { keys.clear(); driver.set("keys", null); } });
+
+  const arrows = { ArrowUp: [0, 1], ArrowDown: [0, -1], ArrowLeft: [-1, 0], ArrowRight: [1, 0] };
+  const keysChanged = () => {
+    let x = 0, y = 0;
+    for (const k of keys) { x += arrows[k][0]; y += arrows[k][1]; }
+    driver.set("keys", keys.size ? { x: x * KEY_SPEED, y: y * KEY_SPEED } : null);
+  };
+  document.addEventListener("keydown", (e) => {
+    if (e.target instanceof HTMLInputElement) return;
+    if (e.key in arrows) {
+      e.preventDefault();
+      if (!keys.has(e.key)) { keys.add(e.key); keysChanged(); }
+    } else if (e.key === " ") { e.preventDefault(); stopAll(); }
+  });
+  document.addEventListener("keyup", (e) => {
+    if (keys.delete(e.key)) keysChanged();
+  });
+
+  // A gamepad, where the browser offers one: left stick drives, button 1 (B / circle) is E-STOP.
+  if (navigator.getGamepads) {
+    let polling = null;
+    window.addEventListener("gamepadconnected", () => {
+      polling ??= setInterval(() => {
+        const pad = [...navigator.getGamepads()].find((p) => p && p.connected);
+        if (!pad) { clearInterval(polling); polling = null; driver.set("gamepad", null); return; }
+        if (pad.buttons[1]?.pressed) estop();
+        const x = pad.axes[0] ?? 0, y = -(pad.axes[1] ?? 0);
+        driver.set("gamepad", Math.hypot(x, y) > STICK_DEAD ? { x, y } : null);
+      }, 100);
+    });
+  }
+
+  conn.open();
+}
+
+main();

@@ -1,0 +1,288 @@
+"""The console's socket with plain ``websockets`` clients: commands, token, bad input, floods.
+
+The server is the real :func:`robotd.web.server.run` on its own loop; the daemon's command port
+is a recorder (``fakes.FakePort``), so what would have reached the motors is visible exactly.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import socket
+import urllib.error
+import urllib.request
+from collections.abc import Iterator
+from typing import Any
+
+import pytest
+from websockets.exceptions import ConnectionClosed, InvalidStatus
+from websockets.sync.client import ClientConnection, connect
+
+from robotd.web import protocol as wire
+
+from .fakes import Served, make_settings, serve_console, wait_for
+
+TOKEN = "test-token-0123456789"
+
+
+@pytest.fixture
+def console() -> Iterator[Served]:
+    with serve_console(make_settings(TOKEN)) as served:
+        yield served
+
+
+_open: list[ClientConnection] = []
+
+
+@pytest.fixture(autouse=True)
+def _close_clients() -> Iterator[None]:
+    yield
+    while _open:
+        _open.pop().close()
+
+
+def open_socket(served: Served, **kw: Any) -> ClientConnection:
+    with contextlib.ExitStack() as stack:  # closed by _close_clients, not here
+        ws = stack.enter_context(connect(served.ws_url, open_timeout=5, **kw))
+        stack.pop_all()
+    _open.append(ws)
+    return ws
+
+
+def hello(served: Served, token: str | None = TOKEN, **kw: Any) -> ClientConnection:
+    ws = open_socket(served, **kw)
+    ws.send(json.dumps({"type": "hello", "token": token}))
+    return ws
+
+
+def welcomed(served: Served) -> ClientConnection:
+    ws = hello(served)
+    assert json.loads(ws.recv(5))["type"] == "welcome"
+    return ws
+
+
+def closed_with(ws: ClientConnection) -> tuple[int, str]:
+    """Read until the server closes; its close code and reason."""
+    with pytest.raises(ConnectionClosed) as info:
+        while True:
+            ws.recv(5)
+    rcvd = info.value.rcvd
+    assert rcvd is not None, "the connection dropped without a close frame"
+    return rcvd.code, rcvd.reason
+
+
+def next_of(ws: ClientConnection, kind: str) -> dict[str, Any]:
+    for _ in range(200):
+        msg = json.loads(ws.recv(5))
+        if msg["type"] == kind:
+            return msg
+    raise AssertionError(f"no {kind} message")
+
+
+def test_page_files_are_served_with_a_strict_policy(console: Served) -> None:
+    with urllib.request.urlopen(console.url, timeout=5) as r:
+        body = r.read().decode()
+        headers = r.headers
+    assert 'aria-label="joystick"' in body and 'aria-label="map"' in body
+    assert "http://" not in body and "https://" not in body  # nothing fetched from elsewhere
+    assert "default-src 'self'" in headers["Content-Security-Policy"]
+    assert "frame-ancestors 'none'" in headers["Content-Security-Policy"]
+    assert headers["Content-Type"].startswith("text/html")
+    with urllib.request.urlopen(console.url + "app.js", timeout=5) as r:
+        assert r.headers["Content-Type"].startswith("text/javascript")
+    with pytest.raises(urllib.error.HTTPError) as info:
+        urllib.request.urlopen(console.url + "../etc/passwd", timeout=5)
+    assert info.value.code == 404
+
+
+def test_commands_reach_the_port_as_source_web(console: Served) -> None:
+    ws = welcomed(console)
+    ws.send(json.dumps({"type": "cmd_vel", "linear": 0.2, "angular": -1}))
+    ws.send(json.dumps({"type": "goal", "x": 1.0, "y": 2.0, "theta": None}))
+    assert next_of(ws, "verdict") == {"type": "verdict", "command": "goal", "accepted": True,
+                                      "reason": None}
+    ws.send(json.dumps({"type": "estop"}))
+    ws.send(json.dumps({"type": "cmd_vel", "linear": 0.2, "angular": 0.0}))
+    refused = next_of(ws, "verdict")
+    assert refused["command"] == "cmd_vel" and refused["reason"] == "e-stop latched"
+    tick = next_of(ws, "tick")
+    assert tick["estop"]["latched"] is True and tick["estop"]["source"] == "web"
+    ws.send(json.dumps({"type": "release"}))
+    ws.send(json.dumps({"type": "stop"}))
+    ws.close()
+    wait_for(lambda: console.port.calls[-1] == ("stop", "web"))
+    calls = console.port.calls
+    assert calls[:3] == [("cmd_vel", "web", 0.2, -1), ("goal", "web", 1.0, 2.0, None),
+                         ("estop", "web", "E-STOP button of the web console")]
+    assert ("release", "web", None) in calls
+
+
+def test_a_page_that_drops_while_driving_stops_the_robot(console: Served) -> None:
+    ws = welcomed(console)
+    ws.send(json.dumps({"type": "cmd_vel", "linear": 0.3, "angular": 0.0}))
+    next_of(ws, "tick")
+    ws.socket.shutdown(socket.SHUT_RDWR)  # no close frame: the network went away
+    ws.close()
+    wait_for(lambda: console.port.calls[-1] == ("stop", "web"))
+
+
+@pytest.mark.parametrize("token", [None, "", "wrong-token-0123456789", TOKEN + "x"])
+def test_a_wrong_or_missing_token_is_refused(console: Served, token: str | None) -> None:
+    ws = hello(console, token)
+    with contextlib.suppress(ConnectionClosed):  # the refusal may come first
+        ws.send(json.dumps({"type": "cmd_vel", "linear": 0.5, "angular": 0.0}))
+    assert closed_with(ws) == (wire.CLOSE_TOKEN, "wrong or missing token")
+    assert console.port.motion() == []
+    assert ("reject", "web", "web", "wrong or missing token") in console.port.calls
+
+
+def test_the_first_message_must_be_a_hello(console: Served) -> None:
+    ws = open_socket(console)
+    ws.send(json.dumps({"type": "cmd_vel", "linear": 0.5, "angular": 0.0}))
+    code, reason = closed_with(ws)
+    assert code == wire.CLOSE_POLICY and "hello" in reason
+    assert console.port.motion() == []
+
+
+def test_a_silent_socket_is_closed(monkeypatch: pytest.MonkeyPatch, console: Served) -> None:
+    monkeypatch.setattr(wire, "HELLO_TIMEOUT", 0.3)
+    ws = open_socket(console)
+    assert closed_with(ws) == (wire.CLOSE_POLICY, "no hello within 0.3 s")
+
+
+BAD = [
+    ("not json", "not JSON"),
+    ("[1, 2]", "expected a JSON object"),
+    ('"cmd_vel"', "expected a JSON object"),
+    ('{"type": "warp", "speed": 9}', "type: expected one of"),
+    ('{"linear": 1, "angular": 0}', "type: expected one of"),
+    ('{"type": "cmd_vel", "linear": "0.5", "angular": 0}', "linear"),
+    ('{"type": "cmd_vel", "linear": true, "angular": 0}', "linear"),
+    ('{"type": "cmd_vel", "linear": NaN, "angular": 0}', "NaN is not a finite number"),
+    ('{"type": "cmd_vel", "linear": 1e999, "angular": 0}', "linear"),
+    ('{"type": "cmd_vel", "linear": 0.1}', "angular: Field required"),
+    ('{"type": "cmd_vel", "linear": 0.1, "angular": 0, "turbo": 1}', "turbo: unknown key"),
+    ('{"type": "goal", "x": 1, "y": [2]}', "y"),
+    ('{"type": "estop", "reason": "' + "x" * 300 + '"}', "reason"),
+    ('{"type": "hello", "token": "again"}', "hello was already received"),
+]
+
+
+def test_malformed_messages_are_refused_and_the_socket_stays(console: Served) -> None:
+    ws = welcomed(console)
+    for raw, expected in BAD:
+        ws.send(raw)
+        error = next_of(ws, "error")
+        assert expected in error["text"], (raw, error)
+    ws.send(b"\x00binary")
+    assert "binary frames" in next_of(ws, "error")["text"]
+    assert console.port.motion() == []
+    assert sum(c[0] == "reject" for c in console.port.calls) == len(BAD)  # hello is not one
+    ws.send(json.dumps({"type": "cmd_vel", "linear": 0.1, "angular": 0.0}))
+    wait_for(lambda: console.port.motion() == [("cmd_vel", "web", 0.1, 0.0)])
+    ws.close()
+
+
+def test_an_oversized_message_closes_that_socket_only(console: Served) -> None:
+    other = welcomed(console)
+    ws = welcomed(console)
+    ws.send(json.dumps({"type": "cmd_vel", "linear": 0.1, "angular": 0.0,
+                        "pad": "x" * wire.MAX_MESSAGE_BYTES}))
+    code, _ = closed_with(ws)
+    assert code == 1009
+    assert console.port.motion() == []
+    other.send(json.dumps({"type": "cmd_vel", "linear": 0.1, "angular": 0.0}))
+    wait_for(lambda: console.port.motion() == [("cmd_vel", "web", 0.1, 0.0)])
+    other.close()
+
+
+def test_a_flood_disconnects_that_page_and_spares_the_others(console: Served) -> None:
+    calm = welcomed(console)
+    flood = welcomed(console)
+    message = json.dumps({"type": "cmd_vel", "linear": 0.01, "angular": 0.0})
+    sent = 0
+    with pytest.raises(ConnectionClosed) as info:
+        for _ in range(5000):  # bounded: the server closes long before
+            flood.send(message)
+            sent += 1
+    rcvd = info.value.rcvd
+    assert rcvd is not None and rcvd.code == wire.CLOSE_POLICY
+    assert rcvd.reason == f"flood: more than {wire.FLOOD_MESSAGES_PER_SECOND} messages in 1 s"
+    floods = [c for c in console.port.motion() if c[2] == 0.01]
+    assert len(floods) <= wire.FLOOD_MESSAGES_PER_SECOND < sent
+    calm.send(json.dumps({"type": "cmd_vel", "linear": 0.2, "angular": 0.0}))
+    wait_for(lambda: console.port.motion()[-1] == ("cmd_vel", "web", 0.2, 0.0))
+    assert next_of(calm, "tick")["type"] == "tick"
+    calm.close()
+
+
+def test_pages_beyond_the_cap_are_turned_away() -> None:
+    with serve_console(make_settings(TOKEN, max_pages=2)) as served:
+        pages = [welcomed(served), welcomed(served)]
+        extra = open_socket(served)
+        assert closed_with(extra) == (wire.CLOSE_BUSY, "too many pages open (at most 2)")
+        next_of(pages[0], "tick")
+        pages[1].close()
+        welcomed(served).close()  # a freed place is taken again
+        pages[0].close()
+
+
+def test_another_sites_script_cannot_open_the_socket(console: Served) -> None:
+    with pytest.raises(InvalidStatus) as info:
+        open_socket(console, origin="http://evil.example")
+    assert info.value.response.status_code == 403
+    assert b"not this console's page" in info.value.response.body
+    page_origin = f"http://127.0.0.1:{console.http_port}"
+    welcomed_ws = hello(console, origin=page_origin)
+    assert json.loads(welcomed_ws.recv(5))["type"] == "welcome"
+    welcomed_ws.close()
+
+
+def test_without_a_token_only_loopback_host_names_are_served() -> None:
+    with serve_console(make_settings(None)) as served:
+        ws = hello(served, None)
+        assert json.loads(ws.recv(5))["type"] == "welcome"
+        ws.close()
+        # a name rebound to 127.0.0.1 by some web site: refused
+        assert upgrade_status(served, "rebound.example") == 403
+        assert upgrade_status(served, f"localhost:{served.http_port}") == 101
+        with pytest.raises(InvalidStatus) as info:  # two Host headers
+            open_socket(served, additional_headers={"Host": "localhost"})
+        assert info.value.response.status_code == 403
+        assert served.port.motion() == []
+
+
+def upgrade_status(served: Served, host: str) -> int:
+    """The status of a WebSocket upgrade request naming ``host`` (sent by hand)."""
+    request = (f"GET /ws HTTP/1.1\r\nHost: {host}\r\nUpgrade: websocket\r\n"
+               "Connection: Upgrade\r\nSec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\n"
+               "Sec-WebSocket-Version: 13\r\n\r\n")
+    with socket.create_connection(("127.0.0.1", served.http_port), timeout=5) as s:
+        s.sendall(request.encode())
+        return int(s.recv(1024).split()[1])
+
+
+def test_a_port_in_use_is_a_clear_start_error() -> None:
+    import asyncio
+    import logging
+
+    from robotd.frontends import FrontEndContext, FrontEndError
+    from robotd.web import server
+
+    from .fakes import FakePort
+
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        settings = make_settings(TOKEN, listen=f"127.0.0.1:{port}")
+
+        async def start() -> None:
+            ctx = FrontEndContext(settings=settings, commands=FakePort(settings),  # type: ignore[arg-type]
+                                  add_output=lambda a: None, remove_output=lambda a: None,
+                                  status=dict, loop=asyncio.get_running_loop(),
+                                  log=logging.getLogger("test"))
+            await server.run(ctx)
+
+        with pytest.raises(FrontEndError, match=f"cannot listen on 127.0.0.1:{port}"):
+            asyncio.run(start())
