@@ -1,0 +1,177 @@
+"""The page in headless Chromium against the real console server and a recording command port.
+
+What exactly the page sends for each gesture: the joystick by touch (CDP) and by mouse, the
+arrow keys, a hidden page, the buttons, a tap and a drag on the map, a wrong token, a flood.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from typing import Any
+
+import pytest
+
+from .browser import HIDE, LAPTOP, PHONE, RECORD_SOCKETS, Mouse, Touch, chromium, field, \
+    map_point, pad_of
+from .fakes import FakePort, Served, make_settings, serve_console, wait_for
+
+TOKEN = "page-token-0123456789"
+
+
+@pytest.fixture(scope="module")
+def browser() -> Iterator[Any]:
+    with chromium() as b:
+        yield b
+
+
+@pytest.fixture
+def console() -> Iterator[Served]:
+    with serve_console(make_settings(TOKEN)) as served:
+        yield served
+
+
+def open_page(browser: Any, served: Served, device: dict[str, Any], token: str = TOKEN) -> Any:
+    context = browser.new_context(**device)
+    context.add_init_script(RECORD_SOCKETS)
+    page = context.new_page()
+    page.goto(served.url + f"#token={token}")
+    return page
+
+
+def connected(page: Any) -> None:
+    wait_for(lambda: field(page, "socket").inner_text() == "connected")
+
+
+def since(port: FakePort, n: int) -> list[tuple[Any, ...]]:
+    return [c for c in port.calls[n:] if c[0] != "reject"]
+
+
+def test_touch_joystick_streams_while_held_and_stops_on_release(browser: Any,
+                                                                console: Served) -> None:
+    page = open_page(browser, console, PHONE)
+    connected(page)
+    assert page.evaluate("location.hash") == ""  # the token left the address bar
+    pad, finger, port = pad_of(page, "joystick"), Touch(page), console.port
+    finger.down(pad.x, pad.y)
+    finger.move(*pad.at(0.0, 0.5))
+    held = len(port.calls)
+    wait_for(lambda: sum(c[0] == "cmd_vel" for c in port.calls[held:]) >= 5)  # held still
+    linear, angular = port.calls[-1][2:]
+    assert linear == pytest.approx(0.25, abs=0.02) and angular == pytest.approx(0.0, abs=0.05)
+    assert {c[1] for c in port.calls} == {"web"}
+    finger.up()
+    wait_for(lambda: port.calls[-1] == ("stop", "web"))
+    n = len(port.calls)
+    page.wait_for_function("document.querySelector('#joystick.held') === null")
+    page.evaluate("new Promise(r => setTimeout(r, 400))")  # the page's own clock, not the test's
+    assert since(port, n) == []  # nothing after the stop
+    page.context.close()
+
+
+def test_mouse_joystick_and_arrow_keys(browser: Any, console: Served) -> None:
+    page = open_page(browser, console, LAPTOP)
+    connected(page)
+    pad, mouse, port = pad_of(page, "joystick"), Mouse(page), console.port
+    mouse.down(pad.x, pad.y)
+    mouse.move(*pad.at(-0.5, 0.0))
+    held = len(port.calls)
+    wait_for(lambda: sum(c[0] == "cmd_vel" for c in port.calls[held:]) >= 2)
+    assert port.calls[-1][2] == pytest.approx(0.0, abs=0.02)
+    assert port.calls[-1][3] == pytest.approx(2.0, abs=0.2)  # half of 4 rad/s, to the left
+    mouse.up()
+    wait_for(lambda: port.calls[-1] == ("stop", "web"))
+    n = len(port.calls)
+    page.keyboard.down("ArrowUp")
+    wait_for(lambda: sum(c[0] == "cmd_vel" for c in since(port, n)) >= 3)
+    assert port.calls[-1][2:] == (0.25, 0.0)
+    page.keyboard.up("ArrowUp")
+    wait_for(lambda: port.calls[-1] == ("stop", "web"))
+    page.context.close()
+
+
+def test_hiding_the_page_stops_it_while_the_finger_is_still_down(browser: Any,
+                                                                 console: Served) -> None:
+    page = open_page(browser, console, PHONE)
+    connected(page)
+    pad, finger, port = pad_of(page, "joystick"), Touch(page), console.port
+    finger.down(pad.x, pad.y)
+    finger.move(*pad.at(0.3, 0.6))
+    wait_for(lambda: sum(c[0] == "cmd_vel" for c in port.calls) >= 3)
+    page.evaluate(HIDE)
+    wait_for(lambda: port.calls[-1] == ("stop", "web"))
+    n = len(port.calls)
+    finger.move(*pad.at(0.0, 0.9))  # still touching, still moving: nothing more is sent
+    page.evaluate("new Promise(r => setTimeout(r, 400))")
+    assert since(port, n) == []
+    finger.up()
+    page.context.close()
+
+
+def test_buttons_and_map_goals(browser: Any, console: Served) -> None:
+    page = open_page(browser, console, PHONE)
+    connected(page)
+    port = console.port
+    page.get_by_role("button", name="E-STOP", exact=True).tap()
+    wait_for(lambda: ("estop", "web", "E-STOP button of the web console") in port.calls)
+    wait_for(lambda: field(page, "estop").inner_text().startswith("LATCHED"))
+    page.get_by_role("button", name="Release", exact=True).tap()
+    wait_for(lambda: ("release", "web", None) in port.calls)
+    wait_for(lambda: field(page, "estop").inner_text() == "released")
+    x, y = map_point(page, 0.4, -0.3)
+    page.touchscreen.tap(x, y)
+    goal = wait_for(lambda: next((c for c in port.calls if c[0] == "goal"), None))
+    ppm = float(page.get_by_label("map", exact=True).get_attribute("data-ppm"))
+    assert goal[2] == pytest.approx(0.4, abs=2 / ppm) and goal[3] == pytest.approx(-0.3,
+                                                                                  abs=2 / ppm)
+    assert goal[4] is None  # a tap leaves the heading free
+    n = len(port.calls)
+    finger = Touch(page)
+    finger.down(*map_point(page, 0.0, 0.5))
+    finger.move(*map_point(page, 0.0, 0.8))  # drag towards +y: heading pi/2
+    finger.up()
+    goal = wait_for(lambda: next((c for c in port.calls[n:] if c[0] == "goal"), None))
+    assert goal[2] == pytest.approx(0.0, abs=2 / ppm) and goal[4] == pytest.approx(1.5708,
+                                                                                  abs=0.05)
+    page.context.close()
+
+
+def test_a_wrong_token_is_refused_then_the_right_one_kept(browser: Any,
+                                                         console: Served) -> None:
+    page = open_page(browser, console, PHONE, token="wrong-token-0123456789")
+    dialog = page.get_by_role("dialog")
+    dialog.wait_for()
+    assert "That token was refused" in dialog.inner_text()
+    assert "wrong or missing token" in field(page, "socket").inner_text()
+    pad, finger = pad_of(page, "joystick"), Touch(page)
+    finger.down(pad.x, pad.y)
+    finger.move(*pad.at(0.0, 0.8))
+    finger.up()
+    assert console.port.motion() == []
+    page.get_by_label("token").fill(TOKEN)
+    page.get_by_role("button", name="Connect").click()
+    connected(page)
+    page.reload()
+    connected(page)  # kept by the page: asked once
+    page.context.close()
+
+
+def test_a_flooding_page_is_disconnected_with_the_reason_shown(browser: Any,
+                                                               console: Served) -> None:
+    calm = open_page(browser, console, LAPTOP)
+    page = open_page(browser, console, PHONE)
+    connected(calm)
+    connected(page)
+    page.evaluate("""() => {
+        const ws = window.__sockets[window.__sockets.length - 1];
+        for (let i = 0; i < 1000; i++) ws.send(JSON.stringify({type: "stop"}));
+    }""")
+    wait_for(lambda: "flood: more than 100 messages in 1 s" in field(page, "socket").inner_text())
+    assert console.port.motion() == []
+    assert field(calm, "socket").inner_text() == "connected"
+    n = len(console.port.calls)
+    calm.keyboard.down("ArrowUp")
+    wait_for(lambda: any(c[0] == "cmd_vel" for c in console.port.calls[n:]))
+    calm.keyboard.up("ArrowUp")
+    connected(page)  # it reconnects by itself
+    calm.context.close()
+    page.context.close()
