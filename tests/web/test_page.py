@@ -11,8 +11,18 @@ from typing import Any
 
 import pytest
 
-from .browser import HIDE, LAPTOP, PHONE, RECORD_SOCKETS, Mouse, Touch, chromium, field, \
-    map_point, pad_of
+from .browser import (
+    HIDE,
+    LAPTOP,
+    PHONE,
+    RECORD_SOCKETS,
+    Mouse,
+    Touch,
+    chromium,
+    field,
+    map_point,
+    pad_of,
+)
 from .fakes import FakePort, Served, make_settings, serve_console, wait_for
 
 TOKEN = "page-token-0123456789"
