@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import asyncio
 import hmac
+import logging
 import secrets
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
@@ -132,6 +133,9 @@ class Console:
             self.pages.discard(page)
             if page.moving:
                 self.commands.stop(SOURCE)
+            if page.ready:
+                self.ctx.log.info("web console: page %s gone (%s)", _peer(ws),
+                                  ws.close_reason or ws.close_code)
 
     async def _hello(self, page: Page) -> bool:
         ws = page.ws
@@ -161,6 +165,7 @@ class Console:
         if self._status is not None:
             await ws.send(self._status)
         page.ready = True
+        self.ctx.log.info("web console: page connected from %s", _peer(ws))
         return True
 
     def _dispatch(self, page: Page, raw: str | bytes) -> None:
@@ -203,10 +208,22 @@ def _send(page: Page, message: dict[str, Any]) -> None:
     broadcast([page.ws], wire.encode(message))
 
 
+def _peer(ws: ServerConnection) -> str:
+    address = ws.remote_address
+    return str(address[0]) if address else "?"
+
+
 def _short(reason: str) -> str:
     """A close reason fits in 123 bytes of UTF-8."""
     data = reason.encode()
     return reason if len(data) <= 123 else data[:120].decode(errors="ignore") + "..."
+
+
+def _library_log(log: logging.Logger) -> logging.Logger:
+    """The library's own log without its per-request INFO lines (every GET, every close)."""
+    child = log.getChild("web.websockets")
+    child.setLevel(logging.WARNING)
+    return child
 
 
 def _response(status: int, phrase: str, body: bytes, content_type: str) -> Response:
@@ -228,7 +245,7 @@ async def run(ctx: FrontEndContext) -> None:
             process_request=console.process_request,
             max_size=wire.MAX_MESSAGE_BYTES, max_queue=16, compression=None,
             ping_interval=5.0, ping_timeout=10.0, close_timeout=1.0, server_header=None,
-            logger=ctx.log.getChild("web"),
+            logger=_library_log(ctx.log),
         )
     except OSError as exc:
         raise FrontEndError(f"web console: cannot listen on {cfg.listen}: "
