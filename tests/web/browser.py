@@ -35,11 +35,23 @@ RECORD_SOCKETS = """
 })();
 """
 
-HIDE = """
-Object.defineProperty(document, "visibilityState", { value: "hidden", configurable: true });
-Object.defineProperty(document, "hidden", { value: true, configurable: true });
-document.dispatchEvent(new Event("visibilitychange"));
+# When the page saw the finger or the mouse button lift (Unix ms, the system clock).
+RECORD_RELEASE = """
+for (const type of ["pointerup", "pointercancel"]) {
+  window.addEventListener(type, (e) => {
+    window.__releasedAt = performance.timeOrigin + e.timeStamp;
+  }, true);
+}
 """
+
+# Hide the page (headless Chromium never does it by itself); returns when, in Unix ms.
+HIDE = """(() => {
+  const at = performance.timeOrigin + performance.now();
+  Object.defineProperty(document, "visibilityState", { value: "hidden", configurable: true });
+  Object.defineProperty(document, "hidden", { value: true, configurable: true });
+  document.dispatchEvent(new Event("visibilitychange"));
+  return at;
+})()"""
 SHOW = """
 delete document.visibilityState; delete document.hidden;
 document.dispatchEvent(new Event("visibilitychange"));

@@ -1,0 +1,234 @@
+"""The page in headless Chromium against a real ``robotd --sim --web 127.0.0.1:PORT`` process.
+
+The robot's motion is watched where any client would see it: the daemon's ``odom`` on the
+Zenoh bus. Stopping times are robot time: the odom stamps of the daemon's ticks (Unix time), from
+the moment the page saw the finger lift (its event's time stamp, the same system clock).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import urllib.request
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from tests.conftest import pick_free_port
+from tests.daemon.harness import Client, DaemonProcess, running_daemon
+
+from .browser import (
+    HIDE,
+    LAPTOP,
+    PHONE,
+    RECORD_RELEASE,
+    SHOW,
+    Mouse,
+    Touch,
+    chromium,
+    field,
+    map_point,
+    pad_of,
+)
+from .fakes import wait_for
+
+TOKEN = "robotd-web-test-token-0123"
+STOP_WITHIN = 0.5  # s of robot time from release to standstill
+STILL = 0.02  # m/s: standing still (one encoder count per 0.1 s tick is 5.5 mm/s)
+DEFLECTION = 0.2  # of the joystick's full scale: 0.1 m/s with the default limits
+MOVED = 0.1  # m: far enough that the wheels are past their start-up overshoot
+
+
+@dataclass
+class Robot:
+    daemon: DaemonProcess
+    client: Client
+    url: str
+
+    def odom(self) -> dict[str, Any]:
+        return self.client.rec["odom"].latest()
+
+    def odoms_after(self, stamp: float) -> list[dict[str, Any]]:
+        return [o for _, o in self.client.rec["odom"].snapshot() if o["stamp"] > stamp]
+
+    def moved_from(self, start: dict[str, Any]) -> float:
+        now = self.odom()
+        return math.hypot(now["x"] - start["x"], now["y"] - start["y"])
+
+    def assert_stops(self, stamp: float) -> None:
+        """Standing still within STOP_WITHIN of robot time after ``stamp``."""
+        def still() -> dict[str, Any] | None:
+            return next((o for o in self.odoms_after(stamp)
+                         if abs(o["v"]) < STILL and abs(o["w"]) < 10 * STILL), None)
+
+        took = wait_for(still, 10)["stamp"] - stamp
+        ticks = "; ".join(f"{o['stamp'] - stamp:+.3f} s v={o['v']:.3f} {o['mode']}"
+                          for o in self.odoms_after(stamp - 0.1)[:10])
+        assert took <= STOP_WITHIN, f"still after {took:.3f} s: {ticks}"
+
+    def robot_time_passes(self, seconds: float) -> list[dict[str, Any]]:
+        """Wait until odom stamps span ``seconds`` more robot time; the ticks seen meanwhile."""
+        start = self.odom()["stamp"]
+        wait_for(lambda: self.odom()["stamp"] >= start + seconds, 10 + seconds)
+        return self.odoms_after(start)
+
+
+@pytest.fixture(scope="module")
+def robot(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Robot]:
+    tmp = tmp_path_factory.mktemp("robotd-web")
+    config = tmp / "robotd.toml"
+    config.write_text(f'[web]\ntoken = "{TOKEN}"\n')
+    port = pick_free_port()
+    with running_daemon(tmp, "/dev/null", "--sim", "--config", str(config),
+                        "--web", f"127.0.0.1:{port}") as (daemon, client):
+        url = f"http://127.0.0.1:{port}/"
+
+        def served() -> bool:
+            try:
+                with urllib.request.urlopen(url, timeout=2) as r:
+                    return r.status == 200
+            except OSError:
+                return False
+
+        wait_for(served, 20)
+        yield Robot(daemon, client, url)
+        assert daemon.proc is not None and daemon.proc.poll() is None, daemon.stderr()
+
+
+@pytest.fixture(scope="module")
+def browser() -> Iterator[Any]:
+    with chromium() as b:
+        yield b
+
+
+def open_page(browser: Any, robot: Robot, device: dict[str, Any], token: str = TOKEN) -> Any:
+    page = browser.new_context(**device).new_page()
+    page.add_init_script(RECORD_RELEASE)
+    page.goto(robot.url + f"#token={token}")
+    return page
+
+
+def ready(page: Any) -> None:
+    wait_for(lambda: field(page, "socket").inner_text() == "connected", 20)
+    wait_for(lambda: field(page, "link").inner_text() == "up", 20)
+
+
+def drive_and_release(robot: Robot, page: Any, hand: Touch | Mouse) -> None:
+    """Hold the joystick forward until the robot has moved; release: it stops."""
+    pad = pad_of(page, "joystick")
+    start = robot.odom()
+    hand.down(pad.x, pad.y)
+    hand.move(*pad.at(0.0, DEFLECTION))
+    wait_for(lambda: robot.moved_from(start) > MOVED, 20)
+    page.evaluate("window.__releasedAt = null")
+    hand.up()
+    released = wait_for(lambda: page.evaluate("window.__releasedAt")) / 1000
+    robot.assert_stops(released)
+
+
+def test_status_reads_link_up(browser: Any, robot: Robot) -> None:
+    page = open_page(browser, robot, PHONE)
+    ready(page)
+    assert field(page, "name").inner_text() == "bot"
+    assert "p50" in field(page, "lateness").inner_text()
+    page.context.close()
+
+
+def test_touch_drag_moves_the_robot_and_release_stops_it(browser: Any, robot: Robot) -> None:
+    page = open_page(browser, robot, PHONE)
+    ready(page)
+    before = robot.odom()
+    drive_and_release(robot, page, Touch(page))
+    after = robot.odom()
+    heading = math.atan2(after["y"] - before["y"], after["x"] - before["x"])
+    assert abs(math.remainder(heading - before["theta"], math.tau)) < 0.3  # it went forward
+    page.context.close()
+
+
+def test_mouse_drag_moves_the_robot_and_release_stops_it(browser: Any, robot: Robot) -> None:
+    page = open_page(browser, robot, LAPTOP)
+    ready(page)
+    drive_and_release(robot, page, Mouse(page))
+    page.context.close()
+
+
+def test_estop_latches_and_release_lets_it_drive_again(browser: Any, robot: Robot) -> None:
+    page = open_page(browser, robot, PHONE)
+    ready(page)
+    page.get_by_role("button", name="E-STOP", exact=True).tap()
+    wait_for(lambda: field(page, "estop").inner_text().startswith("LATCHED"))
+    pad, finger = pad_of(page, "joystick"), Touch(page)
+    start = robot.odom()
+    finger.down(pad.x, pad.y)
+    finger.move(*pad.at(0.0, 0.8))
+    ticks = robot.robot_time_passes(1.5)
+    finger.up()
+    assert max(math.hypot(o["x"] - start["x"], o["y"] - start["y"]) for o in ticks) < 0.002
+    assert "refused" in field(page, "verdict").inner_text()
+    page.get_by_role("button", name="Release", exact=True).tap()
+    wait_for(lambda: field(page, "estop").inner_text() == "released")
+    drive_and_release(robot, page, finger)
+    page.context.close()
+
+
+def test_hiding_the_page_stops_the_robot(browser: Any, robot: Robot) -> None:
+    page = open_page(browser, robot, PHONE)
+    ready(page)
+    pad, finger = pad_of(page, "joystick"), Touch(page)
+    start = robot.odom()
+    finger.down(pad.x, pad.y)
+    finger.move(*pad.at(0.0, DEFLECTION))
+    wait_for(lambda: robot.moved_from(start) > MOVED, 20)
+    hidden = page.evaluate(HIDE) / 1000  # the finger stays down
+    robot.assert_stops(hidden)
+    still = robot.odom()
+    ticks = robot.robot_time_passes(1.0)
+    assert max(math.hypot(o["x"] - still["x"], o["y"] - still["y"]) for o in ticks) < 0.005
+    finger.up()
+    page.evaluate(SHOW)
+    page.context.close()
+
+
+def test_a_tap_on_the_map_reaches_that_goal(browser: Any, robot: Robot,
+                                            tmp_path: Path) -> None:
+    page = open_page(browser, robot, PHONE)
+    ready(page)
+    here = robot.odom()
+    goal = (here["x"] + 0.4, here["y"] - 0.3)
+    x, y = map_point(page, *goal)
+    box = page.get_by_label("map", exact=True).bounding_box()
+    assert box["x"] < x < box["x"] + box["width"] and box["y"] < y < box["y"] + box["height"]
+    page.touchscreen.tap(x, y)
+    ppm = float(page.get_by_label("map", exact=True).get_attribute("data-ppm"))
+    sent = wait_for(lambda: robot.odom()["goal"], 10)
+    assert math.hypot(sent["x"] - goal[0], sent["y"] - goal[1]) < 2 / ppm
+    page.wait_for_timeout(1500)  # a moment of the trail for the picture only
+    shot = Path(os.environ.get("ROBOTD_WEB_SCREENSHOT", tmp_path / "web-phone.png"))
+    page.screenshot(path=str(shot), full_page=True)
+    assert shot.stat().st_size > 10_000
+
+    def arrived() -> bool:
+        o = robot.odom()
+        return o["goal"] is None and math.hypot(o["x"] - sent["x"], o["y"] - sent["y"]) < 0.03
+
+    wait_for(arrived, 30)
+    page.context.close()
+
+
+def test_a_wrong_token_is_refused(browser: Any, robot: Robot) -> None:
+    page = open_page(browser, robot, PHONE, token="not-the-token-at-all-0123")
+    page.get_by_role("dialog").wait_for()
+    assert "wrong or missing token" in field(page, "socket").inner_text()
+    pad, finger = pad_of(page, "joystick"), Touch(page)
+    start = robot.odom()
+    finger.down(pad.x, pad.y)
+    finger.move(*pad.at(0.0, 0.8))
+    ticks = robot.robot_time_passes(1.0)
+    finger.up()
+    assert max(math.hypot(o["x"] - start["x"], o["y"] - start["y"]) for o in ticks) < 0.002
+    rejected = robot.client.events_since(0, "rejected")
+    assert any("wrong or missing token" in e["text"] for e in rejected), rejected
+    page.context.close()
