@@ -185,3 +185,27 @@ def test_a_flooding_page_is_disconnected_with_the_reason_shown(browser: Any,
     connected(page)  # it reconnects by itself
     calm.context.close()
     page.context.close()
+
+
+FAKE_GAMEPAD = """
+window.__pad = { connected: true, axes: [0, 0, 0, 0], buttons: [{ pressed: false },
+                 { pressed: false }] };
+navigator.getGamepads = () => [window.__pad];
+"""
+
+
+def test_a_gamepad_drives_and_its_button_1_is_estop(browser: Any, console: Served) -> None:
+    context = browser.new_context(**LAPTOP)
+    context.add_init_script(FAKE_GAMEPAD)
+    page = context.new_page()
+    page.goto(console.url + f"#token={TOKEN}")
+    connected(page)
+    port = console.port
+    page.evaluate("window.__pad.axes[1] = -0.6; "
+                  "window.dispatchEvent(new Event('gamepadconnected'))")
+    wait_for(lambda: port.calls and port.calls[-1][:3] == ("cmd_vel", "web", 0.3))
+    page.evaluate("window.__pad.axes[1] = 0.05")  # back inside the dead zone
+    wait_for(lambda: port.calls[-1] == ("stop", "web"))
+    page.evaluate("window.__pad.buttons[1].pressed = true")
+    wait_for(lambda: any(c[0] == "estop" for c in port.calls))
+    context.close()

@@ -129,6 +129,13 @@ def drive_and_release(robot: Robot, page: Any, hand: Touch | Mouse) -> None:
     robot.assert_stops(released)
 
 
+def screenshot(page: Any, tmp: Path, name: str) -> None:
+    """The whole page as a PNG: into $ROBOTD_WEB_SCREENSHOTS (the docs' pictures) if set."""
+    shot = Path(os.environ.get("ROBOTD_WEB_SCREENSHOTS", tmp)) / name
+    page.screenshot(path=str(shot), full_page=True)
+    assert shot.stat().st_size > 10_000
+
+
 def test_status_reads_link_up(browser: Any, robot: Robot) -> None:
     page = open_page(browser, robot, PHONE)
     ready(page)
@@ -148,10 +155,12 @@ def test_touch_drag_moves_the_robot_and_release_stops_it(browser: Any, robot: Ro
     page.context.close()
 
 
-def test_mouse_drag_moves_the_robot_and_release_stops_it(browser: Any, robot: Robot) -> None:
+def test_mouse_drag_moves_the_robot_and_release_stops_it(browser: Any, robot: Robot,
+                                                         tmp_path: Path) -> None:
     page = open_page(browser, robot, LAPTOP)
     ready(page)
     drive_and_release(robot, page, Mouse(page))
+    screenshot(page, tmp_path, "web-laptop.png")
     page.context.close()
 
 
@@ -206,9 +215,7 @@ def test_a_tap_on_the_map_reaches_that_goal(browser: Any, robot: Robot,
     sent = wait_for(lambda: robot.odom()["goal"], 10)
     assert math.hypot(sent["x"] - goal[0], sent["y"] - goal[1]) < 2 / ppm
     page.wait_for_timeout(1500)  # a moment of the trail for the picture only
-    shot = Path(os.environ.get("ROBOTD_WEB_SCREENSHOT", tmp_path / "web-phone.png"))
-    page.screenshot(path=str(shot), full_page=True)
-    assert shot.stat().st_size > 10_000
+    screenshot(page, tmp_path, "web-phone.png")
 
     def arrived() -> bool:
         o = robot.odom()

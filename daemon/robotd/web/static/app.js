@@ -90,8 +90,9 @@ function showStatus(s) {
   show("name", s.name);
   show("link", s.link.state, s.link.state === "up" ? "good" : "bad");
   const l = s.loop.lateness;
+  // "late" is a tick started more than 20 % of a period after its deadline (counted since start)
   show("lateness", `p50 ${l.p50_ms.toFixed(1)} ms, p99 ${l.p99_ms.toFixed(1)} ms, ${s.loop.late} late`,
-       s.loop.late || s.loop.missed ? "bad" : undefined);
+       l.p99_ms > 200 * s.loop.period ? "bad" : undefined);
 }
 
 function showTick(t, map, plot) {
