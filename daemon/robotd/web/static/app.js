@@ -122,6 +122,7 @@ function main() {
     $("name").textContent = welcome.name;
     show("name", welcome.name);
     show("socket", "connected", "good");
+    document.body.classList.remove("offline");
     $("conn").textContent = "connected";
     $("conn").className = "pill on";
     if ($("token-dialog").open) $("token-dialog").close();
@@ -132,7 +133,8 @@ function main() {
     $("conn").textContent = "disconnected";
     $("conn").className = "pill off";
     show("socket", `closed${reason ? ": " + reason : ""} (code ${code})`, "bad");
-    show("link", "unknown (no socket)", "bad");
+    show("link", "unknown", "bad");
+    document.body.classList.add("offline");
     if (code === CLOSE_TOKEN) {
       $("token-error").textContent = localStorage.getItem(TOKEN_KEY) ? "That token was refused." : "";
       $("token-dialog").showModal();
