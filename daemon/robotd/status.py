@@ -16,7 +16,7 @@ if TYPE_CHECKING:
     from robotd.config import Settings
     from robotd.core.tick_io import TickOutput
     from robotd.link import Link
-    from robotd.logsink import LogSink
+    from robotd.logs.sink import LogSink
     from robotd.ticker import DeadlineTicker
 
 _LINK_STATES = {LinkState.UP: "up", LinkState.CONNECTING: "connecting",
@@ -70,4 +70,5 @@ def status_payload(
         "goal": goal_payload(out.goal) if out is not None else None,
         "config_revision": commands.revision,
         "estop": inbox.estop_state.to_dict(),
+        "twins": sorted(bus.twins) if bus else [],
     }
