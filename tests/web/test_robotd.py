@@ -239,3 +239,40 @@ def test_a_wrong_token_is_refused(browser: Any, robot: Robot) -> None:
     rejected = robot.client.events_since(0, "rejected")
     assert any("wrong or missing token" in e["text"] for e in rejected), rejected
     page.context.close()
+
+
+def test_bad_input_on_the_socket_moves_nothing(robot: Robot) -> None:
+    """Plain WebSocket clients against the real daemon: refused, closed, counted, still."""
+    import json
+
+    from websockets.exceptions import ConnectionClosed
+    from websockets.sync.client import connect
+
+    ws_url = robot.url.replace("http://", "ws://") + "ws"
+    start = robot.odom()
+    with connect(ws_url) as ws:
+        ws.send(json.dumps({"type": "hello", "token": TOKEN}))
+        assert json.loads(ws.recv(5))["type"] == "welcome"
+        for raw in ('{"type": "cmd_vel", "linear": NaN, "angular": 0}', "[]",
+                    '{"type": "cmd_vel", "linear": 9e999, "angular": 0}'):
+            ws.send(raw)
+        with pytest.raises(ConnectionClosed) as big:
+            ws.send(json.dumps({"type": "cmd_vel", "linear": 0.3, "angular": 0.0,
+                                "pad": "x" * 5000}))
+            while True:
+                ws.recv(5)
+    assert big.value.rcvd is not None and big.value.rcvd.code == 1009
+    with connect(ws_url) as ws, pytest.raises(ConnectionClosed) as flood:
+        ws.send(json.dumps({"type": "hello", "token": TOKEN}))
+        for _ in range(5000):  # bounded; closed after the 101st message within 1 s
+            ws.send('{"type": "stop"}')
+        while True:
+            ws.recv(5)
+    assert flood.value.rcvd is not None and flood.value.rcvd.reason.startswith("flood")
+    ticks = robot.robot_time_passes(1.0)
+    assert max(math.hypot(o["x"] - start["x"], o["y"] - start["y"]) for o in ticks) < 0.002
+    texts = [e["text"] for e in robot.client.events_since(0, "rejected")
+             if e.get("data", {}).get("source") == "web"]
+    for expected in ("NaN is not a finite number", "expected a JSON object", "larger than 4096",
+                     "flood: more than 100 messages in 1 s"):
+        assert any(expected in t for t in texts), (expected, texts)
