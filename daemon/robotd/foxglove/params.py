@@ -1,0 +1,64 @@
+"""The live configuration as Foxglove parameters, and a parameter set back as a config change.
+
+The Parameters panel shows flat names: every leaf of ``controller`` becomes
+``controller.<section>.<field>`` (``controller.pid_left.kp``). A set becomes one change
+``{"controller": {...}}`` that goes through the same validation as the bus's ``config`` key
+(fields that cannot change at run time are refused there, with the same text). Pure.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping
+from typing import Any
+
+from robotd.messages import PayloadError
+
+ROOT = "controller"
+"""The section the Parameters panel shows and changes (the rest needs a restart)."""
+
+Scalar = bool | int | float | str | None
+
+
+def flatten(config: Mapping[str, Any]) -> dict[str, Scalar]:
+    """Whole settings (``live_config()["config"]``) -> {"controller.a.b": leaf}."""
+    out: dict[str, Scalar] = {}
+
+    def walk(prefix: str, value: Any) -> None:
+        if isinstance(value, Mapping):
+            for key, inner in value.items():
+                walk(f"{prefix}.{key}", inner)
+        else:
+            out[prefix] = value
+
+    walk(ROOT, config[ROOT])
+    return out
+
+
+def change_from(
+    current: Mapping[str, Scalar], updates: Iterable[tuple[str, Any]]
+) -> dict[str, Any]:
+    """Parameter (name, value) pairs -> ``{"controller": {...}}``; PayloadError on a name that
+    is not a parameter or a value that is not a finite number, a bool or a string."""
+    change: dict[str, Any] = {}
+    errors: list[str] = []
+    for name, value in updates:
+        if name not in current:
+            errors.append(f"{name}: no such parameter")
+            continue
+        if isinstance(value, float) and not math.isfinite(value):
+            errors.append(f"{name}: must be a finite number, got {value}")
+            continue
+        if not isinstance(value, bool | int | float | str):
+            errors.append(f"{name}: unsupported value {value!r}")
+            continue
+        node = change
+        *path, leaf = name.split(".")[1:]
+        for part in path:
+            node = node.setdefault(part, {})
+        node[leaf] = value
+    if errors:
+        raise PayloadError("; ".join(errors))
+    if not change:
+        raise PayloadError("no parameter to set")
+    return {ROOT: change}

@@ -1,0 +1,505 @@
+"""The live Foxglove WebSocket server (foxglove-sdk): the robot watched and driven from Foxglove.
+
+Out: every tick's snapshot as ``/tf`` (foxglove.FrameTransforms), ``/pose``, ``/scene``
+(protobuf, the SDK's well-known types), ``/odom``, ``/wheels``, ``/status``, ``/events`` (JSON
+under the same schema names as the MCAP log) and the daemon's log lines as ``/log``. A channel
+nobody subscribed to costs one ``has_sinks()`` call; a slow client loses its oldest messages
+inside the SDK (``backlog``), never a tick.
+
+In: a client's ``/cmd_vel`` (Twist), ``/goal_pose`` (PoseStamped), ``/goal_point``
+(PointStamped), parameter sets and the ``stop`` / ``estop`` / ``release`` services, all through
+the daemon's :class:`~robotd.commands.CommandPort` as source ``foxglove``. The SDK calls back on
+its own threads: everything is handed to the loop (:mod:`robotd.foxglove.handover`); only a
+parameter set waits for the loop, bounded by :data:`SET_TIMEOUT`. The SDK checks neither the
+encoding nor the schema of what a client publishes, so :mod:`robotd.foxglove.inputs` does, and
+every refusal is an event (``rejected``, source foxglove) plus a status message to the clients
+that names the client (the SDK's status messages go to every client).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import concurrent.futures
+import ipaddress
+import json
+import logging
+import time
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import foxglove
+from foxglove import (
+    Capability,
+    MessageSchema,
+    Parameter,
+    ParameterType,
+    Schema,
+    Service,
+    ServiceRequest,
+    ServiceSchema,
+    StatusLevel,
+)
+from foxglove.channels import (
+    FrameTransformsChannel,
+    LogChannel,
+    PoseInFrameChannel,
+    SceneUpdateChannel,
+)
+from foxglove.messages import Log, LogLevel
+from foxglove.websocket import ChannelView, Client, ClientChannel, ServerListener
+
+from robotd.foxglove import inputs, params, scene
+from robotd.foxglove.handover import Handover
+from robotd.foxglove.schemas import level_from_python
+from robotd.frontends import FrontEndContext, FrontEndError
+from robotd.messages import PayloadError, log_schemas
+
+if TYPE_CHECKING:
+    from robotd.commands import CommandPort
+    from robotd.config import Settings
+    from robotd.snapshot import Snapshot
+
+SOURCE = "foxglove"
+SET_TIMEOUT = 2.0
+"""A parameter set waits this long for the loop to apply it (one tick, normally)."""
+QUEUE_LIMIT = 512
+"""Client messages waiting for the loop; beyond this they are dropped (and announced)."""
+STATUS_PER_SECOND = 5
+"""Refusal status messages per client and second (the rest are only counted)."""
+JSON_TOPICS = ("/odom", "/wheels", "/status", "/events")
+LIVE_TOPICS = ("/tf", "/pose", "/scene", "/log", *JSON_TOPICS)
+"""Every channel served; /scene and /pose are live-only as the MCAP log goes."""
+
+
+def is_loopback(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+@dataclass(slots=True)
+class _Advertised:
+    client: int
+    channel: int
+    topic: str
+    encoding: str
+    schema_name: str
+
+
+@dataclass(slots=True)
+class _Unadvertised:
+    client: int
+    channel: int
+
+
+@dataclass(slots=True)
+class _Data:
+    client: int
+    channel: int
+    data: bytes | None
+    """None when it was too large to copy (``size`` says how large)."""
+    size: int
+
+
+@dataclass(slots=True)
+class _Call:
+    client: int
+    service: str
+    reason: str | None
+
+
+@dataclass(slots=True)
+class _Refusal:
+    client: int
+    key: str
+    text: str
+
+
+_Item = _Advertised | _Unadvertised | _Data | _Call | _Refusal
+
+
+@dataclass(slots=True)
+class _ClientTopic:
+    topic: str
+    kind: inputs.Kind | None
+    error: str | None
+
+
+class ServiceRefused(Exception):
+    """Answers a service call with its failure (the SDK sends the text to that client)."""
+
+
+class FoxgloveBridge:
+    """The server, its channels and the output adapter (``on_tick``/``on_status``/``on_event``
+    come on the loop)."""
+
+    def __init__(self, settings: Settings, commands: CommandPort,
+                 loop: asyncio.AbstractEventLoop, log: logging.Logger) -> None:
+        cfg = settings.foxglove
+        self.cfg = cfg
+        self.commands = commands
+        self.loop = loop
+        self.log = log
+        self.control = is_loopback(cfg.host) or cfg.allow_control
+        geo = settings.controller.geometry
+        self.body = scene.Body(geo.radius, geo.track, cfg.body_length,
+                               geo.counts_per_rev_left, geo.counts_per_rev_right)
+        self.trail = scene.Trail(cfg.trail)
+        self._pose = (0.0, 0.0, 0.0)
+        self._topics: dict[tuple[int, int], _ClientTopic] = {}
+        self._told: dict[int, list[float]] = {}
+        # Read by the SDK's threads, replaced whole on the loop: never mutated in place.
+        self._params = params.flatten(commands.live_config()["config"])
+        self.handover: Handover[_Item] = Handover(loop, self._on_items, QUEUE_LIMIT)
+        self.context = foxglove.Context()
+        self.tf = FrameTransformsChannel("/tf", context=self.context)
+        self.pose = PoseInFrameChannel("/pose", context=self.context)
+        self.scene = SceneUpdateChannel("/scene", context=self.context)
+        self.log_channel = LogChannel("/log", context=self.context)
+        named = log_schemas()
+        self.json: dict[str, foxglove.Channel] = {}
+        for topic in JSON_TOPICS:
+            name, schema = named[topic]
+            self.json[topic] = foxglove.Channel(
+                topic, message_encoding="json", context=self.context,
+                schema=Schema(name=name, encoding="jsonschema",
+                              data=json.dumps(schema).encode()))
+        self._log_handler = _LogHandler(self.log_channel)
+        self.server: foxglove.WebSocketServer | None = None
+        self.dropped_reported = 0
+
+    # ------------------------------------------------------------------ lifecycle
+
+    def start(self) -> int:
+        """Bind and serve; the port actually bound. FrontEndError if it cannot."""
+        cfg = self.cfg
+        caps = [Capability.Parameters]
+        services: list[Service] = []
+        if self.control:
+            caps += [Capability.ClientPublish, Capability.Services]
+            services = [self._service("stop"), self._service("estop"),
+                        self._service("release")]
+        try:
+            self.server = foxglove.start_server(
+                name="robotd", host=cfg.host, port=cfg.port, capabilities=caps,
+                server_listener=_Listener(self), supported_encodings=["json"],
+                services=services, context=self.context,
+                message_backlog_size=cfg.backlog)
+        except Exception as exc:  # the SDK raises RuntimeError-like errors from its runtime
+            raise FrontEndError(f"foxglove: cannot listen on {cfg.listen}: {exc}") from None
+        logging.getLogger().addHandler(self._log_handler)
+        port = self.server.port
+        self.log.info("foxglove: listening on ws://%s:%d (control %s)", cfg.host, port,
+                      "on" if self.control else "off")
+        if not is_loopback(cfg.host):
+            self.log.warning(
+                "foxglove: listening beyond loopback (%s): the Foxglove protocol has no "
+                "authentication, anyone who reaches this port sees the robot%s; prefer an SSH "
+                "tunnel to 127.0.0.1", cfg.host,
+                " and can drive it (allow_control)" if self.control else "")
+        return port
+
+    def close(self) -> None:
+        logging.getLogger().removeHandler(self._log_handler)
+        self.handover.close()
+        if self.server is not None:
+            self.server.stop()
+            self.server = None
+
+    # ------------------------------------------------------------------ output adapter (loop)
+
+    def on_tick(self, snap: Snapshot) -> None:
+        out = snap.output
+        x, y, theta = out.x, out.y, out.theta
+        self._pose = (x, y, theta)
+        self.trail.add(x, y)
+        ns = snap.stamp_ns
+        if self.tf.has_sinks():
+            self.tf.log(scene.transforms(ns, x, y, theta, out.left.counts, out.right.counts,
+                                         self.body), log_time=ns)
+        if self.pose.has_sinks():
+            self.pose.log(scene.pose_in_frame(ns, x, y, theta), log_time=ns)
+        for topic, payload in (("/odom", snap.odom), ("/wheels", snap.wheels)):
+            channel = self.json[topic]
+            if channel.has_sinks():
+                channel.log(json.dumps(payload).encode(), log_time=ns)
+        if self.scene.has_sinks():
+            truth = None if snap.truth is None else (snap.truth.x, snap.truth.y,
+                                                     snap.truth.theta)
+            self.scene.log(scene.scene_update(ns, self.body, self.trail, out.goal, truth),
+                           log_time=ns)
+
+    def on_status(self, status: dict[str, Any]) -> None:
+        self._log_json("/status", status)
+        dropped = self.handover.dropped
+        if dropped > self.dropped_reported:
+            self.commands.reject(SOURCE, "messages",
+                                 f"{dropped - self.dropped_reported} client messages dropped: "
+                                 f"more than {QUEUE_LIMIT} waiting")
+            self.dropped_reported = dropped
+
+    def on_event(self, event: dict[str, Any]) -> None:
+        self._log_json("/events", event)
+        if event.get("kind") == "config_changed":
+            self._params = params.flatten(self.commands.live_config()["config"])
+            if self.server is not None:
+                self.server.publish_parameter_values(self.parameters(list(self._params)))
+
+    def _log_json(self, topic: str, payload: dict[str, Any]) -> None:
+        channel = self.json[topic]
+        if channel.has_sinks():
+            channel.log(json.dumps(payload).encode(), log_time=time.time_ns())
+
+    # ------------------------------------------------------------------ client input (loop)
+
+    def _on_items(self, items: list[_Item]) -> None:
+        for item in items:
+            try:
+                self._handle(item)
+            except Exception:  # one bad item must not stop the others or the loop
+                self.log.exception("foxglove: handling %r failed", item)
+
+    def _handle(self, item: _Item) -> None:
+        if isinstance(item, _Data):
+            self._on_data(item)
+        elif isinstance(item, _Advertised):
+            self._on_advertise(item)
+        elif isinstance(item, _Unadvertised):
+            self._topics.pop((item.client, item.channel), None)
+        elif isinstance(item, _Call):
+            self._on_call(item)
+        else:
+            self._refuse(item.client, item.key, item.text)
+
+    def _on_advertise(self, item: _Advertised) -> None:
+        error = None
+        kind: inputs.Kind | None = None
+        if not self.control:
+            error = "control is off for a server beyond loopback ([foxglove] allow_control)"
+        else:
+            try:
+                kind = inputs.check_channel(item.topic, item.encoding, item.schema_name)
+            except PayloadError as exc:
+                error = str(exc)
+        self._topics[(item.client, item.channel)] = _ClientTopic(item.topic, kind, error)
+        if error is not None:
+            self._refuse(item.client, "advertise", f"channel {item.channel}: {error}")
+
+    def _on_data(self, item: _Data) -> None:
+        entry = self._topics.get((item.client, item.channel))
+        if entry is None:
+            self._refuse(item.client, "message", f"channel {item.channel} was not advertised")
+            return
+        key = entry.topic
+        if entry.kind is None:
+            self._refuse(item.client, key, f"channel {item.channel} was refused: {entry.error}")
+            return
+        if item.data is None:
+            self._refuse(item.client, key, f"message too large: {item.size} bytes > "
+                                           f"{inputs.MAX_MESSAGE_BYTES}")
+            return
+        try:
+            if entry.kind == "twist":
+                vel = inputs.parse_twist(item.data)
+                verdict = self.commands.cmd_vel(SOURCE, vel.linear, vel.angular)
+            else:
+                parse = (inputs.parse_pose_stamped if entry.kind == "pose"
+                         else inputs.parse_point_stamped)
+                goal = parse(item.data, self._pose)
+                verdict = self.commands.goal(SOURCE, goal.x, goal.y, goal.theta)
+        except PayloadError as exc:
+            self._refuse(item.client, key, str(exc))
+            return
+        if not verdict.accepted:  # the port counted and announced it
+            self._tell(item.client, key, verdict.reason or "refused")
+
+    def _on_call(self, item: _Call) -> None:
+        if item.service == "stop":
+            self.commands.stop(SOURCE)
+        elif item.service == "estop":
+            self.commands.estop(SOURCE, item.reason or f"foxglove client {item.client}")
+        else:
+            self.commands.release(SOURCE, item.reason or f"foxglove client {item.client}")
+
+    def _refuse(self, client: int, key: str, text: str) -> None:
+        self.commands.reject(SOURCE, key, f"client {client}: {text}")
+        self._tell(client, key, text)
+
+    def _tell(self, client: int, key: str, text: str) -> None:
+        """A status message naming the client (it goes to every client), rate-limited."""
+        now = time.monotonic()
+        recent = [t for t in self._told.get(client, ()) if now - t < 1.0]
+        if len(recent) >= STATUS_PER_SECOND or self.server is None:
+            self._told[client] = recent
+            return
+        recent.append(now)
+        self._told[client] = recent
+        self.server.publish_status(f"client {client}: {key}: {text}", StatusLevel.Error,
+                                   id=f"robotd/client-{client}/{key}")
+
+    # ------------------------------------------------------------------ SDK threads
+
+    def parameters(self, names: list[str]) -> list[Parameter]:
+        current = self._params
+        wanted = names or list(current)
+        return [_parameter(n, current[n]) for n in wanted if n in current]
+
+    def set_parameters(self, client: int, updates: list[Parameter]) -> list[Parameter]:
+        names = [p.name for p in updates]
+        try:
+            if not self.control:
+                raise PayloadError("control is off for a server beyond loopback "
+                                   "([foxglove] allow_control)")
+            change = params.change_from(self._params, [(p.name, p.get_value()) for p in updates])
+        except PayloadError as exc:
+            self.handover.put_always(_Refusal(client, "parameters", str(exc)))
+            return self.parameters(names)
+        future = asyncio.run_coroutine_threadsafe(self._change(change), self.loop)
+        try:
+            reply = future.result(SET_TIMEOUT)
+        except PayloadError as exc:  # the port announced it (config_rejected)
+            self._tell_from_thread(client, "parameters", str(exc))
+            return self.parameters(names)
+        except concurrent.futures.TimeoutError:
+            future.cancel()
+            self._tell_from_thread(client, "parameters",
+                                   f"not applied within {SET_TIMEOUT} s")
+            return self.parameters(names)
+        self._params = params.flatten(reply["config"])
+        return self.parameters(names)
+
+    async def _change(self, change: dict[str, Any]) -> dict[str, Any]:
+        return await self.commands.change_config(SOURCE, change)
+
+    def _tell_from_thread(self, client: int, key: str, text: str) -> None:
+        server = self.server
+        if server is not None:
+            server.publish_status(f"client {client}: {key}: {text}", StatusLevel.Error,
+                                  id=f"robotd/client-{client}/{key}")
+
+    def call(self, request: ServiceRequest) -> bytes:
+        name, client = request.service_name, request.client_id
+        reason = None
+        try:
+            reason = _service_reason(request)
+        except PayloadError as exc:
+            if name == "release":  # a stop or an e-stop is never refused over its payload
+                self.handover.put_always(_Refusal(client, "release", str(exc)))
+                raise ServiceRefused(f"release: {exc}") from None
+        self.handover.put_always(_Call(client, name, reason))
+        return json.dumps({"service": name, "accepted": True}).encode()
+
+    def _service(self, name: str) -> Service:
+        title = f"robotd.{name.capitalize()}"
+        request = {"title": f"{title}Request", "type": "object",
+                   "properties": {"reason": {"type": "string", "maxLength": 200}}}
+        reply = {"title": "robotd.ServiceReply", "type": "object",
+                 "properties": {"service": {"type": "string"},
+                                "accepted": {"type": "boolean"}}}
+        return Service(name, handler=self.call, schema=ServiceSchema(
+            title,
+            request=MessageSchema(encoding="json", schema=Schema(
+                name=f"{title}Request", encoding="jsonschema",
+                data=json.dumps(request).encode())),
+            response=MessageSchema(encoding="json", schema=Schema(
+                name="robotd.ServiceReply", encoding="jsonschema",
+                data=json.dumps(reply).encode()))))
+
+
+def _parameter(name: str, value: params.Scalar) -> Parameter:
+    if isinstance(value, float):
+        return Parameter(name, value=value, type=ParameterType.Float64)
+    return Parameter(name, value=value)
+
+
+def _service_reason(request: ServiceRequest) -> str | None:
+    """The optional ``{"reason": "..."}`` of a service call; PayloadError if malformed."""
+    if request.encoding != "json":
+        raise PayloadError(f"encoding {request.encoding!r} is not accepted (only 'json')")
+    raw = bytes(request.payload)
+    if not raw.strip():
+        return None
+    if len(raw) > inputs.MAX_MESSAGE_BYTES:
+        raise PayloadError(f"request too large: {len(raw)} bytes")
+    try:
+        body = json.loads(raw)
+    except ValueError as exc:
+        raise PayloadError(f"not JSON: {exc}") from None
+    if not isinstance(body, dict) or set(body) - {"reason"}:
+        raise PayloadError('expected {} or {"reason": "..."}')
+    reason = body.get("reason")
+    if reason is not None and (not isinstance(reason, str) or len(reason) > 200):
+        raise PayloadError("reason: expected a string of at most 200 characters")
+    return reason
+
+
+class _Listener(ServerListener):
+    """The SDK's callbacks (its threads): copy, check size, hand to the loop."""
+
+    def __init__(self, bridge: FoxgloveBridge) -> None:
+        self._bridge = bridge
+
+    def on_client_advertise(self, client: Client, channel: ClientChannel) -> None:
+        self._bridge.handover.put_always(_Advertised(
+            client.id, channel.id, channel.topic, channel.encoding, channel.schema_name))
+
+    def on_client_unadvertise(self, client: Client, client_channel_id: int) -> None:
+        self._bridge.handover.put_always(_Unadvertised(client.id, client_channel_id))
+
+    def on_message_data(self, client: Client, client_channel_id: int, data: bytes) -> None:
+        size = len(data)
+        copy = bytes(data) if size <= inputs.MAX_MESSAGE_BYTES else None
+        self._bridge.handover.put(_Data(client.id, client_channel_id, copy, size))
+
+    def on_get_parameters(self, client: Client, param_names: list[str],
+                          request_id: str | None = None) -> list[Parameter]:
+        return self._bridge.parameters(param_names)
+
+    def on_set_parameters(self, client: Client, parameters: list[Parameter],
+                          request_id: str | None = None) -> list[Parameter]:
+        return self._bridge.set_parameters(client.id, parameters)
+
+    def on_subscribe(self, client: Client, channel: ChannelView) -> None:
+        return None  # channels know their subscribers (has_sinks)
+
+
+_LEVELS = (LogLevel.Unknown, LogLevel.Debug, LogLevel.Info, LogLevel.Warning, LogLevel.Error,
+           LogLevel.Fatal)
+"""foxglove.LogLevel by number (the SDK's enum cannot be built from an int)."""
+
+
+class _LogHandler(logging.Handler):
+    """Python log records -> ``/log`` (foxglove.Log) while someone subscribes."""
+
+    def __init__(self, channel: LogChannel) -> None:
+        super().__init__(logging.INFO)
+        self._channel = channel
+
+    def emit(self, record: logging.LogRecord) -> None:
+        if not self._channel.has_sinks():
+            return
+        try:
+            ns = int(record.created * 1e9)
+            self._channel.log(Log(timestamp=scene.stamp(ns),
+                                  level=_LEVELS[level_from_python(record.levelno)],
+                                  message=record.getMessage(), name=record.name,
+                                  file=record.pathname, line=record.lineno), log_time=ns)
+        except Exception:
+            self.handleError(record)
+
+
+async def run(ctx: FrontEndContext) -> None:
+    """The front-end task: serve until cancelled."""
+    bridge = FoxgloveBridge(ctx.settings, ctx.commands, ctx.loop, ctx.log)
+    bridge.start()
+    ctx.add_output(bridge)
+    try:
+        await asyncio.Event().wait()
+    finally:
+        ctx.remove_output(bridge)
+        bridge.close()
+
+

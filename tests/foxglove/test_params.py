@@ -1,0 +1,48 @@
+"""The live config as flat Foxglove parameters, and a set back as one config change."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from robotd.config import Settings, as_plain
+from robotd.foxglove import params
+from robotd.messages import PayloadError
+
+
+def current() -> dict[str, params.Scalar]:
+    return params.flatten(as_plain(Settings()))
+
+
+def test_every_controller_leaf_is_a_parameter() -> None:
+    flat = current()
+    assert flat["controller.pid_left.kp"] == 6.0
+    assert flat["controller.limits.linear.max_velocity"] == 0.5
+    assert flat["controller.geometry.radius"] == 0.033
+    assert not any(name.startswith(("log.", "zenoh.")) for name in flat)
+
+
+def test_a_set_becomes_one_nested_change() -> None:
+    change = params.change_from(current(), [("controller.pid_left.kp", 7),
+                                            ("controller.limits.linear.max_velocity", 0.3)])
+    assert change == {"controller": {"pid_left": {"kp": 7},
+                                     "limits": {"linear": {"max_velocity": 0.3}}}}
+
+
+@pytest.mark.parametrize(("name", "value", "text"), [
+    ("controller.pid_left.nope", 1.0, "controller.pid_left.nope: no such parameter"),
+    ("zenoh.mode", "client", "no such parameter"),
+    ("controller.pid_left.kp", math.nan, "must be a finite number"),
+    ("controller.pid_left.kp", [1, 2], "unsupported value"),
+    ("controller.pid_left.kp", None, "unsupported value"),
+])
+def test_bad_sets_are_refused(name: str, value: object, text: str) -> None:
+    with pytest.raises(PayloadError) as err:
+        params.change_from(current(), [(name, value)])
+    assert text in str(err.value)
+
+
+def test_an_empty_set_is_refused() -> None:
+    with pytest.raises(PayloadError, match="no parameter to set"):
+        params.change_from(current(), [])
