@@ -23,7 +23,7 @@ Group = Callable[..., list[Figure]]
 
 def _groups() -> dict[str, tuple[Group, tuple[str, ...]]]:
     """name -> (function, the figures it yields); imported lazily (zenoh is heavy)."""
-    from bench import live, quality
+    from bench import foxglove, live, quality
 
     return {
         "quality": (lambda _ctx: quality.figures(), (
@@ -41,6 +41,7 @@ def _groups() -> dict[str, tuple[Group, tuple[str, ...]]]:
         "recompute": (live.recompute, ("recompute_throughput",)),
         "startup": (live.startup, ("robotd_start_to_ready", "robotctl_status_wall")),
         "rss": (live.rss, ("rss_growth_1h",)),
+        "foxglove": (foxglove.figures, ("foxglove_cpu_per_tick", "foxglove_stall_lateness_p99")),
     }
 
 

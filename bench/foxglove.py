@@ -1,0 +1,168 @@
+"""What the live Foxglove server costs: CPU per tick with one client subscribed to everything,
+and tick lateness while a client stops reading for 10 s.
+
+Three runs of ``robotd`` against the simulated base on a pty (sim in its own process), each with
+a 10 Hz teleop on the bus: without ``--foxglove`` (the floor), with it and one client
+subscribed to every channel, and with it, one reading client and one that stops reading
+(a 4 KiB receive buffer, so its TCP window closes and the server's per-client queue fills).
+The clients speak the protocol with plain ``websockets`` in a thread of this process.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import socket
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+from bench.live import Context, _link_up, _status_after, key
+from bench.procs import (
+    Recorder,
+    Worker,
+    bus_client,
+    cpu_sched_seconds,
+    free_port,
+    rss_bytes,
+    wait_until,
+)
+from bench.report import Figure, at_most
+
+SUBPROTOCOL = "foxglove.sdk.v1"
+
+
+@dataclass
+class _Client:
+    """Subscribes to every channel; ``stall_from``..``stall_until`` (monotonic) it reads
+    nothing."""
+
+    port: int
+    small_buffer: bool = False
+    stall_from: float = float("inf")
+    stall_until: float = 0.0
+    frames: int = 0
+    bytes: int = 0
+    ready: threading.Event = field(default_factory=threading.Event)
+    stop: threading.Event = field(default_factory=threading.Event)
+    error: str | None = None
+
+    def start(self) -> threading.Thread:
+        thread = threading.Thread(target=self._run, daemon=True)
+        thread.start()
+        return thread
+
+    def _run(self) -> None:
+        try:
+            asyncio.run(self._main())
+        except Exception as exc:  # reported with the figure, the run goes on
+            self.error = f"{type(exc).__name__}: {exc}"
+            self.ready.set()
+
+    async def _main(self) -> None:
+        import websockets
+
+        sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        if self.small_buffer:
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+        sock.connect(("127.0.0.1", self.port))
+        async with websockets.connect(f"ws://127.0.0.1:{self.port}", sock=sock,
+                                      subprotocols=[SUBPROTOCOL], max_size=2**24,
+                                      max_queue=4) as ws:
+            while True:
+                msg = json.loads(await ws.recv())
+                if msg["op"] == "advertise":
+                    break
+            subs = [{"id": i, "channelId": ch["id"]} for i, ch in enumerate(msg["channels"])]
+            await ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+            self.ready.set()
+            while not self.stop.is_set():
+                now = time.monotonic()
+                if self.stall_from <= now < self.stall_until:
+                    await asyncio.sleep(0.05)
+                    continue
+                try:
+                    frame = await asyncio.wait_for(ws.recv(), 0.5)
+                except TimeoutError:
+                    continue
+                self.frames += 1
+                self.bytes += len(frame)
+
+
+def _run(ctx: Context, name: str, duration: float, foxglove: bool,
+         stall: float | None = None) -> dict[str, Any]:
+    fport = free_port()
+    extra = ["--foxglove", f"127.0.0.1:{fport}"] if foxglove else []
+    d, sim = ctx.sim_daemon(name, duration + 60, extra=extra)
+    clients: list[_Client] = []
+    try:
+        ctx.ready_times.append(d.start())
+        with bus_client(d.endpoint) as session:
+            status = Recorder()
+            session.declare_subscriber(key("status"), status)
+            teleop = Worker("flood", "--connect", d.endpoint, "--key", key("cmd_vel"),
+                            "--rate", "10", "--duration", str(duration + 10),
+                            "--linear", "0.2", "--wave", "0.8")
+            teleop.wait_ready()
+            if foxglove:
+                clients.append(_Client(fport))
+                if stall is not None:
+                    clients.append(_Client(fport, small_buffer=True))
+                for c in clients:
+                    c.start()
+                    if not c.ready.wait(10) or c.error:
+                        raise RuntimeError(f"foxglove client: {c.error or 'not ready'}")
+            time.sleep(2.0)
+            m0, s0 = _status_after(status, time.monotonic())
+            c0 = cpu_sched_seconds(d.pid)
+            frames0 = clients[0].frames if clients else 0
+            if stall is not None:
+                clients[1].stall_from = time.monotonic()
+                clients[1].stall_until = time.monotonic() + stall
+            time.sleep(duration)
+            m1, s1 = _status_after(status, time.monotonic())
+            c1 = cpu_sched_seconds(d.pid)
+            rss = rss_bytes(d.pid)
+            frames = (clients[0].frames - frames0) if clients else 0
+            stalled_after = None
+            if stall is not None:
+                before = clients[1].frames
+                wait_until(lambda: clients[1].frames > before + 10, 10)
+                stalled_after = clients[1].frames - before
+            teleop.kill()
+    finally:
+        for c in clients:
+            c.stop.set()
+        d.stop()
+        sim.kill()
+        ctx.logs += d.logs()
+    _link_up(s0, s1)
+    ticks = s1["loop"]["ticks"] - s0["loop"]["ticks"]
+    return {"cpu_per_tick_us": (c1 - c0) / ticks * 1e6, "ticks": ticks, "wall": m1 - m0,
+            "lateness": s1["loop"]["lateness"],
+            "missed": s1["loop"]["missed"] - s0["loop"]["missed"],
+            "frames": frames, "rss_mb": rss / 2**20, "stalled_after": stalled_after}
+
+
+def figures(ctx: Context) -> list[Figure]:
+    duration = 60.0 if ctx.long else 15.0
+    base = _run(ctx, "foxglove-off", duration, foxglove=False)
+    live = _run(ctx, "foxglove-on", duration, foxglove=True)
+    stall = _run(ctx, "foxglove-stall", max(duration, 12.0), foxglove=True, stall=10.0)
+    extra = live["cpu_per_tick_us"] - base["cpu_per_tick_us"]
+    lat, lat0 = stall["lateness"], live["lateness"]
+    return [
+        Figure("foxglove_cpu_per_tick", extra, "us", "<= 1000 us", base["cpu_per_tick_us"],
+               at_most(1000.0),
+               f"extra daemon CPU per tick with one client subscribed to every channel "
+               f"({live['frames'] / live['wall']:.0f} frames/s received); floor = the daemon's "
+               f"whole CPU per tick without --foxglove; {live['ticks']} ticks; RSS "
+               f"{live['rss_mb']:.1f} MB vs {base['rss_mb']:.1f} MB"),
+        Figure("foxglove_stall_lateness_p99", lat["p99_ms"], "ms", "<= floor + 1 ms",
+               lat0["p99_ms"], lambda v, f: f is not None and v <= f + 1.0,
+               f"one client reads nothing for 10 s (4 KiB receive buffer) while another reads; "
+               f"floor = p99 of the run with one reading client; max {lat['max_ms']:.3g} ms "
+               f"(floor {lat0['max_ms']:.3g}); missed ticks {stall['missed']}; the stalled "
+               f"client got {stall['stalled_after']} frames once it read again"),
+    ]
