@@ -36,11 +36,20 @@ def test_a_set_becomes_one_nested_change() -> None:
     ("controller.pid_left.kp", math.nan, "must be a finite number"),
     ("controller.pid_left.kp", [1, 2], "unsupported value"),
     ("controller.pid_left.kp", None, "unsupported value"),
+    ("controller.pid_left.kp", "7", "controller.pid_left.kp: expected a number, got '7'"),
+    ("controller.pid_left.kp", True, "expected a number, got True"),
+    ("controller.goal.polar.allow_reverse", 1, "expected a bool, got 1"),
+    ("controller.goal.method", 2.0, "expected a string"),
 ])
 def test_bad_sets_are_refused(name: str, value: object, text: str) -> None:
     with pytest.raises(PayloadError) as err:
         params.change_from(current(), [(name, value)])
     assert text in str(err.value)
+
+
+def test_an_unset_leaf_takes_a_number() -> None:
+    change = params.change_from(current(), [("controller.max_wheel_speed", 12.0)])
+    assert change == {"controller": {"max_wheel_speed": 12.0}}
 
 
 def test_an_empty_set_is_refused() -> None:

@@ -52,6 +52,10 @@ def change_from(
         if not isinstance(value, bool | int | float | str):
             errors.append(f"{name}: unsupported value {value!r}")
             continue
+        expected = _kind(current[name])
+        if expected is not None and _kind(value) != expected:
+            errors.append(f"{name}: expected a {expected}, got {value!r}")
+            continue
         node = change
         *path, leaf = name.split(".")[1:]
         for part in path:
@@ -62,3 +66,13 @@ def change_from(
     if not change:
         raise PayloadError("no parameter to set")
     return {ROOT: change}
+
+
+def _kind(value: Scalar) -> str | None:
+    """What a value must stay: a number (int or float alike), a bool or a string; an unset
+    (None) leaf takes whatever the config validation accepts."""
+    if value is None:
+        return None
+    if isinstance(value, bool):
+        return "bool"
+    return "string" if isinstance(value, str) else "number"
