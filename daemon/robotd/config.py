@@ -12,6 +12,7 @@ shows every key, optional ones commented out).
 from __future__ import annotations
 
 import argparse
+import ipaddress
 import json
 import math
 import tomllib
@@ -19,7 +20,14 @@ from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
 from robotd.core.params import ControllerParams
 
@@ -116,6 +124,69 @@ class LogSettings(BaseModel):
     queue_size: int = Field(default=10000, gt=0, description="records buffered before drops")
 
 
+def split_listen(text: str) -> tuple[str, int]:
+    """``[HOST:]PORT`` (``[::1]:PORT`` for IPv6) -> (host, port); the host defaults to
+    127.0.0.1. ValueError names what is wrong."""
+    host, sep, port = text.rpartition(":")
+    if not sep:
+        host = "127.0.0.1"
+    host = host.removeprefix("[").removesuffix("]")
+    if not host or not port.isdigit() or not 0 <= int(port) <= 65535:
+        raise ValueError(f"{text!r} is not [HOST:]PORT with a port 0..65535")
+    return host, int(port)
+
+
+def is_loopback(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+class FoxgloveSettings(BaseModel):
+    """The live Foxglove WebSocket server (``--foxglove``); off unless asked for."""
+
+    model_config = _STRICT
+    enabled: bool = False
+    listen: str = Field(default="127.0.0.1:8765", description="[HOST:]PORT; port 0: any free")
+    allow_remote: bool = Field(
+        default=False, description="bind beyond loopback (the protocol has no authentication)"
+    )
+    allow_control: bool = Field(
+        default=False, description="beyond loopback, clients may also drive and set parameters"
+    )
+    body_length: float = Field(default=0.20, gt=0.0, le=5.0, description="drawn body, m")
+    trail: int = Field(default=200, ge=0, le=5000, description="poses kept in the 3D trail")
+    backlog: int = Field(
+        default=1024, ge=16, le=65536, description="messages queued per client before drops"
+    )
+
+    @field_validator("listen")
+    @classmethod
+    def _listen(cls, value: str) -> str:
+        host, port = split_listen(value)
+        return f"[{host}]:{port}" if ":" in host else f"{host}:{port}"
+
+    @model_validator(mode="after")
+    def _remote(self) -> FoxgloveSettings:
+        if not is_loopback(self.host) and not self.allow_remote:
+            raise ValueError(
+                f"listen {self.listen} is beyond loopback: set allow_remote = true to bind it "
+                "(the Foxglove protocol has no authentication; an SSH tunnel is safer)"
+            )
+        return self
+
+    @property
+    def host(self) -> str:
+        return split_listen(self.listen)[0]
+
+    @property
+    def port(self) -> int:
+        return split_listen(self.listen)[1]
+
+
 class Settings(BaseModel):
     """Everything the daemon reads at start-up."""
 
@@ -135,6 +206,7 @@ class Settings(BaseModel):
     simulation: SimSettings = SimSettings()
     zenoh: ZenohSettings = ZenohSettings()
     log: LogSettings = LogSettings()
+    foxglove: FoxgloveSettings = FoxgloveSettings()
 
 
 class ConfigError(Exception):
@@ -161,6 +233,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--zenoh-config", metavar="FILE", help="Zenoh JSON5 config file")
     parser.add_argument("--period", metavar="SECONDS", type=float, help="control period, s")
+    parser.add_argument(
+        "--foxglove", metavar="[HOST:]PORT",
+        help="serve Foxglove on this address (default host 127.0.0.1); sets [foxglove]",
+    )
 
 
 _FLAG_PATHS: dict[str, tuple[str, ...]] = {
@@ -172,6 +248,7 @@ _FLAG_PATHS: dict[str, tuple[str, ...]] = {
     "connect": ("zenoh", "connect"),
     "zenoh_config": ("zenoh", "config_file"),
     "period": ("controller", "period"),
+    "foxglove": ("foxglove", "listen"),
 }
 
 
@@ -182,6 +259,8 @@ def flag_overrides(args: argparse.Namespace) -> dict[tuple[str, ...], Any]:
         value = getattr(args, attr, None)
         if value is not None:
             out[path] = list(value) if isinstance(value, list) else value
+    if getattr(args, "foxglove", None) is not None:
+        out[("foxglove", "enabled")] = True
     return out
 
 

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import asyncio
 import concurrent.futures
-import ipaddress
 import json
 import logging
 import time
@@ -48,6 +47,7 @@ from foxglove.channels import (
 from foxglove.messages import Log, LogLevel
 from foxglove.websocket import ChannelView, Client, ClientChannel, ServerListener
 
+from robotd.config import is_loopback
 from robotd.foxglove import inputs, params, scene
 from robotd.foxglove.handover import Handover
 from robotd.foxglove.schemas import level_from_python
@@ -67,17 +67,8 @@ QUEUE_LIMIT = 512
 STATUS_PER_SECOND = 5
 """Refusal status messages per client and second (the rest are only counted)."""
 JSON_TOPICS = ("/odom", "/wheels", "/status", "/events")
-LIVE_TOPICS = ("/tf", "/pose", "/scene", "/log", *JSON_TOPICS)
-"""Every channel served; /scene and /pose are live-only as the MCAP log goes."""
-
-
-def is_loopback(host: str) -> bool:
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
+LIVE_ONLY = frozenset({"/scene"})
+"""Served but not logged (a 200-pose trail at 10 Hz would be ~12 MB of log an hour)."""
 
 
 @dataclass(slots=True)
