@@ -72,3 +72,12 @@ def test_no_goal_deletes_the_arrow_and_a_point_goal_is_a_post() -> None:
     msg = SceneUpdate.FromString(
         scene.scene_update(0, BODY, scene.Trail(10), point, None).encode())
     assert next(e for e in msg.entities if e.id == "goal").cylinders
+
+
+def test_an_update_without_the_robot_keeps_what_moves() -> None:
+    goal = SimpleNamespace(x=1.0, y=0.5, theta=None)
+    trail = scene.Trail(10)
+    trail.add(0.0, 0.0)
+    msg = SceneUpdate.FromString(
+        scene.scene_update(0, BODY, trail, goal, (0.0, 0.0, 0.0), robot=False).encode())
+    assert {e.id for e in msg.entities} == {"goal", "trail", "truth"}

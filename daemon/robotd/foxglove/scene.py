@@ -195,9 +195,11 @@ class Trail:
 
 
 def scene_update(stamp_ns: int, body: Body, trail: Trail, goal: Any | None,
-                 truth: tuple[float, float, float] | None) -> SceneUpdate:
-    """The whole scene of one tick; `goal` has x, y, theta (None: delete the goal arrow)."""
-    entities = robot_entities(stamp_ns, body)
+                 truth: tuple[float, float, float] | None, robot: bool = True) -> SceneUpdate:
+    """The scene of one tick; `goal` has x, y, theta (None: delete the goal arrow). The robot's
+    own entities (`robot`) need not be in every update: they are frame-locked and stay in
+    the app until replaced."""
+    entities = robot_entities(stamp_ns, body) if robot else []
     deletions = []
     if goal is None:
         deletions.append(SceneEntityDeletion(timestamp=stamp(stamp_ns),

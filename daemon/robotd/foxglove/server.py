@@ -66,6 +66,8 @@ QUEUE_LIMIT = 512
 """Client messages waiting for the loop; beyond this they are dropped (and announced)."""
 STATUS_PER_SECOND = 5
 """Refusal status messages per client and second (the rest are only counted)."""
+ROBOT_EVERY = 10
+"""Ticks between two sends of the robot's own scene entities (body, wheels)."""
 JSON_TOPICS = ("/odom", "/wheels", "/status", "/events")
 LIVE_ONLY = frozenset({"/scene"})
 """Served but not logged (a 200-pose trail at 10 Hz would be ~12 MB of log an hour)."""
@@ -220,7 +222,9 @@ class FoxgloveBridge:
         if self.scene.has_sinks():
             truth = None if snap.truth is None else (snap.truth.x, snap.truth.y,
                                                      snap.truth.theta)
-            self.scene.log(scene.scene_update(ns, self.body, self.trail, out.goal, truth),
+            # The robot itself once a second (it follows /tf), what moves every tick.
+            robot = snap.tick % ROBOT_EVERY == 0
+            self.scene.log(scene.scene_update(ns, self.body, self.trail, out.goal, truth, robot),
                            log_time=ns)
 
     def on_status(self, status: dict[str, Any]) -> None:
