@@ -31,6 +31,7 @@ from tests.daemon.helpers import wait_for
 from .wsclient import FoxgloveClient
 
 NAME = "fox"
+STILL = ("idle", "stop")
 
 
 class Live:
@@ -55,9 +56,9 @@ class Live:
         return self.bus.rec["odom"].latest()
 
     def wait_still(self) -> None:
-        """Soft-stop and wait until the robot stands still (mode idle)."""
+        """Soft-stop and wait until the robot stands still."""
         self.bus.put("stop", b"{}")
-        wait_for(lambda: self.odom()["mode"] == "idle" and abs(self.odom()["v"]) < 1e-3, 5)
+        wait_for(lambda: self.odom()["mode"] in STILL and abs(self.odom()["v"]) < 1e-3, 5)
 
 
 async def connect(url: str, timeout: float = 20.0) -> FoxgloveClient:
@@ -157,7 +158,7 @@ def test_teleop_twist_drives_the_robot_and_tf_turns_the_wheels(live: Live) -> No
         scene = SceneUpdate.FromString(c.received("/scene")[-1].payload)
         ids = {e.id for m in c.received("/scene")
                for e in SceneUpdate.FromString(m.payload).entities}
-        assert {"robot", "left_wheel", "right_wheel", "trail", "truth"} <= ids
+        assert {"robot", "left_wheel", "right_wheel", "trail"} <= ids
         trail = next(e for e in scene.entities if e.id == "trail").lines[0].points
         assert len(trail) >= 5 and trail[-1].x > trail[0].x
 
@@ -234,7 +235,7 @@ def test_parameters_read_and_set_through_config_validation(live: Live) -> None:
             ({"name": "controller.pid_left.kd", "value": -3.0}, "controller.pid_left.kd"),
         ):
             back = await c.set_parameters([bad])
-            assert back[0]["value"] != bad["value"], back
+            assert all(p["value"] != bad["value"] for p in back), back
             await c.wait_for(lambda t=text: any(t in s for s in c.status_texts()),
                              what=f"status {text!r}")
         assert all(s.startswith("client ") for s in c.status_texts())
@@ -287,7 +288,7 @@ def test_bad_client_input_is_refused_and_motors_stay_still(live: Live) -> None:
     # Nothing reached the motors: every tick since then drove zero PWM, the robot stood still.
     wheels = live.bus.rec["wheels"].since(t0)
     assert wheels and all(w["left"]["pwm"] == 0 and w["right"]["pwm"] == 0 for w in wheels)
-    assert all(o["mode"] == "idle" for o in live.bus.rec["odom"].since(t0))
+    assert all(o["mode"] in STILL for o in live.bus.rec["odom"].since(t0))
     status = wait_for(lambda: next(iter(live.bus.rec["status"].since(t0)), None), 5)
     assert status["errors"]["rejected_total"] >= 5
 

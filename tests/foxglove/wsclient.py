@@ -149,13 +149,15 @@ class FoxgloveClient:
         rid = f"get-{next(self._ids)}"
         await self.ws.send(json.dumps({"op": "getParameters", "parameterNames": names,
                                        "id": rid}))
-        return await self.wait_for(lambda: self._params.get(rid), what="parameterValues")
+        await self.wait_for(lambda: rid in self._params, what="parameterValues")
+        return self._params[rid]
 
     async def set_parameters(self, params: list[dict[str, Any]]) -> list[dict[str, Any]]:
         rid = f"set-{next(self._ids)}"
         await self.ws.send(json.dumps({"op": "setParameters", "parameters": params,
                                        "id": rid}))
-        return await self.wait_for(lambda: self._params.get(rid), what="parameterValues")
+        await self.wait_for(lambda: rid in self._params, what="parameterValues")
+        return self._params[rid]
 
     async def call(self, service: str, payload: bytes = b"{}",
                    encoding: str = "json") -> ServiceAnswer:

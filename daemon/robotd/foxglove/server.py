@@ -48,11 +48,12 @@ from foxglove.messages import Log, LogLevel
 from foxglove.websocket import ChannelView, Client, ClientChannel, ServerListener
 
 from robotd.config import is_loopback
+from robotd.contract import log_schemas
 from robotd.foxglove import inputs, params, scene
 from robotd.foxglove.handover import Handover
 from robotd.foxglove.schemas import level_from_python
 from robotd.frontends import FrontEndContext, FrontEndError
-from robotd.messages import PayloadError, log_schemas
+from robotd.messages import PayloadError
 
 if TYPE_CHECKING:
     from robotd.commands import CommandPort
@@ -65,7 +66,7 @@ SET_TIMEOUT = 2.0
 QUEUE_LIMIT = 512
 """Client messages waiting for the loop; beyond this they are dropped (and announced)."""
 STATUS_PER_SECOND = 5
-"""Refusal status messages per client and second (the rest are only counted)."""
+"""Refusal status messages per client, key and second (the rest are only counted)."""
 ROBOT_EVERY = 10
 """Ticks between two sends of the robot's own scene entities (body, wheels)."""
 JSON_TOPICS = ("/odom", "/wheels", "/status", "/events")
@@ -143,7 +144,7 @@ class FoxgloveBridge:
         self.trail = scene.Trail(cfg.trail)
         self._pose = (0.0, 0.0, 0.0)
         self._topics: dict[tuple[int, int], _ClientTopic] = {}
-        self._told: dict[int, list[float]] = {}
+        self._told: dict[tuple[int, str], list[float]] = {}
         # Read by the SDK's threads, replaced whole on the loop: never mutated in place.
         self._params = params.flatten(commands.live_config()["config"])
         self.handover: Handover[_Item] = Handover(loop, self._on_items, QUEUE_LIMIT)
@@ -326,12 +327,11 @@ class FoxgloveBridge:
     def _tell(self, client: int, key: str, text: str) -> None:
         """A status message naming the client (it goes to every client), rate-limited."""
         now = time.monotonic()
-        recent = [t for t in self._told.get(client, ()) if now - t < 1.0]
+        recent = [t for t in self._told.get((client, key), ()) if now - t < 1.0]
+        self._told[(client, key)] = recent
         if len(recent) >= STATUS_PER_SECOND or self.server is None:
-            self._told[client] = recent
             return
         recent.append(now)
-        self._told[client] = recent
         self.server.publish_status(f"client {client}: {key}: {text}", StatusLevel.Error,
                                    id=f"robotd/client-{client}/{key}")
 
