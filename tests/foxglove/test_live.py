@@ -155,11 +155,10 @@ def test_teleop_twist_drives_the_robot_and_tf_turns_the_wheels(live: Live) -> No
         # 0.1 m at r = 33 mm is about half a turn: the wheel frames turned.
         turned = wheel_pitch(last["left_wheel"]) - wheel_pitch(tf0["left_wheel"])
         assert abs(math.remainder(turned, 2 * math.pi)) > 0.3
-        scene = SceneUpdate.FromString(c.received("/scene")[-1].payload)
-        ids = {e.id for m in c.received("/scene")
-               for e in SceneUpdate.FromString(m.payload).entities}
-        assert {"robot", "left_wheel", "right_wheel", "trail"} <= ids
-        trail = next(e for e in scene.entities if e.id == "trail").lines[0].points
+        entities = [e for m in c.received("/scene")
+                    for e in SceneUpdate.FromString(m.payload).entities]
+        assert {"robot", "left_wheel", "right_wheel", "trail"} <= {e.id for e in entities}
+        trail = [e for e in entities if e.id == "trail"][-1].lines[0].points
         assert len(trail) >= 5 and trail[-1].x > trail[0].x
 
     live.run(body)

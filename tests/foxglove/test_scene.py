@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-from types import SimpleNamespace
 
 import pytest
 from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
@@ -37,14 +36,20 @@ def test_transforms_put_base_link_in_odom_and_turn_the_wheels() -> None:
     assert pitch(right.rotation) % (2 * math.pi) == pytest.approx(math.pi)
 
 
+def full_scene(trail: scene.Trail, goal: scene.GoalKey,
+               truth: tuple[float, float, float] | None) -> SceneUpdate:
+    update = scene.scene_update(10**9, BODY, robot=True, trail=trail, goal=goal,
+                                send_goal=True, truth=truth)
+    assert update is not None
+    return SceneUpdate.FromString(update.encode())
+
+
 def test_scene_has_robot_to_size_goal_trail_and_ghost() -> None:
     trail = scene.Trail(length=5, spacing=0.01)
     for i in range(20):
         trail.add(0.005 * i, 0.0)  # every other pose is closer than the spacing
     assert len(trail) == 5
-    goal = SimpleNamespace(x=1.0, y=0.5, theta=0.3)
-    msg = SceneUpdate.FromString(
-        scene.scene_update(10**9, BODY, trail, goal, (0.1, 0.0, 0.0)).encode())
+    msg = full_scene(trail, (1.0, 0.5, 0.3), (0.1, 0.0, 0.0))
     ents = {e.id: e for e in msg.entities}
     assert set(ents) == {"robot", "left_wheel", "right_wheel", "goal", "trail", "truth"}
     body = ents["robot"].cubes[0]
@@ -64,20 +69,29 @@ def test_scene_has_robot_to_size_goal_trail_and_ghost() -> None:
 
 
 def test_no_goal_deletes_the_arrow_and_a_point_goal_is_a_post() -> None:
-    msg = SceneUpdate.FromString(
-        scene.scene_update(0, BODY, scene.Trail(10), None, None).encode())
+    msg = full_scene(scene.Trail(10), None, None)
     assert [d.id for d in msg.deletions] == ["goal"]
     assert {e.id for e in msg.entities} == {"robot", "left_wheel", "right_wheel"}
-    point = SimpleNamespace(x=1.0, y=0.0, theta=None)
-    msg = SceneUpdate.FromString(
-        scene.scene_update(0, BODY, scene.Trail(10), point, None).encode())
+    msg = full_scene(scene.Trail(10), (1.0, 0.0, None), None)
     assert next(e for e in msg.entities if e.id == "goal").cylinders
 
 
-def test_an_update_without_the_robot_keeps_what_moves() -> None:
-    goal = SimpleNamespace(x=1.0, y=0.5, theta=None)
-    trail = scene.Trail(10)
-    trail.add(0.0, 0.0)
-    msg = SceneUpdate.FromString(
-        scene.scene_update(0, BODY, trail, goal, (0.0, 0.0, 0.0), robot=False).encode())
-    assert {e.id for e in msg.entities} == {"goal", "trail", "truth"}
+def ids(update: object) -> set[str]:
+    if update is None:
+        return set()
+    msg = SceneUpdate.FromString(update.encode())  # type: ignore[attr-defined]
+    return {e.id for e in msg.entities} | {f"-{d.id}" for d in msg.deletions}
+
+
+def test_cadence_sends_what_changed_and_everything_once_a_second() -> None:
+    state = scene.Scene(BODY, 50)
+    state.add_pose(0.0, 0.0)
+    sent = [ids(state.update(t, t, (1.0, 0.0, None) if t >= 3 else None, None))
+            for t in range(21)]
+    assert sent[0] == {"robot", "left_wheel", "right_wheel", "trail", "-goal"}
+    assert sent[1] == sent[2] == set()  # nothing moved: nothing to send
+    assert sent[3] == {"goal"}  # a new goal goes out at once
+    assert sent[5] == {"trail"}
+    assert sent[10] == sent[20] == {"robot", "left_wheel", "right_wheel", "trail", "goal"}
+    ghost = ids(state.update(21, 21, (1.0, 0.0, None), (0.1, 0.0, 0.0)))
+    assert ghost == {"truth"}  # the simulator's truth moves every tick

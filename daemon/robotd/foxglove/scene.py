@@ -13,7 +13,6 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass
-from typing import Any
 
 from foxglove.messages import (
     ArrowPrimitive,
@@ -194,20 +193,56 @@ class Trail:
         return SceneEntity(timestamp=stamp(stamp_ns), frame_id="odom", id="trail", lines=[line])
 
 
-def scene_update(stamp_ns: int, body: Body, trail: Trail, goal: Any | None,
-                 truth: tuple[float, float, float] | None, robot: bool = True) -> SceneUpdate:
-    """The scene of one tick; `goal` has x, y, theta (None: delete the goal arrow). The robot's
-    own entities (`robot`) need not be in every update: they are frame-locked and stay in
-    the app until replaced."""
+GoalKey = tuple[float, float, float | None] | None
+
+FULL_EVERY = 10
+"""Ticks between two complete scenes (robot, goal, trail): a client that subscribes late has
+everything within a second."""
+TRAIL_EVERY = 5
+"""Ticks between two sends of the trail (it grows by a point every 1 cm)."""
+
+
+def scene_update(stamp_ns: int, body: Body, *, robot: bool, trail: Trail | None,
+                 goal: GoalKey, send_goal: bool,
+                 truth: tuple[float, float, float] | None) -> SceneUpdate | None:
+    """The parts of the scene given (None: nothing to send). Entities stay in the app until
+    replaced or deleted, and the robot's are frame-locked (they follow /tf), so an update
+    need only carry what changed."""
     entities = robot_entities(stamp_ns, body) if robot else []
     deletions = []
-    if goal is None:
+    if send_goal and goal is None:
         deletions.append(SceneEntityDeletion(timestamp=stamp(stamp_ns),
                                              type=SceneEntityDeletionType.MatchingId, id="goal"))
-    else:
-        entities.append(goal_entity(stamp_ns, goal.x, goal.y, goal.theta))
-    if len(trail):
+    elif send_goal and goal is not None:
+        entities.append(goal_entity(stamp_ns, *goal))
+    if trail is not None and len(trail):
         entities.append(trail.entity(stamp_ns))
     if truth is not None:
         entities.append(ghost_entity(stamp_ns, *truth, body))
+    if not entities and not deletions:
+        return None
     return SceneUpdate(deletions=deletions, entities=entities)
+
+
+class Scene:
+    """What of the scene goes out at each tick: the robot and the goal once a second and the
+    goal whenever it changes, the trail twice a second, the simulator's truth every tick."""
+
+    def __init__(self, body: Body, trail_length: int) -> None:
+        self.body = body
+        self.trail = Trail(trail_length)
+        self._goal_sent: GoalKey | tuple[()] = ()  # () = never sent
+
+    def add_pose(self, x: float, y: float) -> None:
+        self.trail.add(x, y)
+
+    def update(self, stamp_ns: int, tick: int, goal: GoalKey,
+               truth: tuple[float, float, float] | None) -> SceneUpdate | None:
+        full = tick % FULL_EVERY == 0
+        send_goal = full or goal != self._goal_sent
+        if send_goal:
+            self._goal_sent = goal
+        return scene_update(
+            stamp_ns, self.body, robot=full,
+            trail=self.trail if full or tick % TRAIL_EVERY == 0 else None,
+            goal=goal, send_goal=send_goal, truth=truth)

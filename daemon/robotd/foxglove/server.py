@@ -67,8 +67,6 @@ QUEUE_LIMIT = 512
 """Client messages waiting for the loop; beyond this they are dropped (and announced)."""
 STATUS_PER_SECOND = 5
 """Refusal status messages per client, key and second (the rest are only counted)."""
-ROBOT_EVERY = 10
-"""Ticks between two sends of the robot's own scene entities (body, wheels)."""
 JSON_TOPICS = ("/odom", "/wheels", "/status", "/events")
 LIVE_ONLY = frozenset({"/scene"})
 """Served but not logged (a 200-pose trail at 10 Hz would be ~12 MB of log an hour)."""
@@ -141,7 +139,7 @@ class FoxgloveBridge:
         geo = settings.controller.geometry
         self.body = scene.Body(geo.radius, geo.track, cfg.body_length,
                                geo.counts_per_rev_left, geo.counts_per_rev_right)
-        self.trail = scene.Trail(cfg.trail)
+        self.scene_state = scene.Scene(self.body, cfg.trail)
         self._pose = (0.0, 0.0, 0.0)
         self._topics: dict[tuple[int, int], _ClientTopic] = {}
         self._told: dict[tuple[int, str], list[float]] = {}
@@ -209,7 +207,7 @@ class FoxgloveBridge:
         out = snap.output
         x, y, theta = out.x, out.y, out.theta
         self._pose = (x, y, theta)
-        self.trail.add(x, y)
+        self.scene_state.add_pose(x, y)
         ns = snap.stamp_ns
         if self.tf.has_sinks():
             self.tf.log(scene.transforms(ns, x, y, theta, out.left.counts, out.right.counts,
@@ -221,12 +219,13 @@ class FoxgloveBridge:
             if channel.has_sinks():
                 channel.log(json.dumps(payload).encode(), log_time=ns)
         if self.scene.has_sinks():
-            truth = None if snap.truth is None else (snap.truth.x, snap.truth.y,
-                                                     snap.truth.theta)
-            # The robot itself once a second (it follows /tf), what moves every tick.
-            robot = snap.tick % ROBOT_EVERY == 0
-            self.scene.log(scene.scene_update(ns, self.body, self.trail, out.goal, truth, robot),
-                           log_time=ns)
+            goal = out.goal
+            truth = snap.truth
+            update = self.scene_state.update(
+                ns, snap.tick, None if goal is None else (goal.x, goal.y, goal.theta),
+                None if truth is None else (truth.x, truth.y, truth.theta))
+            if update is not None:
+                self.scene.log(update, log_time=ns)
 
     def on_status(self, status: dict[str, Any]) -> None:
         self._log_json("/status", status)
