@@ -26,7 +26,6 @@ from bench.procs import (
     cpu_sched_seconds,
     free_port,
     rss_bytes,
-    wait_until,
 )
 from bench.report import Figure, at_most
 
@@ -126,10 +125,9 @@ def _run(ctx: Context, name: str, duration: float, foxglove: bool,
             rss = rss_bytes(d.pid)
             frames = (clients[0].frames - frames0) if clients else 0
             stalled_after = None
-            if stall is not None:
-                before = clients[1].frames
-                wait_until(lambda: clients[1].frames > before + 10, 10)
-                stalled_after = clients[1].frames - before
+            if stall is not None:  # what reached the stalled client, against the reader
+                time.sleep(3.0)
+                stalled_after = f"{clients[1].frames} of {clients[0].frames} frames"
             teleop.kill()
     finally:
         for c in clients:
@@ -164,5 +162,5 @@ def figures(ctx: Context) -> list[Figure]:
                f"one client reads nothing for 10 s (4 KiB receive buffer) while another reads; "
                f"floor = p99 of the run with one reading client; max {lat['max_ms']:.3g} ms "
                f"(floor {lat0['max_ms']:.3g}); missed ticks {stall['missed']}; the stalled "
-               f"client got {stall['stalled_after']} frames once it read again"),
+               f"client received {stall['stalled_after']} the reader did"),
     ]
