@@ -30,6 +30,7 @@ from pydantic import (
 )
 
 from robotd.core.params import ControllerParams
+from robotd.sections import SafetySettings
 
 _STRICT = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True)
 
@@ -206,6 +207,7 @@ class Settings(BaseModel):
     simulation: SimSettings = SimSettings()
     zenoh: ZenohSettings = ZenohSettings()
     log: LogSettings = LogSettings()
+    safety: SafetySettings = SafetySettings()
     foxglove: FoxgloveSettings = FoxgloveSettings()
 
 
