@@ -11,6 +11,7 @@ The clients speak the protocol with plain ``websockets`` in a thread of this pro
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import socket
 import threading
@@ -89,78 +90,107 @@ class _Client:
                 self.bytes += len(frame)
 
 
-def _run(ctx: Context, name: str, duration: float, foxglove: bool,
-         stall: float | None = None) -> dict[str, Any]:
-    fport = free_port()
-    extra = ["--foxglove", f"127.0.0.1:{fport}"] if foxglove else []
-    d, sim = ctx.sim_daemon(name, duration + 60, extra=extra)
-    clients: list[_Client] = []
-    try:
+@dataclass
+class _Run:
+    """One daemon of a round: its sim, teleop, status recorder and Foxglove clients."""
+
+    name: str
+    foxglove: bool
+    stalled_client: bool = False
+    port: int = field(default_factory=free_port)
+    clients: list[_Client] = field(default_factory=list)
+    status: Recorder = field(default_factory=Recorder)
+
+    def start(self, ctx: Context, stack: contextlib.ExitStack, lifetime: float) -> None:
+        extra = ["--foxglove", f"127.0.0.1:{self.port}"] if self.foxglove else []
+        d, sim = ctx.sim_daemon(self.name, lifetime + 60, extra=extra)
+        self.daemon = d
+
+        def stop() -> None:
+            for c in self.clients:
+                c.stop.set()
+            d.stop()
+            sim.kill()
+            ctx.logs += d.logs()
+
+        stack.callback(stop)
         ctx.ready_times.append(d.start())
-        with bus_client(d.endpoint) as session:
-            status = Recorder()
-            session.declare_subscriber(key("status"), status)
-            teleop = Worker("flood", "--connect", d.endpoint, "--key", key("cmd_vel"),
-                            "--rate", "10", "--duration", str(duration + 10),
-                            "--linear", "0.2", "--wave", "0.8")
-            teleop.wait_ready()
-            if foxglove:
-                clients.append(_Client(fport))
-                if stall is not None:
-                    clients.append(_Client(fport, small_buffer=True))
-                for c in clients:
-                    c.start()
-                    if not c.ready.wait(10) or c.error:
-                        raise RuntimeError(f"foxglove client: {c.error or 'not ready'}")
-            time.sleep(2.0)
-            m0, s0 = _status_after(status, time.monotonic())
-            c0 = cpu_sched_seconds(d.pid)
-            frames0 = clients[0].frames if clients else 0
-            if stall is not None:
-                clients[1].stall_from = time.monotonic()
-                clients[1].stall_until = time.monotonic() + stall
-            time.sleep(duration)
-            m1, s1 = _status_after(status, time.monotonic())
-            c1 = cpu_sched_seconds(d.pid)
-            rss = rss_bytes(d.pid)
-            frames = (clients[0].frames - frames0) if clients else 0
-            stalled_after = None
-            if stall is not None:  # what reached the stalled client, against the reader
+        session = stack.enter_context(bus_client(d.endpoint))
+        session.declare_subscriber(key("status"), self.status)
+        teleop = Worker("flood", "--connect", d.endpoint, "--key", key("cmd_vel"),
+                        "--rate", "10", "--duration", str(lifetime + 10),
+                        "--linear", "0.2", "--wave", "0.8")
+        stack.callback(teleop.kill)
+        teleop.wait_ready()
+        if self.foxglove:
+            self.clients.append(_Client(self.port))
+        if self.stalled_client:
+            self.clients.append(_Client(self.port, small_buffer=True))
+        for c in self.clients:
+            c.start()
+            if not c.ready.wait(10) or c.error:
+                raise RuntimeError(f"foxglove client: {c.error or 'not ready'}")
+
+
+def _round(ctx: Context, runs: list[_Run], duration: float,
+           stall: float | None = None) -> dict[str, dict[str, Any]]:
+    """Start every run, then measure them all over the same window (same machine load)."""
+    out: dict[str, dict[str, Any]] = {}
+    with contextlib.ExitStack() as stack:
+        for run in runs:
+            run.start(ctx, stack, duration + 10)
+        time.sleep(2.0)
+        now = time.monotonic()
+        begin = [(_status_after(r.status, now), cpu_sched_seconds(r.daemon.pid),
+                  r.clients[0].frames if r.clients else 0) for r in runs]
+        for r in runs:
+            if r.stalled_client and stall is not None:
+                r.clients[1].stall_from = time.monotonic()
+                r.clients[1].stall_until = time.monotonic() + stall
+        time.sleep(duration)
+        now = time.monotonic()
+        for r, ((m0, s0), c0, f0) in zip(runs, begin, strict=True):
+            m1, s1 = _status_after(r.status, now)
+            c1 = cpu_sched_seconds(r.daemon.pid)
+            _link_up(s0, s1)
+            ticks = s1["loop"]["ticks"] - s0["loop"]["ticks"]
+            out[r.name] = {
+                "cpu_per_tick_us": (c1 - c0) / ticks * 1e6, "ticks": ticks, "wall": m1 - m0,
+                "lateness": s1["loop"]["lateness"],
+                "missed": s1["loop"]["missed"] - s0["loop"]["missed"],
+                "frames": (r.clients[0].frames - f0) if r.clients else 0,
+                "rss_mb": rss_bytes(r.daemon.pid) / 2**20,
+            }
+        for r in runs:
+            if r.stalled_client:  # what reached the stalled client, against the reader
                 time.sleep(3.0)
-                stalled_after = f"{clients[1].frames} of {clients[0].frames} frames"
-            teleop.kill()
-    finally:
-        for c in clients:
-            c.stop.set()
-        d.stop()
-        sim.kill()
-        ctx.logs += d.logs()
-    _link_up(s0, s1)
-    ticks = s1["loop"]["ticks"] - s0["loop"]["ticks"]
-    return {"cpu_per_tick_us": (c1 - c0) / ticks * 1e6, "ticks": ticks, "wall": m1 - m0,
-            "lateness": s1["loop"]["lateness"],
-            "missed": s1["loop"]["missed"] - s0["loop"]["missed"],
-            "frames": frames, "rss_mb": rss / 2**20, "stalled_after": stalled_after}
+                out[r.name]["stalled_after"] = (f"{r.clients[1].frames} of "
+                                                f"{r.clients[0].frames} frames")
+    return out
 
 
 def figures(ctx: Context) -> list[Figure]:
     duration = 60.0 if ctx.long else 15.0
-    base = _run(ctx, "foxglove-off", duration, foxglove=False)
-    live = _run(ctx, "foxglove-on", duration, foxglove=True)
-    stall = _run(ctx, "foxglove-stall", max(duration, 12.0), foxglove=True, stall=10.0)
+    cost = _round(ctx, [_Run("foxglove-off", False), _Run("foxglove-on", True)], duration)
+    base, live = cost["foxglove-off"], cost["foxglove-on"]
+    lat_round = _round(ctx, [_Run("foxglove-reader", True),
+                             _Run("foxglove-stall", True, stalled_client=True)],
+                       max(duration, 12.0), stall=10.0)
+    stall, reader = lat_round["foxglove-stall"], lat_round["foxglove-reader"]
     extra = live["cpu_per_tick_us"] - base["cpu_per_tick_us"]
-    lat, lat0 = stall["lateness"], live["lateness"]
+    lat, lat0 = stall["lateness"], reader["lateness"]
     return [
         Figure("foxglove_cpu_per_tick", extra, "us", "<= 1000 us", base["cpu_per_tick_us"],
                at_most(1000.0),
                f"extra daemon CPU per tick with one client subscribed to every channel "
-               f"({live['frames'] / live['wall']:.0f} frames/s received); floor = the daemon's "
-               f"whole CPU per tick without --foxglove; {live['ticks']} ticks; RSS "
-               f"{live['rss_mb']:.1f} MB vs {base['rss_mb']:.1f} MB"),
+               f"({live['frames'] / live['wall']:.0f} frames/s received); floor = the whole CPU "
+               f"per tick of a daemon without --foxglove run at the same time; "
+               f"{live['ticks']} ticks; RSS {live['rss_mb']:.1f} MB vs {base['rss_mb']:.1f} MB"),
         Figure("foxglove_stall_lateness_p99", lat["p99_ms"], "ms", "<= floor + 1 ms",
                lat0["p99_ms"], lambda v, f: f is not None and v <= f + 1.0,
                f"one client reads nothing for 10 s (4 KiB receive buffer) while another reads; "
-               f"floor = p99 of the run with one reading client; max {lat['max_ms']:.3g} ms "
-               f"(floor {lat0['max_ms']:.3g}); missed ticks {stall['missed']}; the stalled "
-               f"client received {stall['stalled_after']} the reader did"),
+               f"floor = p99 of a daemon with one reading client run at the same time; max "
+               f"{lat['max_ms']:.3g} ms (floor {lat0['max_ms']:.3g}); missed ticks "
+               f"{stall['missed']} (floor {reader['missed']}); the stalled client received "
+               f"{stall['stalled_after']} the reader did"),
     ]
