@@ -142,7 +142,8 @@ def _round(ctx: Context, runs: list[_Run], duration: float,
         time.sleep(2.0)
         now = time.monotonic()
         begin = [(_status_after(r.status, now), cpu_sched_seconds(r.daemon.pid),
-                  r.clients[0].frames if r.clients else 0) for r in runs]
+                  (r.clients[0].frames, r.clients[0].bytes) if r.clients else (0, 0))
+                 for r in runs]
         for r in runs:
             if r.stalled_client and stall is not None:
                 r.clients[1].stall_from = time.monotonic()
@@ -158,7 +159,8 @@ def _round(ctx: Context, runs: list[_Run], duration: float,
                 "cpu_per_tick_us": (c1 - c0) / ticks * 1e6, "ticks": ticks, "wall": m1 - m0,
                 "lateness": s1["loop"]["lateness"],
                 "missed": s1["loop"]["missed"] - s0["loop"]["missed"],
-                "frames": (r.clients[0].frames - f0) if r.clients else 0,
+                "frames": (r.clients[0].frames - f0[0]) if r.clients else 0,
+                "kB_s": ((r.clients[0].bytes - f0[1]) / (m1 - m0) / 1e3) if r.clients else 0,
                 "rss_mb": rss_bytes(r.daemon.pid) / 2**20,
             }
         for r in runs:
@@ -183,8 +185,9 @@ def figures(ctx: Context) -> list[Figure]:
         Figure("foxglove_cpu_per_tick", extra, "us", "<= 1000 us", base["cpu_per_tick_us"],
                at_most(1000.0),
                f"extra daemon CPU per tick with one client subscribed to every channel "
-               f"({live['frames'] / live['wall']:.0f} frames/s received); floor = the whole CPU "
-               f"per tick of a daemon without --foxglove run at the same time; "
+               f"({live['frames'] / live['wall']:.0f} frames/s, {live['kB_s']:.1f} kB/s "
+               f"received); floor = the whole CPU per tick of a daemon without --foxglove run "
+               f"at the same time; "
                f"{live['ticks']} ticks; RSS {live['rss_mb']:.1f} MB vs {base['rss_mb']:.1f} MB"),
         Figure("foxglove_stall_lateness_p99", lat["p99_ms"], "ms", "<= floor + 1 ms",
                lat0["p99_ms"], lambda v, f: f is not None and v <= f + 1.0,
