@@ -326,6 +326,8 @@ class FoxgloveBridge:
     def _tell(self, client: int, key: str, text: str) -> None:
         """A status message naming the client (it goes to every client), rate-limited."""
         now = time.monotonic()
+        if len(self._told) > 256:  # clients come and go: forget the quiet ones
+            self._told = {k: v for k, v in self._told.items() if v and now - v[-1] < 1.0}
         recent = [t for t in self._told.get((client, key), ()) if now - t < 1.0]
         self._told[(client, key)] = recent
         if len(recent) >= STATUS_PER_SECOND or self.server is None:
