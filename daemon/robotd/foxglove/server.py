@@ -29,13 +29,11 @@ from typing import TYPE_CHECKING, Any
 import foxglove
 from foxglove import (
     Capability,
-    MessageSchema,
     Parameter,
     ParameterType,
     Schema,
     Service,
     ServiceRequest,
-    ServiceSchema,
     StatusLevel,
 )
 from foxglove.channels import (
@@ -44,14 +42,24 @@ from foxglove.channels import (
     PoseInFrameChannel,
     SceneUpdateChannel,
 )
-from foxglove.messages import Log, LogLevel
-from foxglove.websocket import ChannelView, Client, ClientChannel, ServerListener
 
 from robotd.config import is_loopback
 from robotd.contract import log_schemas
 from robotd.foxglove import inputs, params, scene
+from robotd.foxglove.callbacks import (
+    Advertised,
+    Call,
+    Data,
+    Item,
+    Listener,
+    LogHandler,
+    Refusal,
+    ServiceRefused,
+    Unadvertised,
+    service_reason,
+    service_schema,
+)
 from robotd.foxglove.handover import Handover
-from robotd.foxglove.schemas import level_from_python
 from robotd.frontends import FrontEndContext, FrontEndError
 from robotd.messages import PayloadError
 
@@ -73,55 +81,10 @@ LIVE_ONLY = frozenset({"/scene"})
 
 
 @dataclass(slots=True)
-class _Advertised:
-    client: int
-    channel: int
-    topic: str
-    encoding: str
-    schema_name: str
-
-
-@dataclass(slots=True)
-class _Unadvertised:
-    client: int
-    channel: int
-
-
-@dataclass(slots=True)
-class _Data:
-    client: int
-    channel: int
-    data: bytes | None
-    """None when it was too large to copy (``size`` says how large)."""
-    size: int
-
-
-@dataclass(slots=True)
-class _Call:
-    client: int
-    service: str
-    reason: str | None
-
-
-@dataclass(slots=True)
-class _Refusal:
-    client: int
-    key: str
-    text: str
-
-
-_Item = _Advertised | _Unadvertised | _Data | _Call | _Refusal
-
-
-@dataclass(slots=True)
 class _ClientTopic:
     topic: str
     kind: inputs.Kind | None
     error: str | None
-
-
-class ServiceRefused(Exception):
-    """Answers a service call with its failure (the SDK sends the text to that client)."""
 
 
 class FoxgloveBridge:
@@ -145,7 +108,7 @@ class FoxgloveBridge:
         self._told: dict[tuple[int, str], list[float]] = {}
         # Read by the SDK's threads, replaced whole on the loop: never mutated in place.
         self._params = params.flatten(commands.live_config()["config"])
-        self.handover: Handover[_Item] = Handover(loop, self._on_items, QUEUE_LIMIT)
+        self.handover: Handover[Item] = Handover(loop, self._on_items, QUEUE_LIMIT)
         self.context = foxglove.Context()
         self.tf = FrameTransformsChannel("/tf", context=self.context)
         self.pose = PoseInFrameChannel("/pose", context=self.context)
@@ -159,7 +122,7 @@ class FoxgloveBridge:
                 topic, message_encoding="json", context=self.context,
                 schema=Schema(name=name, encoding="jsonschema",
                               data=json.dumps(schema).encode()))
-        self._log_handler = _LogHandler(self.log_channel)
+        self._log_handler = LogHandler(self.log_channel)
         self.server: foxglove.WebSocketServer | None = None
         self.dropped_reported = 0
 
@@ -172,12 +135,12 @@ class FoxgloveBridge:
         services: list[Service] = []
         if self.control:
             caps += [Capability.ClientPublish, Capability.Services]
-            services = [self._service("stop"), self._service("estop"),
-                        self._service("release")]
+            services = [Service(name, schema=service_schema(name), handler=self.call)
+                        for name in ("stop", "estop", "release")]
         try:
             self.server = foxglove.start_server(
                 name="robotd", host=cfg.host, port=cfg.port, capabilities=caps,
-                server_listener=_Listener(self), supported_encodings=["json"],
+                server_listener=Listener(self), supported_encodings=["json"],
                 services=services, context=self.context,
                 message_backlog_size=cfg.backlog)
         except Exception as exc:  # the SDK raises RuntimeError-like errors from its runtime
@@ -250,26 +213,26 @@ class FoxgloveBridge:
 
     # ------------------------------------------------------------------ client input (loop)
 
-    def _on_items(self, items: list[_Item]) -> None:
+    def _on_items(self, items: list[Item]) -> None:
         for item in items:
             try:
                 self._handle(item)
             except Exception:  # one bad item must not stop the others or the loop
                 self.log.exception("foxglove: handling %r failed", item)
 
-    def _handle(self, item: _Item) -> None:
-        if isinstance(item, _Data):
+    def _handle(self, item: Item) -> None:
+        if isinstance(item, Data):
             self._on_data(item)
-        elif isinstance(item, _Advertised):
+        elif isinstance(item, Advertised):
             self._on_advertise(item)
-        elif isinstance(item, _Unadvertised):
+        elif isinstance(item, Unadvertised):
             self._topics.pop((item.client, item.channel), None)
-        elif isinstance(item, _Call):
+        elif isinstance(item, Call):
             self._on_call(item)
         else:
             self._refuse(item.client, item.key, item.text)
 
-    def _on_advertise(self, item: _Advertised) -> None:
+    def _on_advertise(self, item: Advertised) -> None:
         error = None
         kind: inputs.Kind | None = None
         if not self.control:
@@ -283,7 +246,7 @@ class FoxgloveBridge:
         if error is not None:
             self._refuse(item.client, "advertise", f"channel {item.channel}: {error}")
 
-    def _on_data(self, item: _Data) -> None:
+    def _on_data(self, item: Data) -> None:
         entry = self._topics.get((item.client, item.channel))
         if entry is None:
             self._refuse(item.client, "message", f"channel {item.channel} was not advertised")
@@ -311,7 +274,7 @@ class FoxgloveBridge:
         if not verdict.accepted:  # the port counted and announced it
             self._tell(item.client, key, verdict.reason or "refused")
 
-    def _on_call(self, item: _Call) -> None:
+    def _on_call(self, item: Call) -> None:
         if item.service == "stop":
             self.commands.stop(SOURCE)
         elif item.service == "estop":
@@ -351,7 +314,7 @@ class FoxgloveBridge:
                                    "([foxglove] allow_control)")
             change = params.change_from(self._params, [(p.name, p.get_value()) for p in updates])
         except PayloadError as exc:
-            self.handover.put_always(_Refusal(client, "parameters", str(exc)))
+            self.handover.put_always(Refusal(client, "parameters", str(exc)))
             return self.parameters(names)
         future = asyncio.run_coroutine_threadsafe(self._change(change), self.loop)
         try:
@@ -380,111 +343,19 @@ class FoxgloveBridge:
         name, client = request.service_name, request.client_id
         reason = None
         try:
-            reason = _service_reason(request)
+            reason = service_reason(request)
         except PayloadError as exc:
             if name == "release":  # a stop or an e-stop is never refused over its payload
-                self.handover.put_always(_Refusal(client, "release", str(exc)))
+                self.handover.put_always(Refusal(client, "release", str(exc)))
                 raise ServiceRefused(f"release: {exc}") from None
-        self.handover.put_always(_Call(client, name, reason))
+        self.handover.put_always(Call(client, name, reason))
         return json.dumps({"service": name, "accepted": True}).encode()
-
-    def _service(self, name: str) -> Service:
-        title = f"robotd.{name.capitalize()}"
-        request = {"title": f"{title}Request", "type": "object",
-                   "properties": {"reason": {"type": "string", "maxLength": 200}}}
-        reply = {"title": "robotd.ServiceReply", "type": "object",
-                 "properties": {"service": {"type": "string"},
-                                "accepted": {"type": "boolean"}}}
-        return Service(name, handler=self.call, schema=ServiceSchema(
-            title,
-            request=MessageSchema(encoding="json", schema=Schema(
-                name=f"{title}Request", encoding="jsonschema",
-                data=json.dumps(request).encode())),
-            response=MessageSchema(encoding="json", schema=Schema(
-                name="robotd.ServiceReply", encoding="jsonschema",
-                data=json.dumps(reply).encode()))))
 
 
 def _parameter(name: str, value: params.Scalar) -> Parameter:
     if isinstance(value, float):
         return Parameter(name, value=value, type=ParameterType.Float64)
     return Parameter(name, value=value)
-
-
-def _service_reason(request: ServiceRequest) -> str | None:
-    """The optional ``{"reason": "..."}`` of a service call; PayloadError if malformed."""
-    if request.encoding != "json":
-        raise PayloadError(f"encoding {request.encoding!r} is not accepted (only 'json')")
-    raw = bytes(request.payload)
-    if not raw.strip():
-        return None
-    if len(raw) > inputs.MAX_MESSAGE_BYTES:
-        raise PayloadError(f"request too large: {len(raw)} bytes")
-    try:
-        body = json.loads(raw)
-    except ValueError as exc:
-        raise PayloadError(f"not JSON: {exc}") from None
-    if not isinstance(body, dict) or set(body) - {"reason"}:
-        raise PayloadError('expected {} or {"reason": "..."}')
-    reason = body.get("reason")
-    if reason is not None and (not isinstance(reason, str) or len(reason) > 200):
-        raise PayloadError("reason: expected a string of at most 200 characters")
-    return reason
-
-
-class _Listener(ServerListener):
-    """The SDK's callbacks (its threads): copy, check size, hand to the loop."""
-
-    def __init__(self, bridge: FoxgloveBridge) -> None:
-        self._bridge = bridge
-
-    def on_client_advertise(self, client: Client, channel: ClientChannel) -> None:
-        self._bridge.handover.put_always(_Advertised(
-            client.id, channel.id, channel.topic, channel.encoding, channel.schema_name))
-
-    def on_client_unadvertise(self, client: Client, client_channel_id: int) -> None:
-        self._bridge.handover.put_always(_Unadvertised(client.id, client_channel_id))
-
-    def on_message_data(self, client: Client, client_channel_id: int, data: bytes) -> None:
-        size = len(data)
-        copy = bytes(data) if size <= inputs.MAX_MESSAGE_BYTES else None
-        self._bridge.handover.put(_Data(client.id, client_channel_id, copy, size))
-
-    def on_get_parameters(self, client: Client, param_names: list[str],
-                          request_id: str | None = None) -> list[Parameter]:
-        return self._bridge.parameters(param_names)
-
-    def on_set_parameters(self, client: Client, parameters: list[Parameter],
-                          request_id: str | None = None) -> list[Parameter]:
-        return self._bridge.set_parameters(client.id, parameters)
-
-    def on_subscribe(self, client: Client, channel: ChannelView) -> None:
-        return None  # channels know their subscribers (has_sinks)
-
-
-_LEVELS = (LogLevel.Unknown, LogLevel.Debug, LogLevel.Info, LogLevel.Warning, LogLevel.Error,
-           LogLevel.Fatal)
-"""foxglove.LogLevel by number (the SDK's enum cannot be built from an int)."""
-
-
-class _LogHandler(logging.Handler):
-    """Python log records -> ``/log`` (foxglove.Log) while someone subscribes."""
-
-    def __init__(self, channel: LogChannel) -> None:
-        super().__init__(logging.INFO)
-        self._channel = channel
-
-    def emit(self, record: logging.LogRecord) -> None:
-        if not self._channel.has_sinks():
-            return
-        try:
-            ns = int(record.created * 1e9)
-            self._channel.log(Log(timestamp=scene.stamp(ns),
-                                  level=_LEVELS[level_from_python(record.levelno)],
-                                  message=record.getMessage(), name=record.name,
-                                  file=record.pathname, line=record.lineno), log_time=ns)
-        except Exception:
-            self.handleError(record)
 
 
 async def run(ctx: FrontEndContext) -> None:
