@@ -212,6 +212,7 @@ EventKind = Literal[
     "config_applied",
     "config_rejected",
     "log_off",
+    "log_on",  # logging works again after log_off (a new file)
     "log_salvaged",
     "log_salvage_failed",
     "estop",  # the e-stop latched (source, reason)

@@ -37,7 +37,7 @@ from robotd.events import WARNING_KINDS, event_payload
 from robotd.frontends import FrontEndContext, FrontEndError, enabled
 from robotd.inbox import EstopState, Inbox, InboxParams
 from robotd.link import Link, TelemetrySample
-from robotd.logsink import LogSink, NullLogSink
+from robotd.logs.sink import LogSink, McapLogHandler, McapLogSink, NullLogSink
 from robotd.outputs import BusOutput, LogOutput
 from robotd.protocol import Configure
 from robotd.sdnotify import Notifier
@@ -241,8 +241,6 @@ class Daemon:
         if not cfg.enabled:
             self.sink = NullLogSink("disabled in config")
             return
-        from robotd.logger import McapLogHandler, McapLogSink
-
         loop = asyncio.get_running_loop()
 
         def on_event(kind: str, text: str) -> None:  # writer thread -> loop
@@ -263,13 +261,21 @@ class Daemon:
             queue_size=cfg.queue_size,
             on_event=on_event,
         )
-        sink.start()
+        sink.start(first=self._state_record(1))  # ticks count from 1
         self.sink = sink
         self.outputs.append(LogOutput(sink))
         handler = McapLogHandler(sink, level=logging.INFO)
         handler._robotd_sink = True  # type: ignore[attr-defined]
         logging.getLogger().addHandler(handler)
         self.sink.log("/config", {"revision": 0, "config": as_plain(self.settings)}, _now_ns())
+
+    def _state_record(self, tick: int) -> list[tuple[str, dict[str, Any], int]]:
+        """What a log file begins with: the controller's state before tick `tick`, from
+        which `robotctl recompute` re-runs the file."""
+        c = self.controller
+        state = {"tick": tick, "params": c.params.model_dump(mode="json"),
+                 "state": c.export_state()}
+        return [("/control/state", state, _now_ns())]
 
     def _start_sim(self) -> None:
         from robotd.sim import EncoderParams, PlantParams, SimBase
@@ -386,6 +392,8 @@ class Daemon:
     def tick(self, now: float) -> None:
         """One tick of the shell: inputs -> ``Controller.tick`` -> motors -> every adapter."""
         assert self.link is not None and self.ticker is not None
+        if self.sink.rotation_due():  # a new log file begins here, with the state
+            self.sink.rotate(self._state_record(self.ticker.ticks))
         link = self.link
         if self.zenoh is not None:
             self.zenoh.before_tick()
