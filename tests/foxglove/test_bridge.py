@@ -1,0 +1,127 @@
+"""The server in-process, on the daemon's real CommandPort and Inbox (no controller): what a
+watch-only server refuses, malformed protocol frames, and a flood of client messages."""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+from collections.abc import Awaitable, Callable
+from typing import Any
+
+from robotd.commands import CommandPort
+from robotd.config import Settings
+from robotd.foxglove.server import QUEUE_LIMIT, FoxgloveBridge
+from robotd.inbox import Inbox
+
+from .wsclient import FoxgloveClient
+
+TWIST = b'{"linear": {"x": 0.1, "y": 0, "z": 0}, "angular": {"x": 0, "y": 0, "z": 0}}'
+
+
+class Port:
+    """The real port, recording what it announces and records."""
+
+    def __init__(self) -> None:
+        self.settings = Settings.model_validate({"foxglove": {"listen": "127.0.0.1:0"}})
+        self.inbox = Inbox()
+        self.events: list[tuple[str, str, dict[str, Any] | None]] = []
+        self.port = CommandPort(self.inbox, self.settings,
+                                lambda: self.settings.controller, self.announce,
+                                lambda topic, payload: None)
+
+    def announce(self, kind: str, text: str, *, key: str | None = None,
+                 data: dict[str, Any] | None = None) -> None:
+        self.events.append((kind, text, data))
+
+
+def serve(body: Callable[[FoxgloveBridge, Port, FoxgloveClient], Awaitable[None]],
+          control: bool = True) -> Port:
+    port = Port()
+
+    async def main() -> None:
+        bridge = FoxgloveBridge(port.settings, port.port, asyncio.get_running_loop(),
+                                logging.getLogger("test"))
+        bridge.control = control  # as for a server beyond loopback without allow_control
+        number = bridge.start()
+        try:
+            client = await FoxgloveClient.connect(f"ws://127.0.0.1:{number}")
+            try:
+                await client.wait_for(lambda: "/tf" in client.channels, what="advertise")
+                await body(bridge, port, client)
+            finally:
+                await client.close()
+        finally:
+            bridge.close()
+
+    asyncio.run(main())
+    return port
+
+
+def test_a_watch_only_server_offers_no_control_and_refuses_it() -> None:
+    async def body(bridge: FoxgloveBridge, port: Port, c: FoxgloveClient) -> None:
+        assert "clientPublish" not in c.server_info["capabilities"]
+        assert "services" not in c.server_info["capabilities"]
+        assert not c.services
+        got = await c.get_parameters(["controller.pid_left.kp"])
+        assert got[0]["value"] == 6.0  # watching includes the parameters
+        back = await c.set_parameters([{"name": "controller.pid_left.kp", "value": 9.0}])
+        assert back[0]["value"] == 6.0
+        await c.wait_for(lambda: any("parameters: control is off" in s
+                                     for s in c.status_texts()), what="the set refused")
+        # Without clientPublish the SDK itself ignores a client channel.
+        cid = await c.advertise("/cmd_vel")
+        await c.publish(cid, TWIST)
+        await c.wait_for(lambda: any(f"Unknown channel ID: {cid}" in s
+                                     for s in c.status_texts()), what="the message ignored")
+
+    port = serve(body, control=False)
+    assert port.inbox.take(0.0).commands == ()
+    assert port.port.revision == 0  # no config change went through
+    refused = [e for e in port.events if e[0] == "rejected"]
+    assert refused and all(e[2] == {"source": "foxglove"} for e in refused)
+
+
+def test_malformed_protocol_frames_leave_the_server_serving() -> None:
+    async def body(bridge: FoxgloveBridge, port: Port, c: FoxgloveClient) -> None:
+        assert bridge.server is not None
+        url = f"ws://127.0.0.1:{bridge.server.port}"
+        for frame in ("not json", '{"op": "nope"}', '{"op": "subscribe"}', "[]"):
+            await c.ws.send(frame)
+        await c.ws.send(b"\x07garbage")
+        await asyncio.sleep(0.5)
+        other = await FoxgloveClient.connect(url)
+        try:
+            await other.wait_for(lambda: "/tf" in other.channels, what="a second client")
+            got = await other.get_parameters(["controller.pid_left.kp"])
+            assert got[0]["value"] == 6.0
+        finally:
+            await other.close()
+
+    port = serve(body)
+    assert port.inbox.take(0.0).commands == ()
+
+
+def test_a_flood_is_capped_and_every_message_accounted_for() -> None:
+    total = QUEUE_LIMIT * 4
+    seen: dict[str, int] = {}
+
+    async def body(bridge: FoxgloveBridge, port: Port, c: FoxgloveClient) -> None:
+        cid = await c.advertise("/cmd_vel")
+        frame = b"\x01" + cid.to_bytes(4, "little") + TWIST
+        for _ in range(total):  # as fast as the socket takes them, no tick in between
+            await c.ws.send(frame)
+        cap = port.inbox.params.max_commands_per_tick
+
+        def settled() -> bool:
+            refused = port.inbox.counters.dropped_flood
+            return cap + refused + bridge.handover.dropped == total
+
+        await c.wait_for(settled, what="every message accepted, refused or dropped")
+        seen["dropped"] = bridge.handover.dropped
+        bridge.on_status({"stamp": 0.0})
+
+    port = serve(body)
+    batch = port.inbox.take(0.0)
+    assert len(batch.commands) == port.inbox.params.max_commands_per_tick
+    if seen["dropped"]:  # the handover overflowed: announced with the count
+        assert any(f"{seen['dropped']} client messages dropped" in e[1] for e in port.events)
