@@ -18,6 +18,7 @@ from typing import Any
 
 import pytest
 from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+from foxglove_schemas_protobuf.Log_pb2 import Log
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from mcap.records import Channel
 from mcap.stream_reader import StreamReader
@@ -253,6 +254,7 @@ def test_bad_client_input_is_refused_and_motors_stay_still(live: Live) -> None:
     t0 = time.monotonic()
 
     async def body(c: FoxgloveClient) -> None:
+        await c.subscribe("/log", "/status")
         cid = await c.advertise("/cmd_vel")
         await c.publish(cid, b'{"linear": {"x": NaN}, "angular": {"z": 0}}')
         await c.publish(cid, b'{"linear": {"x": "0.3"}}')
@@ -275,6 +277,16 @@ def test_bad_client_input_is_refused_and_motors_stay_still(live: Live) -> None:
                              what=f"status {text!r}")
         mine = [s for s in c.status_texts() if not s.startswith("Unknown channel")]
         assert all(s.startswith("client ") for s in mine), mine
+        # The daemon's log lines come as foxglove.Log: the refusals are there too.
+        def logged_refusal() -> bool:
+            return any("rejected" in Log.FromString(m.payload).message
+                       and Log.FromString(m.payload).level == 3  # WARNING
+                       for m in c.received("/log"))
+
+        await c.wait_for(logged_refusal, what="a refusal on /log")
+        await c.wait_for(lambda: c.received("/status"), what="/status")
+        status = json.loads(c.received("/status")[-1].payload)
+        assert status["errors"]["rejected_total"] >= 1
         # The server goes on serving: this client still receives odom.
         await c.subscribe("/odom")
         await c.wait_for(lambda: len(c.received("/odom")) >= 3, what="odom after refusals")
