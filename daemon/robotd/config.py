@@ -19,10 +19,16 @@ from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+)
 
 from robotd.core.params import ControllerParams
-from robotd.sections import SafetySettings
+from robotd.sections import FoxgloveSettings, SafetySettings, WebSettings
 
 _STRICT = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True)
 
@@ -117,27 +123,6 @@ class LogSettings(BaseModel):
     queue_size: int = Field(default=10000, gt=0, description="records buffered before drops")
 
 
-class WebSettings(BaseModel):
-    """The web console (``--web [HOST:]PORT``): a page to drive and watch the robot."""
-
-    model_config = _STRICT
-    enabled: bool = False
-    listen: str = Field(default="127.0.0.1:8080", description="[HOST:]PORT of page + socket")
-    token: str | None = Field(
-        default=None, min_length=16, max_length=256, pattern=r"^[\x21-\x7e]+$",
-        description="required of every page; unset beyond loopback: one is generated per run",
-    )
-    max_pages: int = Field(default=8, ge=1, le=64, description="sockets open at once")
-
-    @field_validator("listen")
-    @classmethod
-    def _listen(cls, value: str) -> str:
-        from robotd.web.address import parse_listen
-
-        parse_listen(value)
-        return value
-
-
 class Settings(BaseModel):
     """Everything the daemon reads at start-up."""
 
@@ -159,6 +144,7 @@ class Settings(BaseModel):
     log: LogSettings = LogSettings()
     safety: SafetySettings = SafetySettings()
     web: WebSettings = WebSettings()
+    foxglove: FoxgloveSettings = FoxgloveSettings()
 
 
 class ConfigError(Exception):
@@ -187,6 +173,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--period", metavar="SECONDS", type=float, help="control period, s")
     parser.add_argument("--web", metavar="[HOST:]PORT",
                         help="serve the web console there (default host 127.0.0.1)")
+    parser.add_argument(
+        "--foxglove", metavar="[HOST:]PORT",
+        help="serve Foxglove on this address (default host 127.0.0.1); sets [foxglove]",
+    )
 
 
 _FLAG_PATHS: dict[str, tuple[str, ...]] = {
@@ -199,6 +189,7 @@ _FLAG_PATHS: dict[str, tuple[str, ...]] = {
     "zenoh_config": ("zenoh", "config_file"),
     "period": ("controller", "period"),
     "web": ("web", "listen"),
+    "foxglove": ("foxglove", "listen"),
 }
 
 
@@ -211,6 +202,8 @@ def flag_overrides(args: argparse.Namespace) -> dict[tuple[str, ...], Any]:
             out[path] = list(value) if isinstance(value, list) else value
     if getattr(args, "web", None) is not None:
         out[("web", "enabled")] = True
+    if getattr(args, "foxglove", None) is not None:
+        out[("foxglove", "enabled")] = True
     return out
 
 

@@ -21,6 +21,7 @@ from robotd.config import Settings
 from robotd.snapshot import OutputAdapter
 
 FRONTENDS: dict[str, str] = {
+    "foxglove": "robotd.foxglove.server:run",
     "web": "robotd.web.server:run",
 }
 """Config section -> ``module:function`` of its ``run``; a section with ``enabled = true``

@@ -6,7 +6,9 @@ the error names the field); kept here so that ``config.py`` stays one readable p
 
 from __future__ import annotations
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from robotd.listen import is_loopback, parse_listen
 
 STRICT = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True)
 
@@ -38,3 +40,65 @@ class SafetySettings(BaseModel):
     def priorities(self) -> dict[str, int]:
         return {"web": self.priority_web, "foxglove": self.priority_foxglove,
                 "zenoh": self.priority_zenoh, "ros2": self.priority_ros2}
+
+
+class FoxgloveSettings(BaseModel):
+    """The live Foxglove WebSocket server (``--foxglove``); off unless asked for."""
+
+    model_config = STRICT
+    enabled: bool = False
+    listen: str = Field(default="127.0.0.1:8765", description="[HOST:]PORT; port 0: any free")
+    allow_remote: bool = Field(
+        default=False, description="bind beyond loopback (the protocol has no authentication)"
+    )
+    allow_control: bool = Field(
+        default=False, description="beyond loopback, clients may also drive and set parameters"
+    )
+    body_length: float = Field(default=0.20, gt=0.0, le=5.0, description="drawn body, m")
+    trail: int = Field(default=200, ge=0, le=5000, description="poses kept in the 3D trail")
+    backlog: int = Field(
+        default=1024, ge=16, le=65536, description="messages queued per client before drops"
+    )
+
+    @field_validator("listen")
+    @classmethod
+    def _listen(cls, value: str) -> str:
+        address = parse_listen(value, any_port=True)
+        host = f"[{address.host}]" if ":" in address.host else address.host
+        return f"{host}:{address.port}"
+
+    @model_validator(mode="after")
+    def _remote(self) -> FoxgloveSettings:
+        if not is_loopback(self.host) and not self.allow_remote:
+            raise ValueError(
+                f"listen {self.listen} is beyond loopback: set allow_remote = true to bind it "
+                "(the Foxglove protocol has no authentication; an SSH tunnel is safer)"
+            )
+        return self
+
+    @property
+    def host(self) -> str:
+        return parse_listen(self.listen, any_port=True).host
+
+    @property
+    def port(self) -> int:
+        return parse_listen(self.listen, any_port=True).port
+
+
+class WebSettings(BaseModel):
+    """The web console (``--web [HOST:]PORT``): a page to drive and watch the robot."""
+
+    model_config = STRICT
+    enabled: bool = False
+    listen: str = Field(default="127.0.0.1:8080", description="[HOST:]PORT of page + socket")
+    token: str | None = Field(
+        default=None, min_length=16, max_length=256, pattern=r"^[\x21-\x7e]+$",
+        description="required of every page; unset beyond loopback: one is generated per run",
+    )
+    max_pages: int = Field(default=8, ge=1, le=64, description="sockets open at once")
+
+    @field_validator("listen")
+    @classmethod
+    def _listen(cls, value: str) -> str:
+        parse_listen(value)
+        return value

@@ -5,7 +5,8 @@ from __future__ import annotations
 import pytest
 
 from robotd.config import ConfigError, load_settings
-from robotd.web.address import ListenAddress, access_token, check_request, parse_listen
+from robotd.listen import ListenAddress, parse_listen
+from robotd.web.address import access_token, check_request
 from robotd.web.protocol import FloodGate
 
 

@@ -25,8 +25,9 @@ from websockets.exceptions import ConnectionClosed
 from websockets.http11 import Request, Response
 
 from robotd.frontends import FrontEndError
+from robotd.listen import parse_listen
 from robotd.web import protocol as wire
-from robotd.web.address import access_token, check_request, parse_listen
+from robotd.web.address import access_token, check_request
 from robotd.web.static import SECURITY_HEADERS, SOCKET_PATH, StaticFile, load_files
 
 if TYPE_CHECKING:
