@@ -106,6 +106,52 @@ class ZenohSettings(BaseModel):
         return "connect" in self.model_fields_set
 
 
+_ROS_NAME = r"^[A-Za-z_][A-Za-z0-9_]*$"
+_ROS_NAMESPACE = r"^(/[A-Za-z_][A-Za-z0-9_]*)*$"
+_DIAGONAL = tuple[float, float, float, float, float, float]
+
+
+class Ros2Settings(BaseModel):
+    """The ROS 2 bridge (rmw_zenoh wire format, its own client session to the router)."""
+
+    model_config = _STRICT
+    enabled: bool = False
+    router: str = Field(default=DEFAULT_ENDPOINT, description="the rmw_zenohd endpoint")
+    domain_id: int = Field(default=0, ge=0, le=232, description="ROS_DOMAIN_ID")
+    namespace: str = Field(default="", pattern=_ROS_NAMESPACE, description='"" or "/bot1"')
+    node_name: str = Field(default="robotd", pattern=_ROS_NAME, max_length=64)
+    frame_prefix: str = Field(
+        default="", pattern=r"^([A-Za-z0-9_]+/)*$", description='e.g. "bot1/" -> bot1/odom'
+    )
+    pose_covariance: _DIAGONAL = Field(
+        default=(1e-3, 1e-3, 1e6, 1e6, 1e6, 1e-2),
+        description="odom pose variances x, y, z, roll, pitch, yaw (diagonal)",
+    )
+    twist_covariance: _DIAGONAL = Field(
+        default=(1e-3, 1e-3, 1e6, 1e6, 1e6, 1e-2),
+        description="odom twist variances vx, vy, vz, wx, wy, wz (diagonal)",
+    )
+    cmd_vel_type: Literal["Twist", "TwistStamped"] = "Twist"
+    max_command_age: float = Field(
+        default=0.5, gt=0.0, le=10.0, description="a TwistStamped older than this is dropped, s"
+    )
+    max_rate: float = Field(
+        default=100.0, gt=0.0, le=10000.0, description="samples/s per subscription, beyond: drop"
+    )
+
+    @field_validator("router")
+    @classmethod
+    def _router(cls, value: str) -> str:
+        return ZenohSettings._endpoints((value,))[0]
+
+    @field_validator("pose_covariance", "twist_covariance")
+    @classmethod
+    def _variances(cls, value: _DIAGONAL) -> _DIAGONAL:
+        if any(v < 0.0 for v in value):
+            raise ValueError("variances must be >= 0")
+        return value
+
+
 class LogSettings(BaseModel):
     model_config = _STRICT
     enabled: bool = True
@@ -135,6 +181,7 @@ class Settings(BaseModel):
     simulation: SimSettings = SimSettings()
     zenoh: ZenohSettings = ZenohSettings()
     log: LogSettings = LogSettings()
+    ros2: Ros2Settings = Ros2Settings()
 
 
 class ConfigError(Exception):
@@ -161,6 +208,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--zenoh-config", metavar="FILE", help="Zenoh JSON5 config file")
     parser.add_argument("--period", metavar="SECONDS", type=float, help="control period, s")
+    parser.add_argument(
+        "--ros2", metavar="ROUTER", nargs="?", const="",
+        help="appear on a ROS 2 graph through rmw_zenoh (router endpoint, default [ros2] router)",
+    )
 
 
 _FLAG_PATHS: dict[str, tuple[str, ...]] = {
@@ -182,6 +233,10 @@ def flag_overrides(args: argparse.Namespace) -> dict[tuple[str, ...], Any]:
         value = getattr(args, attr, None)
         if value is not None:
             out[path] = list(value) if isinstance(value, list) else value
+    if getattr(args, "ros2", None) is not None:
+        out[("ros2", "enabled")] = True
+        if args.ros2:
+            out[("ros2", "router")] = args.ros2
     return out
 
 

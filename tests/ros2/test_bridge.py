@@ -1,0 +1,258 @@
+"""The bridge in this process (zenoh 1.10) against the emulated ROS side (router + node on
+zenoh 1.6.2, other processes): graph, published data, commands, bad samples, router restart.
+
+The command port is a recorder here, so what reaches it is exactly what the bridge let
+through; tests/ros2/test_daemon.py runs the same paths through a real robotd --sim.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+import threading
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from types import SimpleNamespace
+from typing import Any
+
+import pytest
+
+from robotd.config import Ros2Settings, Settings
+from robotd.ros2 import bridge as bridge_mod
+from robotd.ros2 import types as rt
+from tests.daemon.helpers import wait_for
+
+from .harness import RosNode, Router
+
+TIMEOUT = 20.0
+
+
+@dataclass
+class Verdict:
+    accepted: bool
+    reason: str | None = None
+
+
+@dataclass
+class RecordingPort:
+    calls: list[tuple[Any, ...]] = field(default_factory=list)
+    lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def cmd_vel(self, source: str, linear: float, angular: float) -> Verdict:
+        with self.lock:
+            self.calls.append(("cmd_vel", source, linear, angular))
+        return Verdict(True)
+
+    def goal(self, source: str, x: float, y: float, theta: float | None) -> Verdict:
+        with self.lock:
+            self.calls.append(("goal", source, x, y, theta))
+        return Verdict(True)
+
+    def reject(self, source: str, key: str, reason: str) -> None:
+        with self.lock:
+            self.calls.append(("reject", source, key, reason))
+
+    def of(self, kind: str) -> list[tuple[Any, ...]]:
+        with self.lock:
+            return [c for c in self.calls if c[0] == kind]
+
+
+class InProcessBridge:
+    """bridge.run(ctx) on an asyncio loop in a thread, ticking a fake snapshot at 20 Hz."""
+
+    def __init__(self, router: str, **ros: Any) -> None:
+        self.settings = Settings(ros2=Ros2Settings(enabled=True, router=router, **ros))
+        self.port = RecordingPort()
+        self.loop = asyncio.new_event_loop()
+        self.outputs: list[Any] = []
+        self.pose = [0.0, 0.0, 0.0]
+        self.ticks = 0
+        self._done = threading.Event()
+        self._thread = threading.Thread(target=self.loop.run_forever, daemon=True)
+        self._thread.start()
+        ctx = SimpleNamespace(
+            settings=self.settings, commands=self.port, loop=self.loop,
+            log=logging.getLogger("test.ros2"), add_output=self.outputs.append,
+            remove_output=self.outputs.remove, status=dict,
+        )
+        self._task = asyncio.run_coroutine_threadsafe(self._main(ctx), self.loop)
+
+    async def _main(self, ctx: Any) -> None:
+        try:
+            await self._run(ctx)
+        finally:
+            self._done.set()
+
+    async def _run(self, ctx: Any) -> None:
+        async with asyncio.TaskGroup() as tg:
+            tg.create_task(bridge_mod.run(ctx))
+            while True:
+                await asyncio.sleep(0.05)
+                self.ticks += 1
+                self.pose = [0.01 * self.ticks, -0.002 * self.ticks, math.sin(0.1 * self.ticks)]
+                snap = SimpleNamespace(
+                    stamp_ns=time.time_ns(), tick=self.ticks,
+                    odom={"x": self.pose[0], "y": self.pose[1], "theta": self.pose[2],
+                          "v": 0.2, "w": 0.1 * self.ticks},
+                    wheels={"left": {"counts": self.ticks, "measured": 1.5},
+                            "right": {"counts": -self.ticks, "measured": -1.5}},
+                )
+                for out in list(self.outputs):
+                    out.on_tick(snap)
+                    if self.ticks % 10 == 0:
+                        out.on_status({"stamp": time.time(), "mode": "idle",
+                                       "link": {"state": "up"}})
+
+    def close(self) -> None:
+        self._task.cancel()
+        assert self._done.wait(10), "the bridge did not stop"
+        self.loop.call_soon_threadsafe(self.loop.stop)
+        self._thread.join(10)
+        self.loop.close()
+
+
+@pytest.fixture
+def bridge(router: Router) -> Iterator[InProcessBridge]:
+    b = InProcessBridge(router.endpoint)
+    try:
+        yield b
+    finally:
+        b.close()
+
+
+def test_graph_types_hashes_qos(bridge: InProcessBridge, ros_node: RosNode) -> None:
+    expected = {
+        "/odom": (rt.ODOMETRY, "::,10:,:,:,,"),
+        "/tf": (rt.TF_MESSAGE, "::,100:,:,:,,"),
+        "/joint_states": (rt.JOINT_STATE, "::,10:,:,:,,"),
+        "/diagnostics": (rt.DIAGNOSTIC_ARRAY, "::,10:,:,:,,"),
+    }
+    for topic, (type_name, qos) in expected.items():
+        pubs = wait_for(lambda t=topic: ros_node.publishers(t), TIMEOUT)
+        assert [(p["type"], p["hash"], p["qos"], p["node"]) for p in pubs] == [
+            (type_name, rt.STORE.hash_rihs01(type_name), qos, "robotd")
+        ]
+    subs = {t: ros_node.subscriptions(t) for t in ("/cmd_vel", "/goal_pose")}
+    assert [s["type"] for s in subs["/cmd_vel"]] == [rt.TWIST]
+    assert [s["type"] for s in subs["/goal_pose"]] == [rt.POSE_STAMPED]
+    nodes = ros_node.request("graph")["nodes"]
+    assert {(n["namespace"], n["node"]) for n in nodes} >= {("/", "robotd")}
+
+
+def test_published_data_decodes(bridge: InProcessBridge, ros_node: RosNode) -> None:
+    odom = wait_for(lambda: ros_node.stats("/odom").get("count", 0) >= 5 and
+                    ros_node.stats("/odom"), TIMEOUT)
+    assert odom["no_attachment"] == 0 and odom["bad_gid"] == 0 and odom["decode_errors"] == 0
+    assert odom["seq_gaps"] == 0
+    msg = odom["last"][-1]["msg"]
+    assert msg["header"]["frame_id"] == "odom" and msg["child_frame_id"] == "base_link"
+    q = msg["pose"]["pose"]["orientation"]
+    theta = 2 * math.atan2(q["z"], q["w"])
+    assert -math.pi <= theta <= math.pi
+    assert msg["pose"]["covariance"][0] == pytest.approx(1e-3)
+    assert msg["pose"]["covariance"][35] == pytest.approx(1e-2)
+    assert msg["twist"]["twist"]["linear"]["x"] == pytest.approx(0.2)
+    tf = wait_for(lambda: ros_node.stats("/tf").get("last"), TIMEOUT)[-1]["msg"]
+    assert tf["transforms"][0]["child_frame_id"] == "base_link"
+    joints = wait_for(lambda: ros_node.stats("/joint_states").get("last"), TIMEOUT)[-1]["msg"]
+    assert joints["name"] == ["left_wheel_joint", "right_wheel_joint"]
+    assert joints["velocity"] == [1.5, -1.5]
+    diag = wait_for(lambda: ros_node.stats("/diagnostics").get("last"), TIMEOUT)[-1]["msg"]
+    assert diag["status"][0]["level"] == 0 and diag["status"][0]["hardware_id"] == "bot"
+
+
+def _advertise(node: RosNode, topic: str, type_name: str, **kw: Any) -> int:
+    return int(node.request("advertise", topic=topic, type=type_name, **kw)["id"])
+
+
+def _twist(vx: float, wz: float) -> dict[str, Any]:
+    return {"linear": {"x": vx}, "angular": {"z": wz}}
+
+
+def test_twist_and_goal_reach_the_port(bridge: InProcessBridge, ros_node: RosNode) -> None:
+    wait_for(lambda: ros_node.subscriptions("/cmd_vel"), TIMEOUT)
+    twist = _advertise(ros_node, "/cmd_vel", rt.TWIST)
+    ros_node.request("publish", id=twist, msg=_twist(0.25, -0.5))
+    wait_for(lambda: bridge.port.of("cmd_vel"), TIMEOUT)
+    assert bridge.port.of("cmd_vel") == [("cmd_vel", "ros2", 0.25, -0.5)]
+    pose = _advertise(ros_node, "/goal_pose", rt.POSE_STAMPED)
+    yaw = 0.7
+    ros_node.request("publish", id=pose, msg={
+        "header": {"frame_id": "odom"},
+        "pose": {"position": {"x": 1.0, "y": -0.5},
+                 "orientation": {"z": math.sin(yaw / 2), "w": math.cos(yaw / 2)}}})
+    goal = wait_for(lambda: bridge.port.of("goal"), TIMEOUT)[0]
+    assert goal[:4] == ("goal", "ros2", 1.0, -0.5) and goal[4] == pytest.approx(yaw)
+    assert bridge.port.of("reject") == []
+
+
+def _rejections(bridge: InProcessBridge, n: int) -> list[tuple[Any, ...]]:
+    return wait_for(lambda: len(bridge.port.of("reject")) >= n and bridge.port.of("reject"),
+                    TIMEOUT)
+
+
+def test_bad_samples_are_refused(bridge: InProcessBridge, ros_node: RosNode) -> None:
+    wait_for(lambda: ros_node.subscriptions("/cmd_vel"), TIMEOUT)
+    twist = _advertise(ros_node, "/cmd_vel", rt.TWIST)
+    cases: list[tuple[dict[str, Any], str]] = [
+        ({"id": twist, "msg": _twist(0.1, 0.0), "attachment": "none"}, "no attachment"),
+        ({"id": twist, "msg": _twist(0.1, 0.0), "attachment": "short"}, "attachment of 20"),
+        ({"id": twist, "raw": "000100000102"}, "not a valid CDR"),
+        ({"id": twist, "msg": _twist(float("nan"), 0.0)}, "linear.x is nan"),
+        ({"id": twist, "msg": {"angular": {"x": float("inf")}}}, "angular.x is inf"),
+    ]
+    for i, (request, reason) in enumerate(cases, start=1):
+        ros_node.request("publish", **request)
+        got = _rejections(bridge, i)[-1]
+        assert got[1:3] == ("ros2", "/cmd_vel") and reason in got[3], got
+    wrong_hash = _advertise(ros_node, "/cmd_vel", rt.TWIST, hash="RIHS01_" + "0" * 64)
+    ros_node.request("publish", id=wrong_hash, msg=_twist(0.1, 0.0))
+    assert "type hash RIHS01_000" in _rejections(bridge, len(cases) + 1)[-1][3]
+    stamped = _advertise(ros_node, "/cmd_vel", rt.TWIST_STAMPED)
+    ros_node.request("publish", id=stamped, msg={"twist": _twist(0.1, 0.0)})
+    assert "type geometry_msgs/msg/TwistStamped" in _rejections(bridge, len(cases) + 2)[-1][3]
+    pose = _advertise(ros_node, "/goal_pose", rt.POSE_STAMPED)
+    ros_node.request("publish", id=pose, msg={"header": {"frame_id": "map"},
+                                              "pose": {"orientation": {"w": 1.0}}})
+    got = _rejections(bridge, len(cases) + 3)[-1]
+    assert got[2] == "/goal_pose" and "frame 'map' is unknown" in got[3]
+    assert bridge.port.of("cmd_vel") == [] and bridge.port.of("goal") == []
+
+
+def test_flood_is_capped(router: Router, ros_node: RosNode) -> None:
+    b = InProcessBridge(router.endpoint, max_rate=20.0)
+    try:
+        wait_for(lambda: ros_node.subscriptions("/cmd_vel"), TIMEOUT)
+        twist = _advertise(ros_node, "/cmd_vel", rt.TWIST)
+        ros_node.request("publish", id=twist, msg=_twist(0.1, 0.0), count=200)
+        wait_for(lambda: len(b.port.of("cmd_vel")) + len(b.port.of("reject")) >= 200, TIMEOUT)
+        # 200 samples in far less than a second: at most 20 per second get through (the
+        # window may roll over once on a slow machine).
+        assert 20 <= len(b.port.of("cmd_vel")) <= 40
+        assert all("max_rate" in r[3] for r in b.port.of("reject"))
+    finally:
+        b.close()
+
+
+def test_router_restart_resumes(side_python: Any, router: Router, ros_node: RosNode) -> None:
+    b = InProcessBridge(router.endpoint)
+    try:
+        wait_for(lambda: ros_node.stats("/odom").get("count", 0) > 0, TIMEOUT)
+        router.kill()
+        port = int(router.endpoint.rsplit(":", 1)[1])
+        wait_for(lambda: not ros_node.publishers("/odom"), TIMEOUT)
+        restarted = Router(side_python, port)
+        try:
+            before = ros_node.stats("/odom")["count"]
+            # The requirement: data again within 5 s of the router's return.
+            wait_for(lambda: ros_node.stats("/odom")["count"] > before + 3, 5.0)
+            assert ros_node.publishers("/odom") and ros_node.subscriptions("/cmd_vel")
+            twist = _advertise(ros_node, "/cmd_vel", rt.TWIST)
+            ros_node.request("publish", id=twist, msg=_twist(0.3, 0.0))
+            wait_for(lambda: b.port.of("cmd_vel"), 5.0)
+        finally:
+            restarted.kill()
+    finally:
+        b.close()
