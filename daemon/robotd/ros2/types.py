@@ -11,6 +11,7 @@ from dataclasses import dataclass
 from functools import cache
 from typing import Any
 
+from rosbags.serde import SerdeError
 from rosbags.typesys import Stores, get_typestore
 
 ODOMETRY = "nav_msgs/msg/Odometry"
@@ -69,8 +70,8 @@ def encode(message: Any, name: str) -> bytes:
 def decode(data: bytes, name: str) -> Any:
     try:
         return STORE.deserialize_cdr(data, name)
-    except Exception as exc:  # rosbags raises struct.error, IndexError, UnicodeError...
-        raise DecodeError(f"not a valid CDR {name}: {type(exc).__name__}: {exc}") from None
+    except SerdeError as exc:  # rosbags wraps struct, index and UTF-8 errors in it
+        raise DecodeError(f"not a valid CDR {name}: {exc}") from None
 
 
 def stamp(stamp_ns: int) -> Any:
