@@ -160,6 +160,9 @@ class LogSettings(BaseModel):
     rotate_bytes: int = Field(default=256 * 2**20, gt=0, description="new file after this size")
     flush_seconds: float = Field(default=1.0, gt=0.0, description="flush + fsync period, s")
     queue_size: int = Field(default=10000, gt=0, description="records buffered before drops")
+    profile: Literal["json", "ros2"] = Field(
+        default="json", description="json: robotd's; ros2: CDR + ros2msg as rosbag2 writes"
+    )
 
 
 class Settings(BaseModel):

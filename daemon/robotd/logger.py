@@ -32,7 +32,7 @@ from typing import IO, Any
 
 import mcap
 from mcap.exceptions import EndOfFile
-from mcap.records import Attachment, Channel, Chunk, Message, Metadata, Schema
+from mcap.records import Attachment, Channel, Chunk, Header, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
 
@@ -152,6 +152,8 @@ class _Salvaged:
     chunks: int = 0
     good_bytes: int = 0
     error: str | None = None
+    profile: str = ""
+    """The header's profile ("ros2" for the ros2 log profile), kept by the rewrite."""
 
 
 def _read_whole_records(path: Path) -> _Salvaged:
@@ -176,6 +178,8 @@ def _read_whole_records(path: Path) -> _Salvaged:
                     out.chunks += 1
                 elif isinstance(record, Schema | Channel | Message | Metadata | Attachment):
                     out.records.append(record)
+                elif isinstance(record, Header):
+                    out.profile = record.profile
                 out.good_bytes = counting.position
         except Exception as exc:  # a torn tail shows up as any parse error
             if out.good_bytes < size:
@@ -227,7 +231,7 @@ def salvage(path: Path | str, output: Path | str | None = None) -> SalvageReport
     try:
         with target.open("wb") as stream:
             writer = Writer(stream, compression=CompressionType.ZSTD)
-            writer.start(library=f"robotd/{__version__} salvage")
+            writer.start(profile=found.profile, library=f"robotd/{__version__} salvage")
             schema_ids: dict[int, int] = {}
             channel_ids: dict[int, int] = {}
             for record in found.records:
@@ -330,6 +334,7 @@ class McapLogSink:
         on_event: Callable[[str, str], None] | None = None,
         clock_ns: Callable[[], int] = time.time_ns,
         fsync: bool = True,
+        profile: Any = None,
     ) -> None:
         if rotate_seconds <= 0 or rotate_bytes <= 0 or flush_seconds <= 0 or queue_size <= 0:
             raise ValueError(
@@ -345,6 +350,10 @@ class McapLogSink:
         self._on_event = on_event
         self._clock_ns = clock_ns
         self._fsync = fsync
+        self._profile = profile
+        """None: JSON records (the default). Else an encoder with ``mcap_profile``,
+        ``channel(topic)`` and ``encode(topic, payload, log_time_ns)``
+        (robotd.ros2.log_profile.Ros2LogProfile)."""
         self._sequences: dict[str, Iterator[int]] = {}
         self._lock = threading.Lock()  # guards the counters below, read by status()
         self._state = "disabled"
@@ -517,7 +526,10 @@ class McapLogSink:
         stem = _unique_stem(self.directory, log_file_name(self._clock_ns()))
         current = _File(self.directory, stem)
         try:
-            current.writer.start(library=f"robotd/{__version__}")
+            current.writer.start(
+                profile="" if self._profile is None else self._profile.mcap_profile,
+                library=f"robotd/{__version__}",
+            )
             meta = {
                 **self._metadata,
                 "robotd_version": __version__,
@@ -541,13 +553,25 @@ class McapLogSink:
 
     def _write(self, current: _File, record: _Record) -> None:
         try:
-            data = json.dumps(record.payload, separators=(",", ":"), allow_nan=False).encode()
-        except (TypeError, ValueError) as exc:
+            if self._profile is not None:
+                data = self._profile.encode(record.topic, record.payload, record.log_time_ns)
+            else:
+                data = json.dumps(record.payload, separators=(",", ":"), allow_nan=False).encode()
+        except (TypeError, ValueError, KeyError) as exc:
             with self._lock:
                 self._invalid += 1
             _log.debug("not logging %s: %s", record.topic, exc)
             return
         channel = current.channels.get(record.topic)
+        if channel is None and self._profile is not None:
+            spec = self._profile.channel(record.topic)
+            channel = current.writer.register_channel(
+                record.topic, spec.message_encoding,
+                current.writer.register_schema(
+                    spec.schema_name, spec.schema_encoding, spec.schema_data),
+                spec.metadata,
+            )
+            current.channels[record.topic] = channel
         if channel is None:
             name, schema = self._schemas.get(record.topic, PERMISSIVE_SCHEMA)
             if record.topic not in self._schemas:

@@ -71,6 +71,15 @@ class _Shutdown(Exception):
     """Raised inside the TaskGroup to end it on a signal (not an error)."""
 
 
+def _log_profile(settings: Settings) -> Any:
+    """None for the default JSON log; the ros2 profile imports rosbags, so only when chosen."""
+    if settings.log.profile != "ros2":
+        return None
+    from robotd.ros2.log_profile import Ros2LogProfile
+
+    return Ros2LogProfile(settings)
+
+
 def _now_ns() -> int:
     return time.time_ns()
 
@@ -253,6 +262,7 @@ class Daemon:
             flush_seconds=cfg.flush_seconds,
             queue_size=cfg.queue_size,
             on_event=on_event,
+            profile=_log_profile(self.settings),
         )
         sink.start()
         self.sink = sink

@@ -1,0 +1,74 @@
+"""The ros2 log profile: a real MCAP written by robotd's sink, read back by rosbags' rosbag2
+reader (the one ROS tools' format is checked against) and by the mcap library."""
+
+from __future__ import annotations
+
+import json
+import math
+from collections import Counter
+from pathlib import Path
+
+from mcap.reader import make_reader
+from rosbags.rosbag2 import Reader
+
+from robotd.config import Settings
+from robotd.logger import McapLogSink
+from robotd.ros2 import types as rt
+from robotd.ros2.log_profile import STRING, Ros2LogProfile
+from tests.logs.synthetic import METADATA, run_messages, topic_schemas
+
+
+def _write(directory: Path, ticks: int) -> tuple[Path, Counter[str]]:
+    sink = McapLogSink(directory, schemas=topic_schemas(), metadata=METADATA, fsync=False,
+                       profile=Ros2LogProfile(Settings()))
+    sink.start()
+    offered: Counter[str] = Counter()
+    for topic, payload, t in run_messages(ticks):
+        sink.log(topic, payload, t)
+        offered[topic] += 1
+    sink.close()
+    (path,) = directory.glob("*.mcap")
+    return path, offered
+
+
+def test_rosbags_reads_types_qos_and_messages(tmp_path: Path) -> None:
+    path, offered = _write(tmp_path, 50)
+    with Reader(path) as reader:
+        types = {c.topic: c.msgtype for c in reader.connections}
+        assert types["/odom"] == rt.ODOMETRY
+        assert types["/tf"] == rt.TF_MESSAGE
+        assert types["/pose"] == rt.POSE_STAMPED
+        assert {t for t, m in types.items() if m == STRING} == set(offered) - {
+            "/odom", "/tf", "/pose"}
+        for connection in reader.connections:
+            assert connection.ext.serialization_format == "cdr"
+            (qos,) = connection.ext.offered_qos_profiles
+            assert qos.reliability.name == "RELIABLE" and qos.durability.name == "VOLATILE"
+            assert qos.depth == (100 if connection.topic == "/tf" else 10)
+        counts: Counter[str] = Counter()
+        last: dict[str, object] = {}
+        for connection, _t, raw in reader.messages():
+            last[connection.topic] = rt.STORE.deserialize_cdr(raw, connection.msgtype)
+            counts[connection.topic] += 1
+    assert counts == offered
+    odom = last["/odom"]
+    assert odom.header.frame_id == "odom" and odom.child_frame_id == "base_link"  # type: ignore[attr-defined]
+    q = odom.pose.pose.orientation  # type: ignore[attr-defined]
+    assert math.isclose(q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w, 1.0)
+    status = json.loads(last["/status"].data)  # type: ignore[attr-defined]
+    assert isinstance(status, dict)
+
+
+def test_channel_metadata_and_schemas(tmp_path: Path) -> None:
+    path, _ = _write(tmp_path, 5)
+    with path.open("rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None
+    channels = {c.topic: c for c in summary.channels.values()}
+    odom = channels["/odom"]
+    assert odom.message_encoding == "cdr"
+    assert odom.metadata["topic_type_hash"] == rt.STORE.hash_rihs01(rt.ODOMETRY)
+    assert "history: keep_last" in odom.metadata["offered_qos_profiles"]
+    schema = summary.schemas[odom.schema_id]
+    assert (schema.name, schema.encoding) == (rt.ODOMETRY, "ros2msg")
+    assert b"MSG: geometry_msgs/PoseWithCovariance" in schema.data
