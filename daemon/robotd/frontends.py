@@ -20,7 +20,9 @@ from robotd.commands import CommandPort
 from robotd.config import Settings
 from robotd.snapshot import OutputAdapter
 
-FRONTENDS: dict[str, str] = {}
+FRONTENDS: dict[str, str] = {
+    "ros2": "robotd.ros2.bridge:run",
+}
 """Config section -> ``module:function`` of its ``run``; a section with ``enabled = true``
 starts it."""
 

@@ -15,6 +15,8 @@ from robotd.config import Settings
 from robotd.logger import McapLogSink
 from robotd.ros2 import types as rt
 from robotd.ros2.log_profile import STRING, Ros2LogProfile
+from robotd.sim import SimBase
+from tests.daemon.harness import running_daemon
 from tests.logs.synthetic import METADATA, run_messages, topic_schemas
 
 
@@ -72,3 +74,26 @@ def test_channel_metadata_and_schemas(tmp_path: Path) -> None:
     schema = summary.schemas[odom.schema_id]
     assert (schema.name, schema.encoding) == (rt.ODOMETRY, "ros2msg")
     assert b"MSG: geometry_msgs/PoseWithCovariance" in schema.data
+
+
+def test_a_robotd_run_reads_back_with_rosbags(tmp_path: Path) -> None:
+    """A real robotd on a simulated base, ``[log] profile = "ros2"``, stopped with SIGTERM."""
+    config = tmp_path / "robotd.toml"
+    config.write_text('[log]\nprofile = "ros2"\n')
+    base = SimBase(link_path=tmp_path / "robot-base").start()
+    try:
+        with running_daemon(tmp_path, base.path, "--config", str(config), name="l1") as (
+                daemon, client):
+            client.drive(0.2, 0.3, 1.0)
+            assert daemon.stop() == 0
+    finally:
+        base.close()
+    (path,) = (tmp_path / "logs").glob("*.mcap")
+    with Reader(path) as reader:
+        types = {c.topic: c.msgtype for c in reader.connections}
+        assert types["/odom"] == rt.ODOMETRY and types["/tf"] == rt.TF_MESSAGE
+        odoms = [rt.STORE.deserialize_cdr(raw, c.msgtype)
+                 for c, _t, raw in reader.messages() if c.topic == "/odom"]
+    assert len(odoms) >= 10
+    assert max(o.twist.twist.linear.x for o in odoms) > 0.1
+    assert all(o.header.frame_id == "odom" for o in odoms)
