@@ -256,3 +256,21 @@ def test_router_restart_resumes(side_python: Any, router: Router, ros_node: RosN
             restarted.kill()
     finally:
         b.close()
+
+
+def test_bridge_waits_for_a_router_that_is_not_up_yet(side_python: Any) -> None:
+    from tests.conftest import pick_free_port
+
+    port = pick_free_port()
+    b = InProcessBridge(f"tcp/127.0.0.1:{port}")
+    try:
+        assert b.outputs == []  # no session yet, nothing rendered
+        router = Router(side_python, port)
+        node = RosNode(side_python, router.endpoint)
+        try:
+            wait_for(lambda: node.stats("/odom").get("count", 0) > 0, TIMEOUT)
+        finally:
+            node.kill()
+            router.kill()
+    finally:
+        b.close()
