@@ -23,7 +23,7 @@ Group = Callable[..., list[Figure]]
 
 def _groups() -> dict[str, tuple[Group, tuple[str, ...]]]:
     """name -> (function, the figures it yields); imported lazily (zenoh is heavy)."""
-    from bench import live, quality
+    from bench import live, quality, ros2
 
     return {
         "quality": (lambda _ctx: quality.figures(), (
@@ -41,6 +41,7 @@ def _groups() -> dict[str, tuple[Group, tuple[str, ...]]]:
         "recompute": (live.recompute, ("recompute_throughput",)),
         "startup": (live.startup, ("robotd_start_to_ready", "robotctl_status_wall")),
         "rss": (live.rss, ("rss_growth_1h",)),
+        "ros2": (ros2.figures, ("ros2_on_tick_p50", "ros2_resume_after_router")),
     }
 
 

@@ -1,12 +1,22 @@
-"""Processes of the emulated ROS 2 side (router and node, in the side venv) for the tests."""
+"""Processes of the emulated ROS 2 side (router and node, in the side venv), and the bridge
+in this process with a recording command port, for the tests and the bench."""
 
 from __future__ import annotations
 
+import asyncio
 import json
+import logging
+import math
 import subprocess
 import threading
+import time
+from dataclasses import dataclass, field
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
+
+from robotd.config import Ros2Settings, Settings
+from robotd.ros2 import bridge as bridge_mod
 
 HERE = Path(__file__).parent / "rosside"
 START_TIMEOUT = 20.0  # s; the machine is shared
@@ -79,3 +89,87 @@ class RosNode(SideProcess):
 
     def stats(self, topic: str) -> dict[str, Any]:
         return self.request("stats").get(topic, {})
+
+
+@dataclass
+class Verdict:
+    accepted: bool
+    reason: str | None = None
+
+
+@dataclass
+class RecordingPort:
+    calls: list[tuple[Any, ...]] = field(default_factory=list)
+    lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def cmd_vel(self, source: str, linear: float, angular: float) -> Verdict:
+        with self.lock:
+            self.calls.append(("cmd_vel", source, linear, angular))
+        return Verdict(True)
+
+    def goal(self, source: str, x: float, y: float, theta: float | None) -> Verdict:
+        with self.lock:
+            self.calls.append(("goal", source, x, y, theta))
+        return Verdict(True)
+
+    def reject(self, source: str, key: str, reason: str) -> None:
+        with self.lock:
+            self.calls.append(("reject", source, key, reason))
+
+    def of(self, kind: str) -> list[tuple[Any, ...]]:
+        with self.lock:
+            return [c for c in self.calls if c[0] == kind]
+
+
+class InProcessBridge:
+    """bridge.run(ctx) on an asyncio loop in a thread, ticking a fake snapshot at 20 Hz."""
+
+    def __init__(self, router: str, **ros: Any) -> None:
+        self.settings = Settings(ros2=Ros2Settings(enabled=True, router=router, **ros))
+        self.port = RecordingPort()
+        self.loop = asyncio.new_event_loop()
+        self.outputs: list[Any] = []
+        self.pose = [0.0, 0.0, 0.0]
+        self.ticks = 0
+        self._done = threading.Event()
+        self._thread = threading.Thread(target=self.loop.run_forever, daemon=True)
+        self._thread.start()
+        ctx = SimpleNamespace(
+            settings=self.settings, commands=self.port, loop=self.loop,
+            log=logging.getLogger("test.ros2"), add_output=self.outputs.append,
+            remove_output=self.outputs.remove, status=dict,
+        )
+        self._task = asyncio.run_coroutine_threadsafe(self._main(ctx), self.loop)
+
+    async def _main(self, ctx: Any) -> None:
+        try:
+            await self._run(ctx)
+        finally:
+            self._done.set()
+
+    async def _run(self, ctx: Any) -> None:
+        async with asyncio.TaskGroup() as tg:
+            tg.create_task(bridge_mod.run(ctx))
+            while True:
+                await asyncio.sleep(0.05)
+                self.ticks += 1
+                self.pose = [0.01 * self.ticks, -0.002 * self.ticks, math.sin(0.1 * self.ticks)]
+                snap = SimpleNamespace(
+                    stamp_ns=time.time_ns(), tick=self.ticks,
+                    odom={"x": self.pose[0], "y": self.pose[1], "theta": self.pose[2],
+                          "v": 0.2, "w": 0.1 * self.ticks},
+                    wheels={"left": {"counts": self.ticks, "measured": 1.5},
+                            "right": {"counts": -self.ticks, "measured": -1.5}},
+                )
+                for out in list(self.outputs):
+                    out.on_tick(snap)
+                    if self.ticks % 10 == 0:
+                        out.on_status({"stamp": time.time(), "mode": "idle",
+                                       "link": {"state": "up"}})
+
+    def close(self) -> None:
+        self._task.cancel()
+        assert self._done.wait(10), "the bridge did not stop"
+        self.loop.call_soon_threadsafe(self.loop.stop)
+        self._thread.join(10)
+        self.loop.close()

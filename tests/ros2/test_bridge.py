@@ -7,110 +7,18 @@ through; tests/ros2/test_daemon.py runs the same paths through a real robotd --s
 
 from __future__ import annotations
 
-import asyncio
-import logging
 import math
-import threading
-import time
 from collections.abc import Iterator
-from dataclasses import dataclass, field
-from types import SimpleNamespace
 from typing import Any
 
 import pytest
 
-from robotd.config import Ros2Settings, Settings
-from robotd.ros2 import bridge as bridge_mod
 from robotd.ros2 import types as rt
 from tests.daemon.helpers import wait_for
 
-from .harness import RosNode, Router
+from .harness import InProcessBridge, RosNode, Router
 
 TIMEOUT = 20.0
-
-
-@dataclass
-class Verdict:
-    accepted: bool
-    reason: str | None = None
-
-
-@dataclass
-class RecordingPort:
-    calls: list[tuple[Any, ...]] = field(default_factory=list)
-    lock: threading.Lock = field(default_factory=threading.Lock)
-
-    def cmd_vel(self, source: str, linear: float, angular: float) -> Verdict:
-        with self.lock:
-            self.calls.append(("cmd_vel", source, linear, angular))
-        return Verdict(True)
-
-    def goal(self, source: str, x: float, y: float, theta: float | None) -> Verdict:
-        with self.lock:
-            self.calls.append(("goal", source, x, y, theta))
-        return Verdict(True)
-
-    def reject(self, source: str, key: str, reason: str) -> None:
-        with self.lock:
-            self.calls.append(("reject", source, key, reason))
-
-    def of(self, kind: str) -> list[tuple[Any, ...]]:
-        with self.lock:
-            return [c for c in self.calls if c[0] == kind]
-
-
-class InProcessBridge:
-    """bridge.run(ctx) on an asyncio loop in a thread, ticking a fake snapshot at 20 Hz."""
-
-    def __init__(self, router: str, **ros: Any) -> None:
-        self.settings = Settings(ros2=Ros2Settings(enabled=True, router=router, **ros))
-        self.port = RecordingPort()
-        self.loop = asyncio.new_event_loop()
-        self.outputs: list[Any] = []
-        self.pose = [0.0, 0.0, 0.0]
-        self.ticks = 0
-        self._done = threading.Event()
-        self._thread = threading.Thread(target=self.loop.run_forever, daemon=True)
-        self._thread.start()
-        ctx = SimpleNamespace(
-            settings=self.settings, commands=self.port, loop=self.loop,
-            log=logging.getLogger("test.ros2"), add_output=self.outputs.append,
-            remove_output=self.outputs.remove, status=dict,
-        )
-        self._task = asyncio.run_coroutine_threadsafe(self._main(ctx), self.loop)
-
-    async def _main(self, ctx: Any) -> None:
-        try:
-            await self._run(ctx)
-        finally:
-            self._done.set()
-
-    async def _run(self, ctx: Any) -> None:
-        async with asyncio.TaskGroup() as tg:
-            tg.create_task(bridge_mod.run(ctx))
-            while True:
-                await asyncio.sleep(0.05)
-                self.ticks += 1
-                self.pose = [0.01 * self.ticks, -0.002 * self.ticks, math.sin(0.1 * self.ticks)]
-                snap = SimpleNamespace(
-                    stamp_ns=time.time_ns(), tick=self.ticks,
-                    odom={"x": self.pose[0], "y": self.pose[1], "theta": self.pose[2],
-                          "v": 0.2, "w": 0.1 * self.ticks},
-                    wheels={"left": {"counts": self.ticks, "measured": 1.5},
-                            "right": {"counts": -self.ticks, "measured": -1.5}},
-                )
-                for out in list(self.outputs):
-                    out.on_tick(snap)
-                    if self.ticks % 10 == 0:
-                        out.on_status({"stamp": time.time(), "mode": "idle",
-                                       "link": {"state": "up"}})
-
-    def close(self) -> None:
-        self._task.cancel()
-        assert self._done.wait(10), "the bridge did not stop"
-        self.loop.call_soon_threadsafe(self.loop.stop)
-        self._thread.join(10)
-        self.loop.close()
 
 
 @pytest.fixture
@@ -272,5 +180,31 @@ def test_bridge_waits_for_a_router_that_is_not_up_yet(side_python: Any) -> None:
         finally:
             node.kill()
             router.kill()
+    finally:
+        b.close()
+
+
+def test_twist_stamped_age(router: Router, ros_node: RosNode) -> None:
+    b = InProcessBridge(router.endpoint, cmd_vel_type="TwistStamped", max_command_age=0.5)
+    try:
+        wait_for(lambda: [s for s in ros_node.subscriptions("/cmd_vel")
+                          if s["type"] == rt.TWIST_STAMPED], TIMEOUT)
+        stamped = _advertise(ros_node, "/cmd_vel", rt.TWIST_STAMPED)
+
+        def send(age: float) -> None:
+            now = ros_node.request("now")["ns"] - int(age * 1e9)
+            sec, nanosec = divmod(now, 1_000_000_000)
+            ros_node.request("publish", id=stamped, msg={
+                "header": {"stamp": {"sec": sec, "nanosec": nanosec}, "frame_id": "base_link"},
+                "twist": _twist(0.2, 0.1)})
+
+        send(0.0)
+        assert wait_for(lambda: b.port.of("cmd_vel"), TIMEOUT) == [("cmd_vel", "ros2", 0.2, 0.1)]
+        send(2.0)
+        assert "old (max_command_age 0.5 s)" in _rejections(b, 1)[-1][3]
+        plain = _advertise(ros_node, "/cmd_vel", rt.TWIST)
+        ros_node.request("publish", id=plain, msg=_twist(0.2, 0.1))
+        assert "robotd takes geometry_msgs/msg/TwistStamped" in _rejections(b, 2)[-1][3]
+        assert len(b.port.of("cmd_vel")) == 1
     finally:
         b.close()

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import time
 from collections import Counter
 from pathlib import Path
 
@@ -12,7 +13,7 @@ from mcap.reader import make_reader
 from rosbags.rosbag2 import Reader
 
 from robotd.config import Settings
-from robotd.logger import McapLogSink
+from robotd.logger import McapLogSink, salvage
 from robotd.ros2 import types as rt
 from robotd.ros2.log_profile import STRING, Ros2LogProfile
 from robotd.sim import SimBase
@@ -20,14 +21,17 @@ from tests.daemon.harness import running_daemon
 from tests.logs.synthetic import METADATA, run_messages, topic_schemas
 
 
-def _write(directory: Path, ticks: int) -> tuple[Path, Counter[str]]:
+def _write(directory: Path, ticks: int, pause: float = 0.0) -> tuple[Path, Counter[str]]:
+    """``pause``: s between ticks' worth of records, so that the 10 ms flushes cut chunks."""
     sink = McapLogSink(directory, schemas=topic_schemas(), metadata=METADATA, fsync=False,
-                       profile=Ros2LogProfile(Settings()))
+                       flush_seconds=0.01, profile=Ros2LogProfile(Settings()))
     sink.start()
     offered: Counter[str] = Counter()
-    for topic, payload, t in run_messages(ticks):
+    for n, (topic, payload, t) in enumerate(run_messages(ticks)):
         sink.log(topic, payload, t)
         offered[topic] += 1
+        if pause and n % 10 == 0:
+            time.sleep(pause)
     sink.close()
     (path,) = directory.glob("*.mcap")
     return path, offered
@@ -97,3 +101,16 @@ def test_a_robotd_run_reads_back_with_rosbags(tmp_path: Path) -> None:
     assert len(odoms) >= 10
     assert max(o.twist.twist.linear.x for o in odoms) > 0.1
     assert all(o.header.frame_id == "odom" for o in odoms)
+
+
+def test_a_torn_ros2_log_is_salvaged_readable(tmp_path: Path) -> None:
+    """A file cut short (no summary, torn last chunk) is rewritten with the ros2 profile."""
+    path, _ = _write(tmp_path / "run", 100, pause=0.003)
+    data = path.read_bytes()
+    torn = tmp_path / "torn.mcap.active"
+    torn.write_bytes(data[: len(data) * 2 // 3])
+    report = salvage(torn)
+    assert report.output is not None and report.messages > 0
+    with Reader(Path(report.output)) as reader:
+        assert {c.topic: c.msgtype for c in reader.connections}["/odom"] == rt.ODOMETRY
+        assert sum(1 for _ in reader.messages()) == report.messages

@@ -202,9 +202,7 @@ class Bridge:
 
     def _put(self, role: str, message: Any) -> None:
         assert self.graph is not None
-        publisher = self._publishers.get(role)
-        if publisher is None:
-            return
+        publisher = self._publishers[role]
         ep = self.graph.publishers[role]
         payload = rt.encode(message, ep.ros_type.name)
         sequence = self._sequence[role]
