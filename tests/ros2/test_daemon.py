@@ -107,7 +107,11 @@ def test_graph_has_robotd_with_types_and_hashes(node: RosNode) -> None:
 def test_odometry_matches_native_odom(robot: tuple[DaemonProcess, Client],
                                       node: RosNode) -> None:
     _, client = robot
-    client.drive(0.15, 0.5, 1.0)  # something non-trivial to compare
+    # Something non-trivial to compare; driven from ROS (robotctl's zenoh source has a higher
+    # priority and would hold control for a deadman period after its last command).
+    twist = node.request("advertise", topic="/cmd_vel", type=rt.TWIST)["id"]
+    node.request("publish", id=twist, msg={"linear": {"x": 0.15}, "angular": {"z": 0.5}},
+                 count=20, interval=0.05)
     ros = node.stats("/odom")["last"]
     native = {round(o["stamp"] * 1e6): o for _, o in client.rec["odom"].snapshot()}
     matched = 0
