@@ -69,6 +69,8 @@ def test_published_data_decodes(bridge: InProcessBridge, ros_node: RosNode) -> N
     assert joints["velocity"] == [1.5, -1.5]
     diag = wait_for(lambda: ros_node.stats("/diagnostics").get("last"), TIMEOUT)[-1]["msg"]
     assert diag["status"][0]["level"] == 0 and diag["status"][0]["hardware_id"] == "bot"
+    values = {kv["key"]: kv["value"] for kv in diag["status"][0]["values"]}
+    assert int(values["ros2_bridge.published"]) > 0
 
 
 def _advertise(node: RosNode, topic: str, type_name: str, **kw: Any) -> int:

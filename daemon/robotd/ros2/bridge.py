@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
 import json
 import threading
 import time
@@ -226,7 +227,9 @@ class Bridge:
 
     def on_status(self, status: dict[str, Any]) -> None:
         stamp = int(float(status.get("stamp", time.time())) * 1e9)
-        self._put("diagnostics", convert.diagnostics(stamp, status, self.settings.name))
+        # The bridge's own counters ride along, for whoever watches from the ROS side.
+        with_bridge = {**status, "ros2_bridge": dataclasses.asdict(self.stats)}
+        self._put("diagnostics", convert.diagnostics(stamp, with_bridge, self.settings.name))
 
     def on_event(self, event: dict[str, Any]) -> None:
         """Events are not mirrored on the ROS graph (diagnostics carries the state)."""
