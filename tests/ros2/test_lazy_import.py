@@ -8,7 +8,7 @@ import sys
 
 CHECK = """
 import sys
-import robotd.frontends, robotd.logger, robotd.main, robotd.service
+import robotd.frontends, robotd.logs.sink, robotd.main, robotd.service
 from robotd import frontends
 from robotd.config import Settings
 assert frontends.enabled(Settings()) == []

@@ -13,7 +13,8 @@ from mcap.reader import make_reader
 from rosbags.rosbag2 import Reader
 
 from robotd.config import Settings
-from robotd.logger import McapLogSink, salvage
+from robotd.logs.salvage import salvage
+from robotd.logs.sink import McapLogSink
 from robotd.ros2 import types as rt
 from robotd.ros2.log_profile import STRING, Ros2LogProfile
 from robotd.sim import SimBase
