@@ -21,6 +21,7 @@ from robotd.config import Settings
 from robotd.snapshot import OutputAdapter
 
 FRONTENDS: dict[str, str] = {
+    "web": "robotd.web.server:run",
     "ros2": "robotd.ros2.bridge:run",
 }
 """Config section -> ``module:function`` of its ``run``; a section with ``enabled = true``
