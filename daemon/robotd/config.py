@@ -113,6 +113,11 @@ class ZenohSettings(BaseModel):
         return "connect" in self.model_fields_set
 
 
+_ROS_NAME = r"^[A-Za-z_][A-Za-z0-9_]*$"
+_ROS_NAMESPACE = r"^(/[A-Za-z_][A-Za-z0-9_]*)*$"
+_DIAGONAL = tuple[float, float, float, float, float, float]
+
+
 class LogSettings(BaseModel):
     model_config = _STRICT
     enabled: bool = True
@@ -121,6 +126,50 @@ class LogSettings(BaseModel):
     rotate_bytes: int = Field(default=256 * 2**20, gt=0, description="new file after this size")
     flush_seconds: float = Field(default=1.0, gt=0.0, description="flush + fsync period, s")
     queue_size: int = Field(default=10000, gt=0, description="records buffered before drops")
+    profile: Literal["json", "ros2"] = Field(
+        default="json", description="json: robotd's; ros2: CDR + ros2msg as rosbag2 writes"
+    )
+
+
+class Ros2Settings(BaseModel):
+    """The ROS 2 bridge (rmw_zenoh wire format, its own client session to the router)."""
+
+    model_config = _STRICT
+    enabled: bool = False
+    router: str = Field(default=DEFAULT_ENDPOINT, description="the rmw_zenohd endpoint")
+    domain_id: int = Field(default=0, ge=0, le=232, description="ROS_DOMAIN_ID")
+    namespace: str = Field(default="", pattern=_ROS_NAMESPACE, description='"" or "/bot1"')
+    node_name: str = Field(default="robotd", pattern=_ROS_NAME, max_length=64)
+    frame_prefix: str = Field(
+        default="", pattern=r"^([A-Za-z0-9_]+/)*$", description='e.g. "bot1/" -> bot1/odom'
+    )
+    pose_covariance: _DIAGONAL = Field(
+        default=(1e-3, 1e-3, 1e6, 1e6, 1e6, 1e-2),
+        description="odom pose variances x, y, z, roll, pitch, yaw (diagonal)",
+    )
+    twist_covariance: _DIAGONAL = Field(
+        default=(1e-3, 1e-3, 1e6, 1e6, 1e6, 1e-2),
+        description="odom twist variances vx, vy, vz, wx, wy, wz (diagonal)",
+    )
+    cmd_vel_type: Literal["Twist", "TwistStamped"] = "Twist"
+    max_command_age: float = Field(
+        default=0.5, gt=0.0, le=10.0, description="a TwistStamped older than this is dropped, s"
+    )
+    max_rate: float = Field(
+        default=100.0, gt=0.0, le=10000.0, description="samples/s per subscription, beyond: drop"
+    )
+
+    @field_validator("router")
+    @classmethod
+    def _router(cls, value: str) -> str:
+        return ZenohSettings._endpoints((value,))[0]
+
+    @field_validator("pose_covariance", "twist_covariance")
+    @classmethod
+    def _variances(cls, value: _DIAGONAL) -> _DIAGONAL:
+        if any(v < 0.0 for v in value):
+            raise ValueError("variances must be >= 0")
+        return value
 
 
 class Settings(BaseModel):
@@ -145,6 +194,7 @@ class Settings(BaseModel):
     safety: SafetySettings = SafetySettings()
     web: WebSettings = WebSettings()
     foxglove: FoxgloveSettings = FoxgloveSettings()
+    ros2: Ros2Settings = Ros2Settings()
 
 
 class ConfigError(Exception):
@@ -177,6 +227,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--foxglove", metavar="[HOST:]PORT",
         help="serve Foxglove on this address (default host 127.0.0.1); sets [foxglove]",
     )
+    parser.add_argument(
+        "--ros2", metavar="ROUTER", nargs="?", const="",
+        help="appear on a ROS 2 graph through rmw_zenoh (router endpoint, default [ros2] router)",
+    )
 
 
 _FLAG_PATHS: dict[str, tuple[str, ...]] = {
@@ -204,6 +258,10 @@ def flag_overrides(args: argparse.Namespace) -> dict[tuple[str, ...], Any]:
         out[("web", "enabled")] = True
     if getattr(args, "foxglove", None) is not None:
         out[("foxglove", "enabled")] = True
+    if getattr(args, "ros2", None) is not None:
+        out[("ros2", "enabled")] = True
+        if args.ros2:
+            out[("ros2", "router")] = args.ros2
     return out
 
 

@@ -23,6 +23,7 @@ from robotd.snapshot import OutputAdapter
 FRONTENDS: dict[str, str] = {
     "foxglove": "robotd.foxglove.server:run",
     "web": "robotd.web.server:run",
+    "ros2": "robotd.ros2.bridge:run",
 }
 """Config section -> ``module:function`` of its ``run``; a section with ``enabled = true``
 starts it."""
