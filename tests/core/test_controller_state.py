@@ -321,6 +321,10 @@ REFUSED: list[tuple[Edit, str]] = [
     (_set("tune.command.experiment", "relay"), "state.tune.pid must be null in a 'relay' run"),
     (_set("tune.settle", None), "state.tune.settle must be an object in a 'ultimate' run"),
     (_set("tune.command.kp", None), "state.tune.command.kp must be > 0 for ultimate"),
+    (_set("tune.command.amplitude", 0), "state.tune.command.amplitude must be > 0, got 0"),
+    (_set("tune.command.duration", -1.0), "state.tune.command.duration must be > 0"),
+    (_set("tune.command.amplitude", 1e7), "state.tune.command: no valid PID for this"),
+    (_set("tune.command.kp", 1e5), "state.tune.command: no valid PID for this experiment"),
     (_set("tune.wheel_pid.kp", -1.0), "state.tune.wheel_pid: 1 validation error"),
     (_set("tune.wheel_pid.anti_windup", "sometimes"), "anti_windup"),
 ]

@@ -193,7 +193,7 @@ class Controller:
             pose,
         )
 
-    # -- the tick ----------------------------------------------------------------------------
+    # -- the tick --------------------------------------------------------------------------------
 
     def tick(self, inp: TickInput) -> TickOutput:
         """One control period: see the module docstring for the order of the steps."""
@@ -228,7 +228,7 @@ class Controller:
             tune=tune,
         )
 
-    # -- 1.-3. parameters, commands, odometry, link, expiries ----------------------------------
+    # -- 1.-3. parameters, commands, odometry, link, expiries ------------------------------------
 
     def _take_inputs(self, inp: TickInput, events: list[Event]) -> float:
         """Everything the tick learns before choosing a mode; returns the tick's dt."""
@@ -368,7 +368,7 @@ class Controller:
         s.link_ok = ok
         return ok
 
-    # -- 4. which command rules --------------------------------------------------------------
+    # -- 4. which command rules ------------------------------------------------------------------
 
     def _select_mode(self, events: list[Event]) -> _Demand:
         """The mode, highest first, and the body velocity it asks for."""
@@ -412,7 +412,7 @@ class Controller:
             return _Demand("goal", 0.0, 0.0, status)
         return _Demand("goal", v, w, status)
 
-    # -- 5. limits and inverse kinematics -------------------------------------------------
+    # -- 5. limits and inverse kinematics --------------------------------------------------------
 
     def _wheel_targets(self, demand: _Demand, dt: float) -> WheelTargets:
         s = self._s
@@ -429,7 +429,7 @@ class Controller:
         s.limiter, targets = body_to_wheels(self._params, s.limiter, demand.v, demand.w, dt)
         return targets
 
-    # -- 6. one PID (or the experiment) per wheel -> PWM ---------------------------------------
+    # -- 6. one PID (or the experiment) per wheel -> PWM -----------------------------------------
 
     def _drive_wheels(
         self, mode: Mode, targets: WheelTargets, now: float, dt: float

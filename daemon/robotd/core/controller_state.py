@@ -16,7 +16,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, fields
 from typing import Any, get_args
 
-from robotd.core.experiments import TUNE_EXPERIMENTS, WHEELS, TuneState
+from robotd.core.experiments import TUNE_EXPERIMENTS, WHEELS, TuneState, pid_params
 from robotd.core.limits import BodyLimiterState
 from robotd.core.odometry import OdometryState, Pose
 from robotd.core.pid import PidParams, PidState
@@ -270,11 +270,14 @@ def _tune_in(d: object, path: str) -> TuneState:
     command = Tune(**_record_in(m["command"], f"{path}.command", _TUNE))
     _choice_in(command.wheel, f"{path}.command.wheel", WHEELS)
     _choice_in(command.experiment, f"{path}.command.experiment", TUNE_EXPERIMENTS)
+    for name in ("amplitude", "duration"):
+        if not getattr(command, name) > 0:
+            raise ValueError(f"{path}.command.{name} must be > 0, got {getattr(command, name)!r}")
     if command.experiment == "ultimate" and (command.kp is None or not command.kp > 0):
         raise ValueError(f"{path}.command.kp must be > 0 for ultimate, got {command.kp!r}")
     pid = _pid_state_in(m["pid"], f"{path}.pid")
     settle = _pid_state_in(m["settle"], f"{path}.settle")
-    # which PIDs a run holds follows from its experiment (see experiments._pid_params)
+    # which PIDs a run holds follows from its experiment (see experiments.pid_params)
     for name, value, wanted in (
         ("pid", pid, command.experiment != "relay"),
         ("settle", settle, command.experiment == "ultimate"),
@@ -287,6 +290,10 @@ def _tune_in(d: object, path: str) -> TuneState:
         wheel_pid = PidParams(**fields_)
     except ValueError as exc:  # pydantic's ValidationError names the field
         raise ValueError(f"{path}.wheel_pid: {exc}") from None
+    try:
+        pid_params(command, wheel_pid)
+    except ValueError as exc:
+        raise ValueError(f"{path}.command: no valid PID for this experiment: {exc}") from None
     return TuneState(
         command=command,
         start=_num_in(m["start"], f"{path}.start"),

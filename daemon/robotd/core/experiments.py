@@ -35,6 +35,7 @@ __all__ = [
     "Side",
     "TuneRun",
     "TuneState",
+    "pid_params",
     "start",
     "tune_problem",
 ]
@@ -107,8 +108,9 @@ class TuneState:
     """ultimate: the settle phase's PID state."""
 
 
-def _pid_params(c: Tune, wheel_pid: PidParams) -> tuple[PidParams | None, PidParams | None]:
-    """(the experiment's PID, the ultimate settle phase's PID) parameters."""
+def pid_params(c: Tune, wheel_pid: PidParams) -> tuple[PidParams | None, PidParams | None]:
+    """(the experiment's PID, the ultimate settle phase's PID) parameters; ValueError if the
+    command's amplitude or kp make invalid PID parameters."""
     limit = float(c.amplitude)
     own = wheel_pid.model_copy(update={"output_min": -limit, "output_max": limit})
     if c.experiment == "step":
@@ -140,8 +142,8 @@ class TuneRun:
 
     @classmethod
     def from_state(cls, state: TuneState) -> TuneRun:
-        pid_params, settle_params = _pid_params(state.command, state.wheel_pid)
-        pid = None if pid_params is None else Pid(pid_params, state.pid)
+        own, settle_params = pid_params(state.command, state.wheel_pid)
+        pid = None if own is None else Pid(own, state.pid)
         settle = None if settle_params is None else Pid(settle_params, state.settle)
         return cls(
             state.command, state.start, state.bias, state.wheel_pid, pid, state.relay_output, settle
@@ -225,7 +227,7 @@ def start(params: ControllerParams, c: Tune, now: float) -> TuneRun:
     bias = 0.0
     if c.experiment == "relay":
         bias = feedforward(wheel_pid, c.target) if c.bias is None else float(c.bias)
-    pid_params, settle_params = _pid_params(c, wheel_pid)
-    pid = None if pid_params is None else Pid(pid_params)
+    own, settle_params = pid_params(c, wheel_pid)
+    pid = None if own is None else Pid(own)
     settle = None if settle_params is None else Pid(settle_params)
     return TuneRun(c, now, bias, wheel_pid, pid, bias, settle)
