@@ -35,10 +35,10 @@ class Geometry(BaseModel):
 
     radius: float = Field(default=0.033, gt=0, le=1.0, description="wheel radius r, m")
     track: float = Field(default=0.16, gt=0, le=5.0, description="wheel-to-wheel distance b, m")
-    counts_per_rev_left: float = Field(default=374, gt=0, le=1e6, description="C of the left wheel")
-    counts_per_rev_right: float = Field(
-        default=374, gt=0, le=1e6, description="C of the right wheel"
-    )
+    counts_per_rev_left: float = Field(default=374, gt=0, le=1e6,
+                                       description="C of the left wheel")
+    counts_per_rev_right: float = Field(default=374, gt=0, le=1e6,
+                                        description="C of the right wheel")
     invert_left: bool = False
     invert_right: bool = False
     odometry_method: Method = "exact"
@@ -104,22 +104,16 @@ class ControllerParams(BaseModel):
     period: float = Field(default=0.1, ge=0.001, le=1.0, description="nominal tick period T, s")
     cmd_timeout: float = Field(default=0.5, gt=0, le=5.0, description="cmd_vel deadman, s")
     telemetry_timeout: float = Field(
-        default=0.3,
-        gt=0,
-        le=10.0,
+        default=0.3, gt=0, le=10.0,
         description="no fresh telemetry for this long: treated as link down",
     )
     pwm_max: int = Field(default=255, gt=0, le=32767)
     max_wheel_speed: float | None = Field(
-        default=None,
-        gt=0,
-        le=1000.0,
+        default=None, gt=0, le=1000.0,
         description="rad/s; wheel targets are scaled together to respect it",
     )
     standstill_speed: float = Field(
-        default=0.0,
-        ge=0,
-        le=10.0,
+        default=0.0, ge=0, le=10.0,
         description="|measured| <= this with target 0: PWM 0, PID reset",
     )
 
