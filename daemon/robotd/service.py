@@ -60,6 +60,15 @@ class _Shutdown(Exception):
     """Raised inside the TaskGroup to end it on a signal (not an error)."""
 
 
+def _log_profile(settings: Settings) -> Any:
+    """None for the default JSON log; the ros2 profile imports rosbags, so only when chosen."""
+    if settings.log.profile != "ros2":
+        return None
+    from robotd.ros2.log_profile import Ros2LogProfile
+
+    return Ros2LogProfile(settings)
+
+
 def _now_ns() -> int:
     return time.time_ns()
 
@@ -267,6 +276,7 @@ class Daemon:
             queue_size=cfg.queue_size,
             on_event=on_event,
             budget=Budget(cfg.max_total_bytes, cfg.min_free_bytes),
+            profile=_log_profile(self.settings),
         )
         # ticks count from 1; a killed file's salvage must not hold up control
         sink.start(first=self._state_record(1), salvage_in_background=True)

@@ -61,16 +61,20 @@ class OpenFile:
     """``<stem>.mcap.active`` while written, renamed to ``<stem>.mcap`` by :meth:`finish`."""
 
     def __init__(self, directory: Path, stem: str, metadata: Mapping[str, str],
-                 *, index: int, opened_ns: int, fsync: bool) -> None:
+                 *, index: int, opened_ns: int, fsync: bool, profile: Any = None) -> None:
+        """``profile``: None for JSON channels, else the encoder of another profile
+        (robotd.ros2.log_profile.Ros2LogProfile): its MCAP profile and channel specs."""
         self.active = directory / f"{stem}{ACTIVE_SUFFIX}"
         self.final = directory / f"{stem}.mcap"
         self._fsync = fsync
+        self.profile = profile
         self.stream = self.active.open("xb")
         try:
             self.writer = Writer(
                 self.stream, chunk_size=CHUNK_SIZE_CAP, compression=CompressionType.ZSTD
             )
-            self.writer.start(library=f"robotd/{__version__}")
+            self.writer.start(profile="" if profile is None else profile.mcap_profile,
+                              library=f"robotd/{__version__}")
             self.writer.add_metadata(METADATA_NAME, {
                 **metadata,
                 "robotd_version": __version__,
@@ -97,6 +101,15 @@ class OpenFile:
     def add(self, topic: str, schema: tuple[str, JsonSchema], data: bytes, log_time_ns: int,
             sequence: int) -> None:
         channel = self.channels.get(topic)
+        if channel is None and self.profile is not None:
+            spec = self.profile.channel(topic)
+            channel = self.writer.register_channel(
+                topic, spec.message_encoding,
+                self.writer.register_schema(
+                    spec.schema_name, spec.schema_encoding, spec.schema_data),
+                spec.metadata,
+            )
+            self.channels[topic] = channel
         if channel is None:
             name, body = schema
             schema_id = self.writer.register_schema(

@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import IO, Any
 
 from mcap.exceptions import EndOfFile
-from mcap.records import Attachment, Channel, Chunk, Message, Metadata, Schema
+from mcap.records import Attachment, Channel, Chunk, Header, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
 
@@ -98,6 +98,8 @@ class _Salvaged:
     chunks: int = 0
     good_bytes: int = 0
     error: str | None = None
+    profile: str = ""
+    """The header's profile ("ros2" for the ros2 log profile), kept by the rewrite."""
 
 
 def _read_whole_records(path: Path) -> _Salvaged:
@@ -123,6 +125,8 @@ def _read_whole_records(path: Path) -> _Salvaged:
                     out.chunks += 1
                 elif isinstance(record, Schema | Channel | Message | Metadata | Attachment):
                     out.records.append(record)
+                elif isinstance(record, Header):
+                    out.profile = record.profile
                 out.good_bytes = counting.position
         except Exception as exc:  # a torn tail shows up as any parse error
             if out.good_bytes < size:
@@ -176,7 +180,7 @@ def salvage(path: Path | str, output: Path | str | None = None) -> SalvageReport
     try:
         with target.open("wb") as stream:
             writer = Writer(stream, compression=CompressionType.ZSTD)
-            writer.start(library=f"robotd/{__version__} salvage")
+            writer.start(profile=found.profile, library=f"robotd/{__version__} salvage")
             schema_ids: dict[int, int] = {}
             channel_ids: dict[int, int] = {}
             for record in found.records:

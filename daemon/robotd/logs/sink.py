@@ -101,6 +101,7 @@ class McapLogSink:
         fsync: bool = True,
         budget: Budget | None = None,
         budget_seconds: float = 10.0,
+        profile: Any = None,
     ) -> None:
         if min(rotate_seconds, rotate_bytes, flush_seconds, retry_seconds, queue_size) <= 0:
             raise ValueError("rotate_seconds, rotate_bytes, flush_seconds, retry_seconds and "
@@ -116,6 +117,10 @@ class McapLogSink:
         self._on_event = on_event
         self._clock_ns = clock_ns
         self._fsync = fsync
+        self._profile = profile
+        """None: JSON records (the default). Else an encoder with ``mcap_profile``,
+        ``channel(topic)`` and ``encode(topic, payload, log_time_ns)``
+        (robotd.ros2.log_profile.Ros2LogProfile)."""
         self._sequences: dict[str, Iterator[int]] = {}
         # Rotation hand-over: the writer sets _due (a reason); rotate() counts a request, the
         # writer counts it done. Due only while no request is on its way (so one reason gives
@@ -409,7 +414,8 @@ class McapLogSink:
         self._keep_budget(None)  # room first; below min_free_bytes: OSError, logging stays off
         stem = unique_stem(self.directory, log_file_name(self._clock_ns()))
         current = OpenFile(self.directory, stem, self._metadata, index=self._files,
-                           opened_ns=self._clock_ns(), fsync=self._fsync)
+                           opened_ns=self._clock_ns(), fsync=self._fsync,
+                           profile=self._profile)
         with self._lock:
             self._file_name = str(current.active)
             self._files += 1
@@ -418,8 +424,11 @@ class McapLogSink:
 
     def _write(self, current: OpenFile, record: _Record) -> None:
         try:
-            data = json.dumps(record.payload, separators=(",", ":"), allow_nan=False).encode()
-        except (TypeError, ValueError) as exc:
+            if self._profile is not None:
+                data = self._profile.encode(record.topic, record.payload, record.log_time_ns)
+            else:
+                data = json.dumps(record.payload, separators=(",", ":"), allow_nan=False).encode()
+        except (TypeError, ValueError, KeyError) as exc:
             with self._lock:
                 self._invalid += 1
             _log.debug("not logging %s: %s", record.topic, exc)
