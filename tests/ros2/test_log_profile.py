@@ -44,9 +44,7 @@ def test_rosbags_reads_types_qos_and_messages(tmp_path: Path) -> None:
         types = {c.topic: c.msgtype for c in reader.connections}
         assert types["/odom"] == rt.ODOMETRY
         assert types["/tf"] == rt.TF_MESSAGE
-        assert types["/pose"] == rt.POSE_STAMPED
-        assert {t for t, m in types.items() if m == STRING} == set(offered) - {
-            "/odom", "/tf", "/pose"}
+        assert {t for t, m in types.items() if m == STRING} == set(offered) - {"/odom", "/tf"}
         for connection in reader.connections:
             assert connection.ext.serialization_format == "cdr"
             (qos,) = connection.ext.offered_qos_profiles
