@@ -5,23 +5,14 @@ its parser(s) and sets ``func`` to a handler ``(args) -> int``. Handlers import 
 libraries (zenoh, matplotlib, mcap) themselves so ``robotctl --help`` and light commands
 start fast.
 
-Exit codes (DESIGN.md): 0 success, 1 the asked thing failed, 2 wrong usage.
+Exit codes (docs/robotctl.md): 0 success, 1 the asked thing failed, 2 wrong usage.
 """
 
 from __future__ import annotations
 
 import argparse
-import importlib
 import sys
 from collections.abc import Sequence
-
-# Modules providing sub-commands, in the order they appear in --help.
-COMMAND_MODULES: tuple[str, ...] = (
-    "robotctl.cmd_live",
-    "robotctl.cmd_tune",
-    "robotctl.cmd_logs",
-    "robotctl.cmd_sim",
-)
 
 EXIT_OK = 0
 EXIT_FAILED = 1
@@ -55,13 +46,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
-    for name in COMMAND_MODULES:
-        try:
-            module = importlib.import_module(name)
-        except ModuleNotFoundError as exc:  # a command module not written yet
-            if exc.name != name:
-                raise
-            continue
+    # The command modules import this one (for the exceptions and exit codes): import them
+    # here, when the parser is built, not at the top.
+    from robotctl import cmd_live, cmd_logs, cmd_sim, cmd_tune
+
+    # In the order they appear in --help.
+    for module in (cmd_live, cmd_tune, cmd_logs, cmd_sim):
         module.register(sub)
     return parser
 

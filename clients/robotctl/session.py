@@ -1,7 +1,7 @@
 """Opening a Zenoh session for robotctl, and finding the daemon on it.
 
 Every live command goes through here so that "daemon not reachable" is detected the same way
-and within the same bound (DESIGN.md: say so within 2 s, exit 1, never hang).
+and within the same bound (docs/robotctl.md: say so within 2 s, exit 1, never hang).
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """The Zenoh side of the daemon: session, keys, and the thread -> asyncio hand-off.
 
-Keys (DESIGN.md "Bus contract"), all under ``robot/<name>/``:
+Keys (docs/daemon.md, "Bus contract"), all under ``robot/<name>/``:
 
 - in: ``cmd_vel``, ``goal``, ``stop``, ``tune`` (subscribers); ``config`` and ``status``
   (queryables);

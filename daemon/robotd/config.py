@@ -22,6 +22,7 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from robotd.core.params import ControllerParams
+from robotd.protocol import messages as wire
 
 _STRICT = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True)
 
@@ -47,11 +48,19 @@ class SerialSettings(BaseModel):
     reconnect_interval: float = Field(
         default=0.5, gt=0.0, le=60.0, description="s between attempts to reopen the port"
     )
+    # The ranges are the protocol's (the firmware answers BAD_VALUE outside them): taken from
+    # the protocol module so a value the device refuses never gets past start-up.
     telemetry_period_ms: int = Field(
-        default=20, ge=1, le=1000, description="asked of the firmware at connect (Configure)"
+        default=wire.DEFAULT_TELEMETRY_PERIOD_MS,
+        ge=wire.TELEMETRY_PERIOD_MS_RANGE[0],
+        le=wire.TELEMETRY_PERIOD_MS_RANGE[1],
+        description="asked of the firmware at connect (Configure)",
     )
     watchdog_ms: int = Field(
-        default=300, ge=50, le=10000, description="firmware zeroes PWM after this without command"
+        default=wire.DEFAULT_WATCHDOG_MS,
+        ge=wire.WATCHDOG_MS_RANGE[0],
+        le=wire.WATCHDOG_MS_RANGE[1],
+        description="firmware zeroes PWM after this without command",
     )
 
 
@@ -145,7 +154,7 @@ class ConfigError(Exception):
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """The flags of DESIGN.md's command line contract."""
+    """robotd's command line flags (docs/daemon.md, "Configuration")."""
     parser.add_argument("--config", metavar="FILE", help="TOML settings file")
     parser.add_argument(
         "--sim", action="store_true", default=None, help="drive the simulated base on a pty"

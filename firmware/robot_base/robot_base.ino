@@ -1,7 +1,7 @@
 // robot_base: encoder counting, motor PWM and a serial link to robotd. Nothing more.
 //
 // Board: Arduino Uno (ATmega328P, 16 MHz). Protocol: schemas/serial-protocol.md.
-// Pins (DESIGN.md, from the course's dual-motor test):
+// Pins (firmware/README.md, from the course's dual-motor test):
 //   left motor  PWM 5 (+) / 6 (-), encoder A 2 (INT0), B 7
 //   right motor PWM 10 (+) / 11 (-), encoder A 3 (INT1), B 8
 // Signs (firmware/README.md): a positive MotorCommand drives that wheel forward, and its count

@@ -21,6 +21,7 @@ from robotd.config import (
     unknown_keys,
     validate,
 )
+from robotd.protocol import messages as wire
 from robotd.service import build_parser, main
 
 REPO = Path(__file__).resolve().parents[2]
@@ -174,3 +175,33 @@ def test_console_script_exit_code_2(tmp_path: Path) -> None:
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2
     assert f"{cfg}: controller.period: Input should be greater than 0" in proc.stderr
+
+
+def _serial_cases() -> list[tuple[str, int, bool]]:
+    """(field, value, accepted by the protocol) at and just past each end of its range."""
+    cases = []
+    for field, (lo, hi) in (("telemetry_period_ms", wire.TELEMETRY_PERIOD_MS_RANGE),
+                            ("watchdog_ms", wire.WATCHDOG_MS_RANGE)):
+        cases += [(field, lo - 1, False), (field, lo, True), (field, hi, True),
+                  (field, hi + 1, False)]
+    return cases
+
+
+@pytest.mark.parametrize(("field", "value", "ok"), _serial_cases())
+def test_serial_ranges_are_the_protocols(tmp_path: Path, field: str, value: int, ok: bool,
+                                         capsys: pytest.CaptureFixture[str]) -> None:
+    """The config accepts exactly what the firmware accepts in a Configure (no BAD_VALUE)."""
+    settings = {"telemetry_period_ms": wire.DEFAULT_TELEMETRY_PERIOD_MS,
+                "watchdog_ms": wire.DEFAULT_WATCHDOG_MS, field: value}
+    assert (wire.configure_problem(wire.Configure(**settings)) is None) is ok
+    cfg = _write(tmp_path, f"[serial]\n{field} = {value}\n")
+    if ok:
+        assert getattr(load_settings(cfg).serial, field) == value
+        return
+    assert main(["--config", str(cfg)]) == 2
+    assert f"{cfg}: serial.{field}: Input should be" in capsys.readouterr().err
+
+
+def test_serial_defaults_are_the_firmwares() -> None:
+    assert Settings().serial.telemetry_period_ms == wire.DEFAULT_TELEMETRY_PERIOD_MS
+    assert Settings().serial.watchdog_ms == wire.DEFAULT_WATCHDOG_MS

@@ -15,7 +15,8 @@ integrated exactly (``omega`` and the wheel angle are closed-form over a step), 
 size only matters for the pose, which is integrated as circular arcs every ``params.step``.
 
 Signs: positive PWM drives that wheel forward, and the wheel angle (hence its encoder count)
-increases when the wheel drives the robot forward, on both sides (DESIGN.md convention).
+increases when the wheel drives the robot forward, on both sides (the sign convention of
+firmware/README.md).
 """
 
 from __future__ import annotations
