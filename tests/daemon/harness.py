@@ -1,4 +1,4 @@
-"""The daemon as a subprocess against a simulated base, and a Zenoh client to talk to it.
+"""The daemon (tests.daemon_harness) against a simulated base, and a Zenoh client of it.
 
 The test owns the simulated base (``SimBase`` in this process, so ground truth is at hand) and
 starts ``python -m robotd --port <sim path>``: the same code path as a robot on /dev/ttyACM0.
@@ -10,10 +10,6 @@ from __future__ import annotations
 
 import contextlib
 import json
-import os
-import signal
-import subprocess
-import sys
 import threading
 import time
 from collections.abc import Iterator
@@ -23,9 +19,9 @@ from typing import Any
 
 import zenoh
 
-from .helpers import client_config, free_port, wait_for
+from tests.daemon_harness import STARTUP_TIMEOUT, Robotd, running_robotd, wait_for
 
-STARTUP_TIMEOUT = 20.0  # s; generous: the test machine is shared
+from .helpers import client_config
 
 
 @dataclass
@@ -114,6 +110,17 @@ class Client:
             self.put("cmd_vel", {"linear": linear, "angular": angular})
             time.sleep(1.0 / rate)
 
+    def wait_ticks(self, n: int, timeout: float = 10.0) -> dict[str, Any]:
+        """The odom of the ``n``-th control tick after the latest one seen (a hold measured in
+        the daemon's ticks, not in wall time: a loaded machine ticks late, never fewer)."""
+        first = self.rec["odom"].latest()["tick"]
+
+        def ticked() -> Any:
+            odom = self.rec["odom"].latest()
+            return odom if odom["tick"] >= first + n else None
+
+        return wait_for(ticked, timeout)
+
     def wait_mode(self, mode: str, timeout: float = 5.0) -> dict[str, Any]:
         def ok() -> Any:
             odom = self.rec["odom"].latest()
@@ -122,72 +129,25 @@ class Client:
         return wait_for(ok, timeout)
 
 
-class DaemonProcess:
-    def __init__(self, tmp: Path, serial_port: str, name: str = "bot", *args: str,
-                 env: dict[str, str] | None = None) -> None:
-        self.tmp = tmp
-        self.name = name
-        self.zport = free_port()
-        self.endpoint = f"tcp/127.0.0.1:{self.zport}"
-        self.log_dir = tmp / "logs"
-        self.stderr_path = tmp / "robotd.stderr"
-        self.argv = [
-            sys.executable, "-m", "robotd", "--port", serial_port, "--name", name,
-            "--listen", self.endpoint, "--log-dir", str(self.log_dir), *args,
-        ]
-        self.env = {k: v for k, v in os.environ.items() if k not in ("NOTIFY_SOCKET",
-                                                                       "WATCHDOG_USEC")}
-        self.env.update(env or {})
-        self.proc: subprocess.Popen[bytes] | None = None
-        self.started_at = 0.0
-
-    def start(self) -> DaemonProcess:
-        self._stderr = self.stderr_path.open("wb")
-        self.started_at = time.monotonic()
-        self.proc = subprocess.Popen(self.argv, stderr=self._stderr, stdout=subprocess.DEVNULL,
-                                     env=self.env)
-        return self
-
-    def stderr(self) -> str:
-        return self.stderr_path.read_text(errors="replace")
-
-    def stop(self, sig: int = signal.SIGTERM, timeout: float = 10.0) -> int:
-        assert self.proc is not None
-        if self.proc.poll() is None:
-            self.proc.send_signal(sig)
-        try:
-            return self.proc.wait(timeout)
-        finally:
-            self._stderr.close()
-
-    def kill(self) -> None:
-        if self.proc is not None and self.proc.poll() is None:
-            self.proc.kill()
-            self.proc.wait(5)
-
-
 @contextlib.contextmanager
-def running_daemon(tmp: Path, serial_port: str, *args: str, name: str = "bot",
-                   env: dict[str, str] | None = None) -> Iterator[tuple[DaemonProcess, Client]]:
-    """A started daemon with a connected client that has seen its first odom."""
-    daemon = DaemonProcess(tmp, serial_port, name, *args, env=env).start()
-    client = None
-    try:
-        assert daemon.proc is not None
-        deadline = time.monotonic() + STARTUP_TIMEOUT
-        while True:  # the client may come up before the daemon's listener: retry
-            try:
-                client = Client(daemon.endpoint, name)
-                break
-            except zenoh.ZError:
-                if daemon.proc.poll() is not None or time.monotonic() > deadline:
-                    raise AssertionError(f"daemon did not start:\n{daemon.stderr()}") from None
-                time.sleep(0.1)
-        wait_for(lambda: len(client.rec["odom"]) > 0 or daemon.proc.poll() is not None,
-                 STARTUP_TIMEOUT)
-        assert daemon.proc.poll() is None, f"daemon exited:\n{daemon.stderr()}"
-        yield daemon, client
-    finally:
-        if client is not None:
+def running_daemon(tmp: Path, serial_port: str | None, *args: str, name: str = "bot",
+                   env: dict[str, str] | None = None, link_up: bool = True,
+                   ) -> Iterator[tuple[Robotd, Client]]:
+    """A ready daemon (``--sim`` when ``serial_port`` is None) with a connected client that has
+    seen its first odom, and the link up unless ``link_up=False``."""
+    with running_robotd(tmp, *args, name=name, port=serial_port, env=env,
+                        link_up=False) as daemon:
+        # READY=1 came after the first tick: the daemon's listener is up, connecting works.
+        client = Client(daemon.endpoint, name)
+        try:
+            wait_for(lambda: len(client.rec["odom"]) > 0 or not daemon.alive(), STARTUP_TIMEOUT)
+            assert daemon.alive(), f"daemon exited:\n{daemon.stderr()}"
+            if link_up:
+                def up() -> bool:
+                    status = client.rec["status"].latest()
+                    return status is not None and status["link"]["state"] == "up"
+
+                wait_for(up, STARTUP_TIMEOUT, what=f"link up\n{daemon.stderr()[-3000:]}")
+            yield daemon, client
+        finally:
             client.close()
-        daemon.kill()

@@ -3,9 +3,6 @@
 from __future__ import annotations
 
 import json
-import time
-from collections.abc import Callable
-from typing import Any
 
 import zenoh
 
@@ -23,15 +20,3 @@ def client_config(endpoint: str) -> zenoh.Config:
     cfg.insert_json5("scouting/multicast/enabled", "false")
     cfg.insert_json5("scouting/gossip/enabled", "false")
     return cfg
-
-
-def wait_for(pred: Callable[[], Any], timeout: float = 5.0, step: float = 0.02) -> Any:
-    """Poll ``pred`` until truthy (returns it) or fail after ``timeout`` s."""
-    deadline = time.monotonic() + timeout
-    while True:
-        got = pred()
-        if got:
-            return got
-        if time.monotonic() > deadline:
-            raise AssertionError(f"condition not met within {timeout} s: {pred}")
-        time.sleep(step)

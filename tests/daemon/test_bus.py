@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 import json
 import time
+from collections.abc import Callable
 
 import zenoh
 
@@ -39,16 +40,26 @@ def test_zenoh_config_file_is_the_base(tmp_path) -> None:  # type: ignore[no-unt
     assert json.loads(cfg.get_json("mode")) == "client"  # not given here: the file's
 
 
+def _until(pred: Callable[[], object], what: str, timeout: float = 20.0) -> None:
+    """Block (the event loop too, on purpose) until ``pred()`` holds."""
+    deadline = time.monotonic() + timeout
+    while not pred():
+        assert time.monotonic() < deadline, f"not within {timeout} s: {what}"
+        time.sleep(0.005)
+
+
 def test_burst_is_one_wakeup_and_queries_are_answered_on_the_loop() -> None:
     settings = _settings()
 
     async def main() -> tuple[list[list[Inbound]], Bus, list[tuple[bool, bytes]]]:
         batches: list[list[Inbound]] = []
+        drained = asyncio.Event()
         loop = asyncio.get_running_loop()
         bus: Bus
 
         def handler(items: list[Inbound]) -> None:
             batches.append(items)
+            drained.set()
             for item in items:
                 if item.query is not None:
                     bus.reply(item.query, {"size": item.size})
@@ -57,21 +68,27 @@ def test_burst_is_one_wakeup_and_queries_are_answered_on_the_loop() -> None:
         bus.open()
         client = zenoh.open(client_config(settings.listen[0]))
         try:
-            await asyncio.sleep(0.3)  # subscriptions propagate
+            pubs = {k: client.declare_publisher(f"robot/unit/{k}") for k in ("cmd_vel", "stop",
+                                                                             "goal")}
+            querier = client.declare_querier("robot/unit/config", timeout=10.0)
+            # The client sends only once it knows of the bus's subscribers and queryable.
+            _until(lambda: all(p.matching_status.matching for p in pubs.values())
+                   and querier.matching_status.matching, "the bus's declarations")
             # The loop is blocked for the whole burst (this is sync code): every sample
             # lands in the deque and exactly one wake-up is scheduled.
             for i in range(50):
-                client.put("robot/unit/cmd_vel", json.dumps({"i": i}))
-            client.put("robot/unit/stop", b"")
-            client.put("robot/unit/goal", b"x" * (MAX_PAYLOAD_BYTES + 1))
-            time.sleep(0.5)
+                pubs["cmd_vel"].put(json.dumps({"i": i}))
+            pubs["stop"].put(b"")
+            pubs["goal"].put(b"x" * (MAX_PAYLOAD_BYTES + 1))
+            # Still blocked: wait for all 52 to be queued (the hand-off's own deque).
+            _until(lambda: len(bus._queue) == 52, "52 samples queued")
             assert bus.stop_flag.is_set()  # raised on the Zenoh thread already
             assert batches == []
-            await asyncio.sleep(0.2)
+            await asyncio.wait_for(drained.wait(), 20)
             answers: list[tuple[bool, bytes]] = []
 
             def ask() -> None:
-                for r in client.get("robot/unit/config", payload=b'{"a": 1}', timeout=5):
+                for r in querier.get(payload=b'{"a": 1}'):
                     answers.append((r.ok is not None, (r.ok or r.err).payload.to_bytes()))
 
             await asyncio.to_thread(ask)
@@ -82,6 +99,7 @@ def test_burst_is_one_wakeup_and_queries_are_answered_on_the_loop() -> None:
 
     batches, bus, answers = asyncio.run(main())
     first = batches[0]
+    assert len(first) == 52  # the whole burst in one batch
     # In order per key (samples of different keys are not ordered with respect to each other).
     assert [json.loads(it.payload)["i"] for it in first if it.key == "cmd_vel"] == list(range(50))
     assert sorted(it.key for it in first if it.key != "cmd_vel") == ["goal", "stop"]

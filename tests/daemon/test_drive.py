@@ -22,9 +22,9 @@ import pytest
 from robotd.messages import Event, Odom, Status, Wheels
 from robotd.sim import SimBase
 from robotd.sim.device import FIRMWARE_VERSION
+from tests.daemon_harness import Robotd, wait_for
 
-from .harness import Client, DaemonProcess, running_daemon
-from .helpers import wait_for
+from .harness import Client, running_daemon
 
 
 @pytest.fixture(scope="module")
@@ -39,7 +39,7 @@ def sim(tmp_path_factory: pytest.TempPathFactory) -> Iterator[SimBase]:
 @pytest.fixture(scope="module")
 def robot(
     sim: SimBase, tmp_path_factory: pytest.TempPathFactory
-) -> Iterator[tuple[DaemonProcess, Client]]:
+) -> Iterator[tuple[Robotd, Client]]:
     with running_daemon(tmp_path_factory.mktemp("daemon"), sim.path, name="t1") as pair:
         yield pair
 
@@ -61,7 +61,7 @@ def _settle(client: Client, sim: SimBase) -> None:
     wait_for(lambda: sim.snapshot().pwm == (0, 0))
     wait_for(lambda: all(abs(s.speed) < 1e-3 for s in (sim.snapshot().state.left,
                                                         sim.snapshot().state.right)))
-    time.sleep(0.25)  # two more ticks: odometry has the final counts
+    client.wait_ticks(2)  # two more ticks: odometry has the final counts
 
 
 def _delta(a: tuple[float, float, float], b: tuple[float, float, float]) -> tuple[float, float]:
@@ -70,7 +70,7 @@ def _delta(a: tuple[float, float, float], b: tuple[float, float, float]) -> tupl
     return along, math.remainder(b[2] - a[2], 2 * math.pi)
 
 
-def test_alive_and_status(robot: tuple[DaemonProcess, Client]) -> None:
+def test_alive_and_status(robot: tuple[Robotd, Client]) -> None:
     daemon, client = robot
     assert client.alive()
     status = wait_for(lambda: client.rec["status"].latest())
@@ -84,7 +84,7 @@ def test_alive_and_status(robot: tuple[DaemonProcess, Client]) -> None:
     assert "listening on " + daemon.endpoint in daemon.stderr()
 
 
-def test_published_payloads_match_their_models(robot: tuple[DaemonProcess, Client]) -> None:
+def test_published_payloads_match_their_models(robot: tuple[Robotd, Client]) -> None:
     _, client = robot
     wait_for(lambda: all(len(client.rec[k]) for k in ("odom", "wheels", "status")))
     for key, model in (("odom", Odom), ("wheels", Wheels), ("status", Status)):
@@ -95,7 +95,7 @@ def test_published_payloads_match_their_models(robot: tuple[DaemonProcess, Clien
     Event.model_validate(client.wait_event("rejected", after=t))
 
 
-def test_forward_0_2_m_s_for_2_s(robot: tuple[DaemonProcess, Client], sim: SimBase) -> None:
+def test_forward_0_2_m_s_for_2_s(robot: tuple[Robotd, Client], sim: SimBase) -> None:
     _, client = robot
     _settle(client, sim)
     truth0, odom0 = _truth(sim), _odom(client)
@@ -112,7 +112,7 @@ def test_forward_0_2_m_s_for_2_s(robot: tuple[DaemonProcess, Client], sim: SimBa
     assert odom_turn == pytest.approx(turn, abs=0.01)
 
 
-def test_turn_in_place(robot: tuple[DaemonProcess, Client], sim: SimBase) -> None:
+def test_turn_in_place(robot: tuple[Robotd, Client], sim: SimBase) -> None:
     _, client = robot
     _settle(client, sim)
     truth0, odom0 = _truth(sim), _odom(client)
@@ -126,7 +126,7 @@ def test_turn_in_place(robot: tuple[DaemonProcess, Client], sim: SimBase) -> Non
     assert odom_turn == pytest.approx(turn, abs=0.03)
 
 
-def test_deadman_stops_the_wheels(robot: tuple[DaemonProcess, Client], sim: SimBase) -> None:
+def test_deadman_stops_the_wheels(robot: tuple[Robotd, Client], sim: SimBase) -> None:
     _, client = robot
     _settle(client, sim)
     t = time.monotonic()
@@ -144,7 +144,7 @@ def test_deadman_stops_the_wheels(robot: tuple[DaemonProcess, Client], sim: SimB
     assert wheels["left"]["pwm"] == 0 and wheels["right"]["pwm"] == 0
 
 
-def test_goal_reached(robot: tuple[DaemonProcess, Client], sim: SimBase) -> None:
+def test_goal_reached(robot: tuple[Robotd, Client], sim: SimBase) -> None:
     _, client = robot
     _settle(client, sim)
     x, y, theta = _odom(client)
@@ -157,7 +157,7 @@ def test_goal_reached(robot: tuple[DaemonProcess, Client], sim: SimBase) -> None
     assert "x=" in reached["text"]
     client.wait_mode("idle")
     wait_for(lambda: sim.snapshot().pwm == (0, 0), timeout=3.0)
-    time.sleep(0.3)
+    client.wait_ticks(3)
     ox, oy, otheta = _odom(client)
     assert math.hypot(ox - gx, oy - gy) < 0.03
     assert abs(math.remainder(otheta - theta, 2 * math.pi)) < 0.1
@@ -166,19 +166,19 @@ def test_goal_reached(robot: tuple[DaemonProcess, Client], sim: SimBase) -> None
     assert math.hypot(tx1 - tx, ty1 - ty) == pytest.approx(0.3, abs=0.05)
 
 
-def test_stop_beats_goal_and_velocity(robot: tuple[DaemonProcess, Client], sim: SimBase) -> None:
+def test_stop_beats_goal_and_velocity(robot: tuple[Robotd, Client], sim: SimBase) -> None:
     _, client = robot
     _settle(client, sim)
     x, y, theta = _odom(client)
     t = time.monotonic()
     client.put("goal", {"x": x + 2 * math.cos(theta), "y": y + 2 * math.sin(theta)})
     client.wait_mode("goal")
-    time.sleep(0.3)
+    client.wait_ticks(3)
     client.put("stop", b"\xff not even json")  # any payload means stop
     client.wait_mode("stop")
     assert client.wait_event("goal_aborted", after=t)
     wait_for(lambda: sim.snapshot().pwm == (0, 0), timeout=2.0)
-    time.sleep(0.5)  # held: nothing new was commanded
+    client.wait_ticks(5)  # held: nothing new was commanded
     assert client.rec["odom"].latest()["mode"] == "stop"
     assert sim.snapshot().pwm == (0, 0)
     # The same from velocity mode.
@@ -190,26 +190,43 @@ def test_stop_beats_goal_and_velocity(robot: tuple[DaemonProcess, Client], sim: 
 
 
 def test_gain_change_takes_effect_without_a_jump(
-    robot: tuple[DaemonProcess, Client], sim: SimBase
+    robot: tuple[Robotd, Client], sim: SimBase
 ) -> None:
     _, client = robot
     _settle(client, sim)
     ok, before = client.config()
     assert ok
-    driver = threading.Thread(target=client.drive, args=(0.2, 0.0, 2.5))
+    done = threading.Event()
+
+    def drive() -> None:  # cmd_vel at 20 Hz (the deadman wants one within 0.5 s) until done
+        while not done.wait(0.05):
+            client.put("cmd_vel", {"linear": 0.2, "angular": 0.0})
+
+    driver = threading.Thread(target=drive)
     driver.start()
-    time.sleep(1.3)  # steady state
-    t = time.monotonic()
-    change = {"controller": {"pid_left": {"kp": 9.0, "ki": 60.0},
-                             "pid_right": {"kp": 9.0, "ki": 60.0}}}
-    ok, reply = client.config(change)
-    driver.join()
+    try:
+        def steady() -> bool:
+            recent = client.rec["wheels"].snapshot()[-5:]
+            return len(recent) == 5 and all(
+                w[side]["target"] > 5.0
+                and abs(w[side]["measured"] - w[side]["target"]) < 0.1 * w[side]["target"]
+                for _, w in recent for side in ("left", "right"))
+
+        wait_for(steady, timeout=10.0)
+        t = time.monotonic()
+        change = {"controller": {"pid_left": {"kp": 9.0, "ki": 60.0},
+                                 "pid_right": {"kp": 9.0, "ki": 60.0}}}
+        ok, reply = client.config(change)
+        applied = client.wait_event("config_applied", after=t)
+        client.wait_ticks(3)  # still driving after the change
+    finally:
+        done.set()
+        driver.join()
     assert ok, reply
     assert reply["revision"] == before["revision"] + 1
     assert reply["config"]["controller"]["pid_left"]["kp"] == 9.0
     assert reply["config"]["controller"]["pid_right"]["ki"] == 60.0
     assert reply["config"]["controller"]["pid_left"]["ff_velocity"] == 11.0  # kept
-    applied = client.wait_event("config_applied", after=t)
     _settle(client, sim)
     # The tick that applied the change: the last wheels message stamped before the event.
     wheels = client.rec["wheels"].since(t - 1.5)
@@ -247,11 +264,13 @@ BAD_INPUTS = [
 
 
 def test_every_bad_payload_is_answered_and_changes_nothing(
-    robot: tuple[DaemonProcess, Client], sim: SimBase
+    robot: tuple[Robotd, Client], sim: SimBase
 ) -> None:
     _, client = robot
     _settle(client, sim)
-    time.sleep(1.1)  # let the previous second's event budget refill
+    # Rejection events are rate-limited per key in the daemon's own (wall) time: a budget
+    # refills after 1 s, whatever the load, so this wait is exact, not a guess.
+    time.sleep(1.1)
     before = wait_for(lambda: client.rec["status"].latest())["errors"]["rejected"]
     pwm_changes = len(sim.pwm_history())
     t = time.monotonic()
@@ -261,7 +280,7 @@ def test_every_bad_payload_is_answered_and_changes_nothing(
     rejected = client.events_since(t, "rejected")
     for key, _, reason in BAD_INPUTS:
         assert any(e["key"] == key and reason in e["text"] for e in rejected), (key, reason)
-    time.sleep(0.5)
+    client.wait_ticks(5)
     assert len(sim.pwm_history()) == pwm_changes  # the motors never moved
     assert sim.snapshot().pwm == (0, 0)
     assert all(o["mode"] == "stop" for o in client.rec["odom"].since(t))
@@ -289,7 +308,7 @@ def test_every_bad_payload_is_answered_and_changes_nothing(
     ],
 )
 def test_bad_config_changes_are_refused(
-    robot: tuple[DaemonProcess, Client], payload: bytes, reason: str
+    robot: tuple[Robotd, Client], payload: bytes, reason: str
 ) -> None:
     _, client = robot
     _, before = client.config()
@@ -300,7 +319,7 @@ def test_bad_config_changes_are_refused(
     assert after == before
 
 
-def test_limited_not_refused(robot: tuple[DaemonProcess, Client], sim: SimBase) -> None:
+def test_limited_not_refused(robot: tuple[Robotd, Client], sim: SimBase) -> None:
     _, client = robot
     _settle(client, sim)
     t = time.monotonic()
@@ -313,7 +332,7 @@ def test_limited_not_refused(robot: tuple[DaemonProcess, Client], sim: SimBase) 
     _settle(client, sim)
 
 
-def test_tuning_experiment_runs_and_ends(robot: tuple[DaemonProcess, Client], sim: SimBase) -> None:
+def test_tuning_experiment_runs_and_ends(robot: tuple[Robotd, Client], sim: SimBase) -> None:
     _, client = robot
     _settle(client, sim)
     t = time.monotonic()
@@ -329,7 +348,7 @@ def test_tuning_experiment_runs_and_ends(robot: tuple[DaemonProcess, Client], si
     _settle(client, sim)
 
 
-def test_unplug_link_down_then_replug(robot: tuple[DaemonProcess, Client], sim: SimBase) -> None:
+def test_unplug_link_down_then_replug(robot: tuple[Robotd, Client], sim: SimBase) -> None:
     _, client = robot
     _settle(client, sim)
     client.put("cmd_vel", {"linear": 0.0, "angular": 0.0})  # leave "stop" (stop is held)
@@ -343,7 +362,7 @@ def test_unplug_link_down_then_replug(robot: tuple[DaemonProcess, Client], sim: 
     wheels = client.rec["wheels"].latest()
     assert (wheels["left"]["pwm"], wheels["right"]["pwm"]) == (0, 0)
     client.put("cmd_vel", {"linear": 0.2, "angular": 0.0})  # ignored while down
-    time.sleep(0.3)
+    client.wait_ticks(3)
     assert client.rec["odom"].latest()["mode"] == "link_down"
     assert client.rec["wheels"].latest()["left"]["pwm"] == 0
     wait_for(lambda: client.rec["status"].latest()["link"]["state"] != "up", timeout=3.0)

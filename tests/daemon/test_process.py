@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import asyncio
-import os
+import json
 import signal
 import socket
 import subprocess
@@ -17,9 +17,10 @@ from mcap.reader import make_reader
 from robotd.config import load_settings
 from robotd.service import Daemon
 from robotd.sim import SimBase
+from tests.daemon_harness import wait_for
 
-from .harness import Client, DaemonProcess, running_daemon
-from .helpers import free_port, wait_for
+from .harness import running_daemon
+from .helpers import free_port
 
 
 def _messages(log_dir: Path, topic: str) -> list[bytes]:
@@ -49,36 +50,22 @@ def _assert_zeroed_by_a_command(sim: SimBase) -> None:
 def test_signal_zeroes_motors_closes_logs_exits_0(
     sig: int, sim_base: SimBase, tmp_path: Path
 ) -> None:
-    notify_name = f"robotd-test-notify-{os.getpid()}-{int(sig)}"
-    rx = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
-    rx.bind(b"\0" + notify_name.encode())
-    rx.settimeout(5)
-    env = {"NOTIFY_SOCKET": "@" + notify_name, "WATCHDOG_USEC": "400000"}
-    try:
-        with running_daemon(tmp_path, sim_base.path, name="sig", env=env) as (daemon, client):
-            # READY=1 once the loop ticks, then WATCHDOG=1 from the ticking loop, STATUS=.
-            seen: list[str] = []
-            deadline = time.monotonic() + 5
-            while time.monotonic() < deadline and not (
-                "READY=1" in seen and "WATCHDOG=1" in seen
-                and any(s.startswith("STATUS=mode") for s in seen)
-            ):
-                seen.extend(rx.recv(4096).decode().split("\n"))
-            assert "READY=1" in seen and "WATCHDOG=1" in seen, seen
-            assert any(s.startswith("STATUS=mode") for s in seen), seen
-            client.drive(0.2, 0.0, 0.6)
-            assert sim_base.snapshot().pwm != (0, 0)
-            rc = daemon.stop(sig)
-            assert rc == 0, daemon.stderr()
-            _assert_zeroed_by_a_command(sim_base)
-            assert "stopping on signal" in daemon.stderr()
-            while True:  # STOPPING=1 was the last word
-                more = rx.recv(4096).decode()
-                if "STOPPING=1" in more:
-                    break
-    finally:
-        rx.close()
-    import json
+    env = {"WATCHDOG_USEC": "400000"}
+    with running_daemon(tmp_path, sim_base.path, name="sig", env=env) as (daemon, client):
+        # READY=1 once the loop ticks (the harness waited for it), then WATCHDOG=1 from the
+        # ticking loop, and STATUS= once per status period.
+        assert "READY=1" in daemon.notices.lines
+        daemon.wait_notice("WATCHDOG=1", timeout=10)
+        daemon.wait_notice("STATUS=mode", timeout=10)
+        client.drive(0.2, 0.0, 0.6)
+        assert sim_base.snapshot().pwm != (0, 0)
+        rc = daemon.stop(sig)
+        assert rc == 0, daemon.stderr()
+        _assert_zeroed_by_a_command(sim_base)
+        assert "stopping on signal" in daemon.stderr()
+        daemon.wait_notice("STOPPING=1", timeout=5)  # said before exiting: already queued
+        stopping = daemon.notices.lines.index("STOPPING=1")
+        assert not any(line.startswith("READY") for line in daemon.notices.lines[stopping:])
 
     motor = [json.loads(m) for m in _messages(daemon.log_dir, "/serial/motor")]
     assert any(m["left"] > 0 for m in motor)
@@ -89,7 +76,7 @@ def test_signal_zeroes_motors_closes_logs_exits_0(
 
 
 def test_sim_flag_runs_its_own_base(tmp_path: Path) -> None:
-    with running_daemon(tmp_path, "/nonexistent", "--sim", name="simbot") as (daemon, client):
+    with running_daemon(tmp_path, None, name="simbot") as (daemon, client):
         assert "simulated base on" in daemon.stderr()
         x0 = client.rec["odom"].latest()["x"]
         client.drive(0.2, 0.0, 1.0)
@@ -117,7 +104,8 @@ def test_listen_port_taken_exits_1(tmp_path: Path) -> None:
 
 
 def test_serial_port_missing_keeps_running_link_down(tmp_path: Path) -> None:
-    with running_daemon(tmp_path, str(tmp_path / "no-such-tty"), name="nolink") as (d, client):
+    with running_daemon(tmp_path, str(tmp_path / "no-such-tty"), name="nolink",
+                        link_up=False) as (d, client):
         assert client.rec["odom"].latest()["mode"] == "link_down"
         status = wait_for(lambda: client.rec["status"].latest())
         assert status["link"]["state"] == "down"
@@ -153,25 +141,13 @@ def test_crash_in_a_task_stops_motors_and_exits_1(sim_base: SimBase, tmp_path: P
 
 
 def test_client_sees_daemon_go_away(sim_base: SimBase, tmp_path: Path) -> None:
-    daemon = DaemonProcess(tmp_path, sim_base.path, "gone").start()
-    try:
-        deadline = time.monotonic() + 20
-        while True:
-            try:
-                client = Client(daemon.endpoint, "gone")
-                break
-            except Exception:
-                assert time.monotonic() < deadline, daemon.stderr()
-                time.sleep(0.1)
-        try:
-            wait_for(client.alive, timeout=10)
-            assert daemon.stop() == 0
-            stopping = wait_for(lambda: client.events_since(0, "stopping"), timeout=3)
-            assert "motors zeroed" in stopping[0]["text"]
-        finally:
-            client.close()
-    finally:
-        daemon.kill()
+    with running_daemon(tmp_path, sim_base.path, name="gone") as (daemon, client):
+        wait_for(client.alive, timeout=10)
+        t = time.monotonic()
+        assert daemon.stop() == 0
+        stopping = wait_for(lambda: client.events_since(t, "stopping"), timeout=10)
+        assert "motors zeroed" in stopping[0]["text"]
+        wait_for(lambda: not client.alive(), timeout=10)  # its liveliness token went with it
 
 
 def test_journald_lines_have_priority_and_no_timestamp(capsys: pytest.CaptureFixture[str]) -> None:

@@ -21,8 +21,9 @@ from typing import Any
 import pytest
 import zenoh
 
+from tests.conftest import console_script, unavailable
+
 from .secure import (
-    REPO,
     Inbox,
     config,
     free_port,
@@ -32,14 +33,12 @@ from .secure import (
     wait_for,
 )
 
-ROBOTD = REPO / ".venv" / "bin" / "robotd"
-ROBOTCTL = REPO / ".venv" / "bin" / "robotctl"
+ROBOTD = console_script("robotd")
+ROBOTCTL = console_script("robotctl")
 NAMES = ("alpha", "beta")
 
-pytestmark = [
-    pytest.mark.skipif(shutil.which("openssl") is None, reason="openssl not installed"),
-    pytest.mark.skipif(not ROBOTD.exists(), reason="no .venv/bin/robotd"),
-]
+if shutil.which("openssl") is None:
+    unavailable("openssl not installed", "apt install openssl")
 
 
 @dataclass

@@ -14,11 +14,6 @@ INSTALL = REPO / "deploy" / "install.sh"
 # Commands that act on the running system: install.sh must not call them under --root.
 SYSTEM_TOOLS = ("systemctl", "udevadm", "useradd", "usermod", "groupadd", "userdel")
 
-pytestmark = pytest.mark.skipif(
-    not (REPO / "deploy" / "robotd.toml").exists(),
-    reason="deploy/robotd.toml (the daemon's example config) is not written yet",
-)
-
 
 @pytest.fixture
 def spy(tmp_path: Path) -> Path:
@@ -33,13 +28,13 @@ def spy(tmp_path: Path) -> Path:
 
 
 def run(*args: str, spy: Path | None = None, env: dict[str, str] | None = None,
-        ) -> subprocess.CompletedProcess[str]:
+        as_user: tuple[str, ...] = ()) -> subprocess.CompletedProcess[str]:
     full_env = dict(os.environ)
     full_env.pop("DESTDIR", None)
     if spy is not None:
         full_env["PATH"] = f"{spy}:{full_env['PATH']}"
     full_env.update(env or {})
-    return subprocess.run(["bash", str(INSTALL), *args], capture_output=True, text=True,
+    return subprocess.run([*as_user, "bash", str(INSTALL), *args], capture_output=True, text=True,
                           timeout=300, env=full_env, check=False)
 
 
@@ -169,9 +164,10 @@ def test_bad_arguments_are_refused(tmp_path: Path, spy: Path, args: list[str], c
     assert not (tmp_path / "spy.log").exists()
 
 
-@pytest.mark.skipif(os.geteuid() == 0, reason="root may install to /")
 def test_the_real_root_needs_root() -> None:
-    done = run("--no-venv")
+    # Root (as in CI) runs it as nobody: what an ordinary user would see.
+    nobody = ("setpriv", "--reuid=65534", "--regid=65534", "--clear-groups", "--")
+    done = run("--no-venv", as_user=nobody if os.geteuid() == 0 else ())
     assert done.returncode == 1
     assert "needs root" in done.stderr
 

@@ -20,6 +20,8 @@ from pathlib import Path
 import pytest
 import zenoh
 
+from tests.conftest import unavailable
+
 from .secure import (
     ZENOH_DIR,
     Inbox,
@@ -32,7 +34,8 @@ from .secure import (
     wait_for,
 )
 
-pytestmark = pytest.mark.skipif(shutil.which("openssl") is None, reason="openssl not installed")
+if shutil.which("openssl") is None:
+    unavailable("openssl not installed", "apt install openssl")
 
 KEYS = "robot/bot"
 # After the operator's command has gone through, how long a viewer's earlier commands get to

@@ -20,6 +20,8 @@ from typing import Any
 import pytest
 import zenoh
 
+from tests.conftest import console_script, unavailable
+
 from .secure import (
     REPO,
     ZENOH_DIR,
@@ -33,13 +35,11 @@ from .secure import (
     wait_for,
 )
 
-ROBOTD = REPO / ".venv" / "bin" / "robotd"
+ROBOTD = console_script("robotd")
 KEYS = "robot/bot"
 
-pytestmark = [
-    pytest.mark.skipif(shutil.which("openssl") is None, reason="openssl not installed"),
-    pytest.mark.skipif(not ROBOTD.exists(), reason="no .venv/bin/robotd"),
-]
+if shutil.which("openssl") is None:
+    unavailable("openssl not installed", "apt install openssl")
 
 
 @dataclass

@@ -17,6 +17,8 @@ from pathlib import Path
 
 import pytest
 
+from tests.conftest import unavailable
+
 REPO = Path(__file__).resolve().parents[2]
 RULES = REPO / "deploy" / "99-robotd.rules"
 SANDBOX = Path(__file__).with_name("udev_sandbox.sh")
@@ -98,16 +100,16 @@ def test_parser_rejects_broken_rules(text: str, message: str) -> None:
 
 def sandboxed_udev(rules: Path, vid: str, pid: str) -> str:
     if os.geteuid() != 0:
-        pytest.skip("udevadm test in a private mount namespace needs root")
+        unavailable("udevadm test in a private mount namespace needs root")
     for tool in ("udevadm", "unshare"):
         if shutil.which(tool) is None:
-            pytest.skip(f"{tool} not installed (apt install udev util-linux)")
+            unavailable(f"{tool} not installed", "apt install udev util-linux")
     done = subprocess.run(["unshare", "-m", "--propagation", "private", "sh", str(SANDBOX),
                            str(rules), vid, pid],
                           capture_output=True, text=True, timeout=60, check=False)
     out = done.stdout + done.stderr
     if "unshare failed" in out or ("mount: " in out and "permission denied" in out.lower()):
-        pytest.skip(f"no private mount namespace here: {out.strip()[:200]}")
+        unavailable(f"no private mount namespace here: {out.strip()[:200]}")
     assert done.returncode == 0, out
     return out
 

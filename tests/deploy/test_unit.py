@@ -2,14 +2,16 @@
 
 from __future__ import annotations
 
-import os
 import re
 import shlex
 import shutil
 import subprocess
+import sys
 from pathlib import Path
 
 import pytest
+
+from tests.conftest import unavailable
 
 REPO = Path(__file__).resolve().parents[2]
 UNIT = REPO / "deploy" / "robotd.service"
@@ -40,9 +42,7 @@ def systemd_analyze() -> str:
     """The tool's path; CI must have it (systemd is in .ci/run's apt list), elsewhere skip."""
     tool = shutil.which("systemd-analyze")
     if tool is None:
-        if os.environ.get("CI"):
-            pytest.fail("systemd-analyze missing in CI: install the systemd package")
-        pytest.skip("systemd-analyze not installed (apt install systemd)")
+        unavailable("systemd-analyze not installed", "apt install systemd")
     return tool
 
 
@@ -105,13 +105,9 @@ def test_exec_start_uses_the_installed_venv_and_its_directories(
 
 def test_exec_start_flags_are_robotds(unit: dict[str, dict[str, list[str]]]) -> None:
     """Every flag the unit passes is one robotd's command line knows."""
-    robotd = REPO / ".venv" / "bin" / "robotd"
-    if not robotd.exists():
-        pytest.skip("no .venv/bin/robotd")
-    done = subprocess.run([str(robotd), "--help"], capture_output=True, text=True, timeout=60,
-                          check=False)
-    if "--config" not in done.stdout:
-        pytest.skip("robotd's command line is not built yet")
+    done = subprocess.run([sys.executable, "-m", "robotd", "--help"], capture_output=True,
+                          text=True, timeout=60, check=False)
+    assert done.returncode == 0, done.stderr
     for flag in shlex.split(one(unit, "ExecStart"))[1::2]:
         assert flag in done.stdout, f"robotd --help does not list {flag}"
 

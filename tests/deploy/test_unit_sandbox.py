@@ -25,11 +25,13 @@ from pathlib import Path
 import pytest
 import zenoh
 
+from tests.conftest import console_script, unavailable
+
 from .secure import Inbox, free_port, wait_for
 
 REPO = Path(__file__).resolve().parents[2]
 UNIT = REPO / "deploy" / "robotd.service"
-ROBOTD = REPO / ".venv" / "bin" / "robotd"
+ROBOTD = console_script("robotd")
 MANAGER = Path(__file__).with_name("user_manager.sh")
 # A user manager cannot switch users or own system directories; the test unit drops these.
 SYSTEM_ONLY = ("User=", "Group=", "SupplementaryGroups=", "StateDirectory", "WorkingDirectory=",
@@ -73,14 +75,12 @@ class Manager:
 @pytest.fixture(scope="module")
 def manager() -> Iterator[Manager]:
     if os.geteuid() != 0:
-        pytest.skip("a private systemd manager in a mount namespace needs root")
+        unavailable("a private systemd manager in a mount namespace needs root")
     for tool in ("unshare", "nsenter", "systemctl", "systemd-run"):
         if shutil.which(tool) is None:
-            pytest.skip(f"{tool} not installed")
+            unavailable(f"{tool} not installed", "apt install systemd util-linux")
     if not Path("/lib/systemd/systemd").exists():
-        pytest.skip("no /lib/systemd/systemd")
-    if not ROBOTD.exists():
-        pytest.skip("no .venv/bin/robotd")
+        unavailable("no /lib/systemd/systemd", "apt install systemd")
     runtime = tempfile.mkdtemp(prefix="robotd-test-", dir="/run")
     proc = subprocess.Popen(["unshare", "-m", "--propagation", "private", "sh", str(MANAGER),
                              runtime], stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
@@ -89,7 +89,7 @@ def manager() -> Iterator[Manager]:
         def up() -> bool:
             if proc.poll() is not None:
                 out = proc.stdout.read().decode() if proc.stdout else ""
-                pytest.skip(f"cannot start a private systemd manager here: {out[:200]}")
+                unavailable(f"cannot start a private systemd manager here: {out[:200]}")
             return Path(runtime, "systemd", "private").is_socket()
         wait_for(up, timeout=30)
         yield m
@@ -180,7 +180,7 @@ def test_robotd_runs_with_the_units_proc_view(tmp_path: Path) -> None:
     """ProcSubset=pid and ProtectProc=invisible, which the manager above may not apply, done by
     hand: a procfs with only process directories, mounted in a private mount namespace."""
     if os.geteuid() != 0 or shutil.which("unshare") is None:
-        pytest.skip("mounting a procfs in a private mount namespace needs root and unshare")
+        unavailable("mounting a procfs in a private mount namespace needs root and unshare")
     port = free_port()
     script = ('mount -t proc -o subset=pid,hidepid=invisible robotd-test /proc || exit 99; '
               f'test ! -e /proc/cpuinfo || exit 98; exec "$0" --sim --name procview '
@@ -199,7 +199,7 @@ def test_robotd_runs_with_the_units_proc_view(tmp_path: Path) -> None:
             if proc.poll() is not None:
                 err = proc.stderr.read().decode() if proc.stderr else ""
                 if proc.returncode in (98, 99) or "unshare failed" in err:
-                    pytest.skip(f"cannot mount a pid-only procfs here ({proc.returncode})")
+                    unavailable(f"cannot mount a pid-only procfs here ({proc.returncode})")
                 raise AssertionError(f"robotd exited {proc.returncode}: {err[-2000:]}")
             return len(odom.items) >= 5
 

@@ -10,6 +10,8 @@ from pathlib import Path
 
 import pytest
 
+from tests.conftest import unavailable
+
 ROOT = Path(__file__).resolve().parents[2]
 FIRMWARE = ROOT / "firmware"
 FLASH_MAX = 32256  # ATmega328P 32 KiB minus the Optiboot bootloader
@@ -24,10 +26,8 @@ def _require(tools: tuple[str, ...], files: tuple[Path, ...] = ()) -> None:
     missing += [str(f) for f in files if not f.exists()]
     if not missing:
         return
-    message = f"firmware toolchain missing: {', '.join(missing)}"
-    if os.environ.get("CI"):
-        pytest.fail(message + " (CI is set: the toolchain must be installed)")
-    pytest.skip(message + " (apt install gcc-avr avr-libc arduino-core-avr g++)")
+    unavailable(f"firmware toolchain missing: {', '.join(missing)}",
+                "apt install gcc-avr avr-libc arduino-core-avr g++")
 
 
 def _make(build_dir: Path, *targets: str) -> str:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 import subprocess
 from collections.abc import Iterator
 from pathlib import Path
@@ -16,6 +15,8 @@ from hil_support import (
     Harness,
     toolchain_problem,
 )
+
+from tests.conftest import unavailable
 
 
 def _make(directory: Path) -> None:
@@ -31,9 +32,8 @@ def built() -> None:
     """Build the harness and the firmware (incremental), or skip/fail per the CI rule."""
     problem = toolchain_problem()
     if problem:
-        if os.environ.get("CI"):
-            pytest.fail(f"HIL toolchain missing in CI: {problem}")
-        pytest.skip(f"HIL toolchain missing: {problem}")
+        unavailable(f"HIL toolchain missing: {problem}", "apt install simavr libsimavr-dev "
+                    "gcc-avr avr-libc arduino-core-avr pkg-config")
     _make(FIRMWARE / "hil")
     _make(FIRMWARE)
     assert HARNESS.exists() and ROBOT_BASE_ELF.exists()

@@ -8,75 +8,27 @@ Zenoh: one loopback client session on a free port, no scouting.
 from __future__ import annotations
 
 import json
-import shutil
 import signal
-import subprocess
-import sys
 import threading
 import time
 from pathlib import Path
 from typing import Any
 
 import pytest
+import zenoh
 from hil_support import Harness, TraceRow
 
 from tests.conftest import pick_free_port
-
-zenoh = pytest.importorskip("zenoh")
+from tests.daemon.helpers import client_config
+from tests.daemon_harness import Robotd
 
 RADIUS, TRACK = 0.033, 0.16  # the daemon's default geometry (robotd --print-config)
 NAME = "hil"
 
 
-def _robotd() -> list[str] | None:
-    exe = Path(sys.executable).with_name("robotd")
-    if exe.exists():
-        return [str(exe)]
-    found = shutil.which("robotd")
-    return [found] if found else None
-
-
-def _client_config(endpoint: str) -> Any:
-    cfg = zenoh.Config()
-    cfg.insert_json5("mode", '"client"')
-    cfg.insert_json5("connect/endpoints", json.dumps([endpoint]))
-    cfg.insert_json5("listen/endpoints", "[]")
-    cfg.insert_json5("scouting/multicast/enabled", "false")
-    cfg.insert_json5("scouting/gossip/enabled", "false")
-    return cfg
-
-
 def wheel_targets(v: float, w: float) -> tuple[float, float]:
     """The course's inverse kinematics: wheel rad/s for body (v, w)."""
     return (v - w * TRACK / 2) / RADIUS, (v + w * TRACK / 2) / RADIUS
-
-
-class Daemon:
-    def __init__(self, port: str, endpoint: str, log_dir: Path, stderr: Path) -> None:
-        cmd = _robotd()
-        assert cmd is not None
-        self._err = stderr.open("ab")
-        self.proc = subprocess.Popen(
-            [*cmd, "--port", port, "--name", NAME, "--listen", endpoint,
-             "--log-dir", str(log_dir)],
-            stdout=subprocess.DEVNULL, stderr=self._err,
-        )
-
-    def kill(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGKILL)
-        self.proc.wait(timeout=10)
-        self._err.close()
-
-    def stop(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
-        self._err.close()
 
 
 class CmdVel:
@@ -128,7 +80,6 @@ def _mean(xs: list[float]) -> float:
     return sum(xs) / len(xs)
 
 
-@pytest.mark.skipif(_robotd() is None, reason="daemon not built yet")
 def test_robotd_holds_wheel_targets_and_the_watchdog_catches_its_death(
     start_harness, tmp_path: Path, bus_endpoint: str
 ) -> None:
@@ -137,8 +88,7 @@ def test_robotd_holds_wheel_targets_and_the_watchdog_catches_its_death(
     h = start_harness("--link", str(link), "--trace-period", "0.01", "--boot-delay", "1.0",
                       speed=1.0)
     assert link.resolve() == Path(h.pty).resolve()
-    errlog = tmp_path / "robotd.stderr"
-    daemon = Daemon(str(link), bus_endpoint, tmp_path / "logs", errlog)
+    daemon = Robotd(tmp_path, name=NAME, port=str(link), listen=bus_endpoint)
     sess = None
     cmd = None
     try:
@@ -159,7 +109,7 @@ def test_robotd_holds_wheel_targets_and_the_watchdog_catches_its_death(
             right = _mean([r.wheel_speed_right for r in rows])
             print(f"cmd_vel ({v}, {w}): target {target_left:.3f}/{target_right:.3f} rad/s, "
                   f"model {left:.3f}/{right:.3f}")
-            assert left == pytest.approx(target_left, rel=0.03), (v, w, errlog.read_text()[-2000:])
+            assert left == pytest.approx(target_left, rel=0.03), (v, w, daemon.stderr()[-2000:])
             assert right == pytest.approx(target_right, rel=0.03), (v, w)
             said = wheels[-5:]
             assert _mean([s["left"]["target"] for s in said]) == pytest.approx(target_left,
@@ -170,7 +120,7 @@ def test_robotd_holds_wheel_targets_and_the_watchdog_catches_its_death(
         # The daemon dies mid-drive: the firmware's watchdog stops both motors by itself.
         cmd.value = (0.2, 0.0)
         time.sleep(1.0)
-        daemon.kill()
+        daemon.stop(signal.SIGKILL)
         rows = _wait(lambda: _stopped(h), 10, "PWM 0 after the daemon died")
         final = rows[-1].rx_bytes
         last_rx = next(r.time_s for r in rows if r.rx_bytes == final)
@@ -179,7 +129,8 @@ def test_robotd_holds_wheel_targets_and_the_watchdog_catches_its_death(
         assert stopped.time_s - last_rx <= 0.300 + 0.020 + 0.010
 
         # A restarted daemon resets the board (DTR), handshakes and drives again.
-        daemon = Daemon(str(link), bus_endpoint, tmp_path / "logs", errlog)
+        daemon.close()
+        daemon = Robotd(tmp_path, name=NAME, port=str(link), listen=bus_endpoint)
         _wait(lambda: len(h.reset_times()) >= 2, 20, "the restarted daemon's DTR reset")
         rows = _wait(lambda: [r for r in h.trace() if r.resets >= 2
                               and r.wheel_speed_left > 0.8 * wheel_targets(0.2, 0)[0]],
@@ -191,12 +142,12 @@ def test_robotd_holds_wheel_targets_and_the_watchdog_catches_its_death(
             cmd.close()
         if sess is not None:
             sess.close()
-        daemon.stop()
+        daemon.close()
 
 
 def _try_open(endpoint: str) -> Any:
     try:
-        return zenoh.open(_client_config(endpoint))
+        return zenoh.open(client_config(endpoint))
     except Exception:
         return None
 

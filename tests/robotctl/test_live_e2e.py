@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import os
-import signal
 import subprocess
 import sys
 import time
@@ -12,26 +11,26 @@ from collections.abc import Iterator
 
 import pytest
 
-from tests.conftest import pick_free_port
+from tests.daemon_harness import Robotd, running_robotd, wait_for
 
 
 class Robot:
-    def __init__(self, endpoint: str, proc: subprocess.Popen[str]) -> None:
-        self.endpoint = endpoint
-        self.proc = proc
+    def __init__(self, daemon: Robotd) -> None:
+        self.daemon = daemon
+        self.endpoint = daemon.endpoint
 
-    def ctl(self, *argv: str, timeout: float = 30.0) -> subprocess.CompletedProcess[str]:
-        return subprocess.run(
-            [sys.executable, "-m", "robotctl", "--connect", self.endpoint, *argv],
-            capture_output=True,
-            text=True,
-            timeout=timeout,
-        )
+    def ctl(self, *argv: str, timeout: float = 60.0) -> subprocess.CompletedProcess[str]:
+        return self.daemon.ctl(*argv, timeout=timeout)
 
     def odom(self) -> dict:
         proc = self.ctl("echo", "odom", "--json", "--count", "1", "--timeout", "5")
         assert proc.returncode == 0, proc.stderr
         return json.loads(proc.stdout.splitlines()[-1])
+
+    def at_rest(self) -> dict | None:
+        """The odom once the robot stands still, else None."""
+        odom = self.odom()
+        return odom if abs(odom["v"]) < 0.02 else None
 
     def mode(self) -> str:
         proc = self.ctl("status", "--json")
@@ -41,30 +40,8 @@ class Robot:
 
 @pytest.fixture(scope="module")
 def robot(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Robot]:
-    endpoint = f"tcp/127.0.0.1:{pick_free_port()}"
-    logs = tmp_path_factory.mktemp("logs")
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "robotd", "--sim", "--listen", endpoint, "--log-dir", str(logs)],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-        text=True,
-        env={**os.environ, "PYTHONUNBUFFERED": "1"},
-    )
-    robot = Robot(endpoint, proc)
-    try:
-        deadline = time.monotonic() + 20
-        while robot.ctl("status").returncode != 0:
-            assert proc.poll() is None, proc.stderr.read() if proc.stderr else ""
-            assert time.monotonic() < deadline, "robotd --sim did not come up"
-            time.sleep(0.2)
-        yield robot
-    finally:
-        proc.send_signal(signal.SIGTERM)
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+    with running_robotd(tmp_path_factory.mktemp("robotd")) as daemon:
+        yield Robot(daemon)
 
 
 def test_status_text_and_json(robot: Robot) -> None:
@@ -101,10 +78,9 @@ def test_cmd_vel_drives_then_stops(robot: Robot) -> None:
     x0 = robot.odom()["x"]
     proc = robot.ctl("cmd-vel", "0.2", "0", "--duration", "1.5")
     assert proc.returncode == 0, proc.stderr
-    time.sleep(0.5)  # let it come to rest after the zero command
-    odom = robot.odom()
+    # It comes to rest after the zero command.
+    odom = wait_for(robot.at_rest, timeout=20)
     assert odom["x"] - x0 > 0.15  # about 0.3 m less the acceleration ramp
-    assert abs(odom["v"]) < 0.02
 
 
 def test_gains_set_and_get(robot: Robot) -> None:
@@ -176,8 +152,7 @@ def test_teleop_in_a_terminal_drives_and_stops_on_quit(robot: Robot) -> None:
         assert b"q quit" in read_until(b"q quit")
         os.write(primary, b"ww")
         assert b"v=+0.10 m/s" in read_until(b"v=+0.10 m/s")
-        time.sleep(1.5)
-        assert robot.odom()["v"] > 0.05
+        wait_for(lambda: robot.odom()["v"] > 0.05, timeout=20)
         os.write(primary, b"\x1b[A")  # arrow up: one more step
         assert b"v=+0.15 m/s" in read_until(b"v=+0.15 m/s")
         os.write(primary, b"q")
@@ -188,6 +163,5 @@ def test_teleop_in_a_terminal_drives_and_stops_on_quit(robot: Robot) -> None:
             proc.kill()
             proc.wait()
         os.close(primary)
-    time.sleep(0.5)
-    odom = robot.odom()
-    assert odom["x"] - x0 > 0.05 and abs(odom["v"]) < 0.02
+    odom = wait_for(robot.at_rest, timeout=20)
+    assert odom["x"] - x0 > 0.05

@@ -1,82 +1,27 @@
 """robotctl step / tune --method relay against a real ``robotd --sim`` (subprocesses,
-Zenoh on a free loopback port). Skipped while the daemon does not subscribe to ``tune``."""
+Zenoh on a free loopback port)."""
 
 from __future__ import annotations
 
 import json
-import os
-import signal
-import subprocess
-import sys
-import time
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 
-from robotd import bus
+from tests.daemon_harness import Robotd, running_robotd
 
-pytestmark = pytest.mark.skipif(
-    "tune" not in bus.INPUT_KEYS, reason="robotd does not subscribe to robot/<name>/tune yet"
-)
 NAME = "tunee2e"
 
 
-def robotctl(endpoint: str, *argv: str, timeout: float = 30.0) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "robotctl", "--name", NAME, "--connect", endpoint, *argv],
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-    )
-
-
 @pytest.fixture
-def daemon(tmp_path: Path, free_port: int) -> Iterator[str]:
-    endpoint = f"tcp/127.0.0.1:{free_port}"
-    err_path = tmp_path / "robotd.stderr"
-    err = err_path.open("w")  # a file, not a pipe nobody reads (it could fill and block)
-    proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "robotd",
-            "--sim",
-            "--name",
-            NAME,
-            "--listen",
-            endpoint,
-            "--log-dir",
-            str(tmp_path / "logs"),
-        ],
-        stdout=subprocess.DEVNULL,
-        stderr=err,
-        env={**os.environ, "PYTHONUNBUFFERED": "1"},
-    )
-    try:
-        deadline = time.monotonic() + 15
-        while True:
-            st = robotctl(endpoint, "status", "--json", timeout=10)
-            if st.returncode == 0 and json.loads(st.stdout)["status"]["link"]["state"] == "up":
-                break
-            if proc.poll() is not None or time.monotonic() > deadline:
-                pytest.fail(f"robotd --sim did not come up: {st.stderr}\n{err_path.read_text()}")
-            time.sleep(0.3)
-        yield endpoint
-    finally:
-        proc.send_signal(signal.SIGTERM)
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-        err.close()
+def daemon(tmp_path: Path) -> Iterator[Robotd]:
+    with running_robotd(tmp_path, name=NAME) as robotd:
+        yield robotd
 
 
-def test_step_then_relay_tune_and_apply(daemon: str, tmp_path: Path) -> None:
-    step = robotctl(
-        daemon,
-        "step",
+def test_step_then_relay_tune_and_apply(daemon: Robotd, tmp_path: Path) -> None:
+    step = daemon.ctl("step",
         "left",
         "8",
         "--duration",
@@ -93,8 +38,7 @@ def test_step_then_relay_tune_and_apply(daemon: str, tmp_path: Path) -> None:
     assert abs(r["steady_state_error"]) < 0.5
     assert (tmp_path / "step.png").stat().st_size > 10_000
 
-    tune = robotctl(
-        daemon, "tune", "left", "--method", "relay", "--duration", "5", "--json", "--apply"
+    tune = daemon.ctl("tune", "left", "--method", "relay", "--duration", "5", "--json", "--apply"
     )
     assert tune.returncode == 0, tune.stderr
     got = json.loads(tune.stdout)
@@ -108,15 +52,15 @@ def test_step_then_relay_tune_and_apply(daemon: str, tmp_path: Path) -> None:
     assert res["model"]["time_constant"] == pytest.approx(0.07, rel=0.4)
     applied = got["applied"]["change"]["controller"]["pid_left"]
     assert applied["kp"] == pytest.approx(res["gains"]["tyreus-luyben"]["kp"])
-    config = robotctl(daemon, "gains", "get", "--json")
+    config = daemon.ctl("gains", "get", "--json")
     assert config.returncode == 0, config.stderr
     shown = json.loads(config.stdout)
     live = shown["left"] if "left" in shown else shown["config"]["controller"]["pid_left"]
     assert live["kp"] == pytest.approx(applied["kp"]) and live["ki"] == pytest.approx(applied["ki"])
 
 
-def test_refused_experiment_is_exit_1_with_the_reason(daemon: str) -> None:
+def test_refused_experiment_is_exit_1_with_the_reason(daemon: Robotd) -> None:
     # bias 113 (feedforward at 8 rad/s) + 250 is beyond pwm_max
-    bad = robotctl(daemon, "tune", "left", "--method", "relay", "--amplitude", "250")
+    bad = daemon.ctl("tune", "left", "--method", "relay", "--amplitude", "250")
     assert bad.returncode == 1
     assert "refused" in bad.stderr and "pwm_max" in bad.stderr
