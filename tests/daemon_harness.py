@@ -71,11 +71,15 @@ class Notices:
             left = deadline - time.monotonic()
             if left <= 0:
                 raise AssertionError(f"no such notice within {timeout} s; got {self.lines}")
-            if not alive():
-                raise AssertionError(f"the daemon exited; its notices: {self.lines}")
-            self.sock.settimeout(min(left, 0.5))  # wakes up to notice the daemon's death
-            with contextlib.suppress(TimeoutError):
+            running = alive()
+            # Wake up now and then to notice the daemon's death; once dead, only read what it
+            # sent before exiting (still queued in the socket).
+            self.sock.settimeout(min(left, 0.5) if running else 0.0)
+            try:
                 self.lines += self.sock.recv(4096).decode(errors="replace").split("\n")
+            except (TimeoutError, BlockingIOError):
+                if not running:
+                    raise AssertionError(f"the daemon exited; its notices: {self.lines}") from None
 
     def close(self) -> None:
         self.sock.close()

@@ -140,8 +140,9 @@ def test_deadman_stops_the_wheels(robot: tuple[Robotd, Client], sim: SimBase) ->
     after = client.wait_mode("idle")
     assert after["limited_v"] == 0.0 or after["limited_v"] < 0.15
     wait_for(lambda: sim.snapshot().pwm == (0, 0), timeout=3.0)
-    wheels = client.rec["wheels"].latest()
-    assert wheels["left"]["pwm"] == 0 and wheels["right"]["pwm"] == 0
+    # What the daemon says arrives a little after what it did (the sim has it first).
+    wait_for(lambda: (w := client.rec["wheels"].latest())["left"]["pwm"] == 0
+             and w["right"]["pwm"] == 0, timeout=3.0)
 
 
 def test_goal_reached(robot: tuple[Robotd, Client], sim: SimBase) -> None:
@@ -359,7 +360,9 @@ def test_unplug_link_down_then_replug(robot: tuple[Robotd, Client], sim: SimBase
     down = client.wait_mode("link_down", timeout=5.0)
     assert down["limited_v"] == 0.0
     client.wait_event("link_down", after=t)
-    wheels = client.rec["wheels"].latest()
+    # The wheels of that same tick (published just after its odom).
+    wheels = wait_for(lambda: next((w for w in client.rec["wheels"].since(t)
+                                    if w["tick"] >= down["tick"]), None))
     assert (wheels["left"]["pwm"], wheels["right"]["pwm"]) == (0, 0)
     client.put("cmd_vel", {"linear": 0.2, "angular": 0.0})  # ignored while down
     client.wait_ticks(3)

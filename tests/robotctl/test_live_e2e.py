@@ -152,7 +152,8 @@ def test_teleop_in_a_terminal_drives_and_stops_on_quit(robot: Robot) -> None:
         assert b"q quit" in read_until(b"q quit")
         os.write(primary, b"ww")
         assert b"v=+0.10 m/s" in read_until(b"v=+0.10 m/s")
-        wait_for(lambda: robot.odom()["v"] > 0.05, timeout=20)
+        # It drives: faster than 0.05 m/s and more than 5 cm from where it stood.
+        wait_for(lambda: (o := robot.odom())["v"] > 0.05 and o["x"] - x0 > 0.06, timeout=20)
         os.write(primary, b"\x1b[A")  # arrow up: one more step
         assert b"v=+0.15 m/s" in read_until(b"v=+0.15 m/s")
         os.write(primary, b"q")
