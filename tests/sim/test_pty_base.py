@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -35,16 +36,38 @@ def virtual(tmp_path: Path):
     sim.close()
 
 
+def _deliver(sim: SimBase, frames_rx: int, timeout: float = 10.0) -> None:
+    """Virtual clock: hand the host's bytes to the device, letting no time pass, until it has
+    received ``frames_rx`` frames (the tty moves bytes to the master side when it gets to)."""
+    deadline = time.monotonic() + timeout
+    while sim.counters().frames_rx < frames_rx:
+        assert time.monotonic() < deadline, f"device got {sim.counters().frames_rx} frames"
+        sim.advance(0.0)
+        time.sleep(0.002)
+
+
+def _read_until(port: serial.Serial, dec: Decoder, done: Callable[[list[object]], bool],
+                timeout: float = 10.0) -> list[object]:
+    deadline = time.monotonic() + timeout
+    msgs: list[object] = []
+    while not done(msgs):
+        assert time.monotonic() < deadline, f"only {msgs}"
+        msgs += [f.message for f in read_frames(port, dec)]
+        time.sleep(0.002)
+    return msgs
+
+
 def test_virtual_clock_over_a_real_pty(virtual: SimBase) -> None:
     assert os.path.islink(virtual.path)
     assert os.readlink(virtual.path) == virtual.pty_path
     with serial.Serial(virtual.path, 115200, timeout=0) as port:
         dec = Decoder()
+        received = virtual.counters().frames_rx
         port.write(encode(HelloRequest(), 0))
         port.flush()
-        time.sleep(0.01)  # let the tty move the bytes to the master side
+        _deliver(virtual, received + 1)
         virtual.advance(1.0)
-        deadline = time.monotonic() + 2
+        deadline = time.monotonic() + 10
         frames: list[Frame] = []
         while time.monotonic() < deadline and len(frames) < 52:
             frames += read_frames(port, dec)
@@ -53,12 +76,12 @@ def test_virtual_clock_over_a_real_pty(virtual: SimBase) -> None:
         assert kinds.count(Hello) == 2  # boot + answer
         assert kinds.count(Telemetry) == 50
         assert dec.stats.errors == 0
+        received = virtual.counters().frames_rx
         port.write(encode(Ping(token=9), 1) + encode(MotorCommand(120, 120), 2))
         port.flush()
-        time.sleep(0.01)
+        _deliver(virtual, received + 2)
         virtual.advance(0.1)
-        time.sleep(0.01)
-        got = [f.message for f in read_frames(port, dec)]
+        got = _read_until(port, dec, lambda msgs: Pong(9) in msgs)
         assert Pong(9) in got
         assert virtual.snapshot().pwm == (120, 120)
 
@@ -78,8 +101,7 @@ def test_unplug_removes_the_path_and_replug_restores_it(virtual: SimBase) -> Non
         port.reset_input_buffer()
         virtual.reboot()
         virtual.advance(0.02)
-        time.sleep(0.02)
-        msgs = [f.message for f in read_frames(port, Decoder())]
+        msgs = _read_until(port, Decoder(), lambda msgs: len(msgs) > 0)
         assert isinstance(msgs[0], Hello)
 
 
