@@ -13,6 +13,7 @@ import math
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -67,6 +68,13 @@ def boot(start_harness, connect, *args: str, speed: float = 0.0) -> tuple[Harnes
     return h, c
 
 
+def _wait_until(pred, what: str, timeout: float = 30.0) -> None:  # type: ignore[no-untyped-def]
+    deadline = time.monotonic() + timeout
+    while not pred():
+        assert time.monotonic() < deadline, f"not within {timeout} s: {what}"
+        time.sleep(0.02)
+
+
 def test_hello_on_open_and_on_request(start_harness, connect) -> None:
     h, c = boot(start_harness, connect)
     first = c.frames[0]
@@ -74,6 +82,8 @@ def test_hello_on_open_and_on_request(start_harness, connect) -> None:
     hello = first.message
     assert hello.protocol_version == PROTOCOL_VERSION
     assert (hello.telemetry_period_ms, hello.watchdog_ms) == (20, 300)
+    # The harness prints RESET on its stdout, read by a thread: wait for the line to arrive.
+    _wait_until(lambda: h.reset_times(), "the harness's RESET line")
     assert len(h.reset_times()) == 1, "opening the pty resets the chip once (DTR)"
 
     tel = c.wait_for(Telemetry).message
@@ -254,8 +264,6 @@ def _last_rx_time(rows: list[TraceRow]) -> float:
 
 
 def _wait_rows(h: Harness, pred, timeout: float = 30.0) -> None:
-    import time
-
     deadline = time.monotonic() + timeout
     while True:
         rows = h.trace()
