@@ -173,6 +173,7 @@ def test_the_real_root_needs_root() -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(900)  # pip downloads and installs every dependency into a fresh venv
 def test_full_install_gives_a_robotd_that_runs(tmp_path: Path, spy: Path) -> None:
     """The one test with the venv: pip installs the checkout and its dependencies."""
     root = tmp_path / "root"

@@ -12,6 +12,8 @@ import pytest
 
 from tests.conftest import unavailable
 
+pytestmark = pytest.mark.timeout(600)  # full AVR builds, each make given up to 300 s
+
 ROOT = Path(__file__).resolve().parents[2]
 FIRMWARE = ROOT / "firmware"
 FLASH_MAX = 32256  # ATmega328P 32 KiB minus the Optiboot bootloader

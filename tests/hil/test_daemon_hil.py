@@ -22,6 +22,8 @@ from tests.conftest import pick_free_port
 from tests.daemon.helpers import client_config
 from tests.daemon_harness import Robotd
 
+pytestmark = pytest.mark.timeout(600)  # may be the test that builds the harness and firmware
+
 RADIUS, TRACK = 0.033, 0.16  # the daemon's default geometry (robotd --print-config)
 NAME = "hil"
 

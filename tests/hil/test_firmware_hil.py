@@ -33,6 +33,9 @@ from robotd.protocol import (
     TelemetryFlags,
 )
 
+# The first test builds the harness and the firmware (the session fixture `built`).
+pytestmark = pytest.mark.timeout(600)
+
 # The harness's default motor model (robot_hil --help): wheel rad/s = gain * (duty - d) / (1 - d)
 GAIN, DEADBAND = 20.95, 25.0 / 255.0
 TRACE_PERIOD = 0.005
