@@ -9,6 +9,7 @@ other; a viewer cannot command either.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import shutil
 import subprocess
@@ -22,6 +23,7 @@ import pytest
 import zenoh
 
 from tests.conftest import console_script, unavailable
+from tests.daemon_harness import Robotd, running_robotd
 
 from .secure import (
     Inbox,
@@ -33,7 +35,6 @@ from .secure import (
     wait_for,
 )
 
-ROBOTD = console_script("robotd")
 ROBOTCTL = console_script("robotctl")
 NAMES = ("alpha", "beta")
 
@@ -46,7 +47,7 @@ class Fleet:
     port: int
     certs: Path
     work: Path
-    procs: dict[str, subprocess.Popen[bytes]] = field(default_factory=dict)
+    robots: dict[str, Robotd] = field(default_factory=dict)
 
     @property
     def endpoint(self) -> str:
@@ -76,37 +77,26 @@ def fleet(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Fleet]:
     done = make_certs(certs, "--name", "router", clients=("operator", "viewer", *NAMES))
     assert done.returncode == 0, done.stderr
     f = Fleet(free_port(), certs, work)
-    router = zenoh.open(config(localized("fleet-router.json5", certs, work),
-                               listen=f.endpoint))
-    try:
+    with contextlib.ExitStack() as stack:
+        # The router first: the robots are Zenoh clients, which refuse to start without it.
+        router = zenoh.open(config(localized("fleet-router.json5", certs, work),
+                                   listen=f.endpoint))
+        stack.callback(router.close)
         for name in NAMES:
-            f.procs[name] = subprocess.Popen(
-                [str(ROBOTD), "--sim", "--name", name, "--zenoh-config",
-                 str(f.robot_config(name)), "--connect", f.endpoint,
-                 "--log-dir", str(work / f"logs-{name}")],
-                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+            (work / name).mkdir()
+            f.robots[name] = stack.enter_context(running_robotd(
+                work / name, "--zenoh-config", str(f.robot_config(name)),
+                "--connect", f.endpoint, name=name, listen=None, link_up=False))
         with session(f.client_config("operator")) as op:
             def both_alive() -> bool:
-                for name, proc in f.procs.items():
-                    if proc.poll() is not None:
-                        err = proc.stderr.read().decode() if proc.stderr else ""
-                        raise AssertionError(f"robotd {name} exited: {err[-3000:]}")
+                for name, robot in f.robots.items():
+                    assert robot.alive(), f"robotd {name} exited: {robot.stderr()[-3000:]}"
                 alive = {str(r.ok.key_expr) for r in op.liveliness().get("robot/*/alive",
                                                                          timeout=1.0)
                          if r.ok is not None}
                 return alive == {f"robot/{n}/alive" for n in NAMES}
             wait_for(both_alive, timeout=30, step=0.2)
         yield f
-    finally:
-        for proc in f.procs.values():
-            proc.terminate()
-        for proc in f.procs.values():
-            try:
-                proc.wait(timeout=30)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
-        router.close()
 
 
 class Watch:

@@ -21,6 +21,7 @@ import pytest
 import zenoh
 
 from tests.conftest import console_script, unavailable
+from tests.daemon_harness import Robotd, running_robotd
 
 from .secure import (
     REPO,
@@ -48,7 +49,7 @@ class Daemon:
     port: int
     certs: Path
     work: Path
-    proc: subprocess.Popen[bytes]
+    robotd: Robotd
 
     def client_config(self, who: str) -> zenoh.Config:
         path = localized(f"{who}-{self.scheme}.json5", self.certs, self.work)
@@ -64,34 +65,10 @@ def daemon(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFact
     shutil.copy(ZENOH_DIR / "users.example.txt", certs / "users.txt")
     robot_config = localized(f"robot-{request.param}.json5", certs, work)
     port = free_port()
-    proc = subprocess.Popen(
-        [str(ROBOTD), "--sim", "--name", "bot", "--zenoh-config", str(robot_config),
-         "--listen", f"tls/127.0.0.1:{port}", "--log-dir", str(work / "logs")],
-        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    d = Daemon(request.param, port, certs, work, proc)
-    try:
-        def up() -> zenoh.Session | None:
-            if proc.poll() is not None:
-                err = proc.stderr.read().decode() if proc.stderr else ""
-                raise AssertionError(f"robotd exited {proc.returncode}: {err[-3000:]}")
-            try:
-                return zenoh.open(d.client_config("operator"))
-            except zenoh.ZError:
-                return None
-        s = wait_for(up, timeout=30, step=0.2)
-        try:  # up once its liveliness token is there (declared after the session opened)
-            wait_for(lambda: [r for r in s.liveliness().get(f"{KEYS}/alive", timeout=1.0)
-                              if r.ok is not None], timeout=30)
-        finally:
-            s.close()
-        yield d
-    finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+    # READY=1 comes after the first tick: the TLS listener and the liveliness token are up.
+    with running_robotd(work, "--zenoh-config", str(robot_config), name="bot",
+                        listen=f"tls/127.0.0.1:{port}", link_up=False) as robotd:
+        yield Daemon(request.param, port, certs, work, robotd)
 
 
 def odometry(inbox: Inbox) -> list[dict[str, Any]]:
@@ -209,31 +186,13 @@ def secure_toml(tmp_path: Path, edit: bool) -> tuple[Path, int]:
 
 def test_the_example_config_edited_as_documented_serves_the_secure_bus(tmp_path: Path) -> None:
     toml, port = secure_toml(tmp_path, edit=True)
-    proc = subprocess.Popen([str(ROBOTD), "--sim", "--config", str(toml), "--log-dir",
-                             str(tmp_path / "logs")],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    try:
-        d = Daemon("mtls", port, tmp_path / "certs", tmp_path, proc)
+    with running_robotd(tmp_path, "--config", str(toml), listen=None,
+                        link_up=False) as robotd:
+        d = Daemon("mtls", port, tmp_path / "certs", tmp_path, robotd)
         odom = Inbox()
-
-        def connected() -> zenoh.Session | None:
-            if proc.poll() is not None:
-                err = proc.stderr.read().decode() if proc.stderr else ""
-                raise AssertionError(f"robotd exited {proc.returncode}: {err[-3000:]}")
-            try:
-                return zenoh.open(d.client_config("viewer"))
-            except zenoh.ZError:
-                return None
-
-        viewer = wait_for(connected, timeout=30, step=0.2)
-        try:
+        with session(d.client_config("viewer")) as viewer:
             _sub = viewer.declare_subscriber(f"{KEYS}/odom", odom)
             wait_for(lambda: len(odom.items) >= 3)
-        finally:
-            viewer.close()
-    finally:
-        proc.terminate()
-        proc.wait(timeout=30)
 
 
 def test_a_plain_tcp_listener_on_top_of_the_secure_file_fails_closed(tmp_path: Path) -> None:
