@@ -473,12 +473,10 @@ def _best_of(fn: Callable[[], Any], repeat: int) -> tuple[float, Any]:
 
 
 def recompute(ctx: Context) -> list[Figure]:
-    try:
-        from robotctl.cmd_logs import open_log
-        from robotctl.cmd_logs import recompute as do_recompute
-    except ImportError as exc:
-        return [not_measured("recompute_throughput", "MB/s", ">= 0.7x floor", str(exc))]
     from mcap.reader import make_reader
+
+    from robotctl.cmd_logs import open_log
+    from robotctl.cmd_logs import recompute as do_recompute
 
     path = _largest_log(ctx)
     if path is None:  # no log from another group: make one (200 Hz, 5 s)

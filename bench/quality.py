@@ -16,11 +16,13 @@ from typing import Any
 
 import numpy as np
 
-from bench.report import Figure, at_most, not_measured
+from bench.report import Figure, at_most
 from robotd.core import controller as core
+from robotd.core.controller import Tune
 from robotd.core.odometry import Odometry
 from robotd.core.params import ControllerParams
 from robotd.sim import plant
+from robotd.tuning_session import relay_result, simulate, step_result, with_gains
 
 PERIOD = 0.1
 
@@ -121,12 +123,6 @@ def step_figures() -> list[Figure]:
     """What ``robotctl tune --method relay`` then ``robotctl step`` give on the simulated base,
     through the project's own pipeline (robotd.tuning_session: relay experiment in the
     controller, relay_result -> K_u, P_u -> Tyreus-Luyben / Ziegler-Nichols PI)."""
-    try:
-        from robotd.core.controller import Tune
-        from robotd.tuning_session import relay_result, simulate, step_result, with_gains
-    except ImportError as exc:
-        names = ("step_overshoot_autotuned", "step_settling_autotuned", "step_sse_autotuned")
-        return [not_measured(n, "", "", f"tuning pipeline unavailable: {exc}") for n in names]
     params = ControllerParams()
     relay = simulate(Tune("left", "relay", STEP_TARGET, 60.0, 8.0, 0.0, hysteresis=0.3), params)
     tuned = relay_result(relay.trace)
