@@ -23,6 +23,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from robotd.core.params import ControllerParams
 from robotd.protocol import messages as wire
+from robotd.sections import SafetySettings
 
 _STRICT = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True)
 
@@ -144,6 +145,7 @@ class Settings(BaseModel):
     simulation: SimSettings = SimSettings()
     zenoh: ZenohSettings = ZenohSettings()
     log: LogSettings = LogSettings()
+    safety: SafetySettings = SafetySettings()
 
 
 class ConfigError(Exception):

@@ -88,7 +88,7 @@ def test_sim_flag_runs_its_own_base(tmp_path: Path) -> None:
     assert "robotctl --name simbot" in err
 
 
-def test_listen_port_taken_exits_1(tmp_path: Path) -> None:
+def test_listen_port_taken_exits_2_naming_the_likely_twin(tmp_path: Path) -> None:
     port = free_port()
     with socket.socket() as s:
         s.bind(("127.0.0.1", port))
@@ -98,8 +98,9 @@ def test_listen_port_taken_exits_1(tmp_path: Path) -> None:
              "--log-dir", str(tmp_path / "logs")],
             capture_output=True, text=True, timeout=60,
         )
-    assert proc.returncode == 1
+    assert proc.returncode == 2
     assert "cannot open the Zenoh session" in proc.stderr
+    assert "a second one named 'bot'?" in proc.stderr
     assert "--listen" in proc.stderr
 
 
@@ -153,7 +154,7 @@ def test_client_sees_daemon_go_away(sim_base: SimBase, tmp_path: Path) -> None:
 def test_journald_lines_have_priority_and_no_timestamp(capsys: pytest.CaptureFixture[str]) -> None:
     import logging
 
-    from robotd.service import setup_logging
+    from robotd.main import setup_logging
 
     root = logging.getLogger()
     saved = (list(root.handlers), root.level)
