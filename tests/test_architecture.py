@@ -1,9 +1,10 @@
 """The layering the code promises (docs/architecture.md), checked on the code itself.
 
-- The functional core (``robotd.core``, ``robotd.protocol``, ``robotd.inbox``) imports nothing
-  that does I/O or concurrency: no asyncio, Zenoh, serial port, MCAP or front-end library.
-  Each module is imported in a fresh interpreter and ``sys.modules`` is checked, so an import
-  hidden behind another module is caught too.
+- The functional core (``robotd.core``, ``robotd.protocol``, ``robotd.inbox`` and the few
+  other pure modules of :data:`PURE_MODULES`) imports nothing that does I/O or concurrency:
+  no asyncio, Zenoh, serial port, MCAP or front-end library. Each module is imported in a
+  fresh interpreter and ``sys.modules`` is checked, so an import hidden behind another module
+  is caught too.
 - ``robotd`` and ``robotctl`` have no import cycle among their modules' top-level imports
   (read from the source's AST: what runs when a module is first imported).
 """
@@ -37,11 +38,14 @@ def modules() -> dict[str, Path]:
             for pkg, root in PACKAGES.items() for p in sorted(root.rglob("*.py"))}
 
 
+# Pure modules outside core/ and protocol/ (docs/architecture.md lists them).
+PURE_MODULES = ("robotd.inbox", "robotd.config_change", "robotd.election", "robotd.snapshot",
+                "robotd.foxglove", "robotd.tuning_session")
+
+
 def pure_modules() -> list[str]:
     names = [n for n in modules() if n.startswith(("robotd.core", "robotd.protocol"))]
-    if (ROBOTD / "inbox.py").exists():
-        names.append("robotd.inbox")
-    return sorted(names)
+    return sorted([*names, *PURE_MODULES])
 
 
 @pytest.mark.parametrize("name", pure_modules())
@@ -57,7 +61,9 @@ def test_pure_module_imports_no_shell_library(name: str) -> None:
 
 def test_the_pure_modules_are_found() -> None:
     found = pure_modules()
-    assert {"robotd.core.controller", "robotd.protocol.framing"} <= set(found)
+    assert {"robotd.core.controller", "robotd.protocol.framing", "robotd.inbox"} <= set(found)
+    assert all((ROBOTD / f"{m.split('.', 1)[1].replace('.', '/')}.py").exists()
+               for m in PURE_MODULES)
 
 
 def _is_type_checking(node: ast.If) -> bool:

@@ -66,6 +66,7 @@ def test_burst_is_one_wakeup_and_queries_are_answered_on_the_loop() -> None:
 
         bus = Bus(settings, "unit", loop, handler)
         bus.open()
+        bus.declare()  # the master: subscribers, queryables, publishers
         client = zenoh.open(client_config(settings.listen[0]))
         try:
             pubs = {k: client.declare_publisher(f"robot/unit/{k}") for k in ("cmd_vel", "stop",
@@ -113,6 +114,7 @@ def test_publish_never_raises_after_close() -> None:
     async def main() -> None:
         bus = Bus(_settings(), "unit2", asyncio.get_running_loop(), lambda items: None)
         bus.open()
+        bus.declare()  # the master: subscribers, queryables, publishers
         bus.publish("odom", {"x": 1.0})
         bus.publish("odom", {"x": float("nan")})  # not JSON: counted, not raised
         assert bus.stats.publish_errors == 1

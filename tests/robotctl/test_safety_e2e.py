@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
-import signal
 import subprocess
 import sys
 import time
@@ -13,44 +11,14 @@ from pathlib import Path
 
 import pytest
 
-from tests.conftest import pick_free_port
+from tests.daemon_harness import running_robotd
 from tests.robotctl.test_live_e2e import Robot
-
-
-def _start(tmp: Path, *extra: str) -> Robot:
-    endpoint = f"tcp/127.0.0.1:{pick_free_port()}"
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "robotd", "--sim", "--listen", endpoint, "--log-dir",
-         str(tmp / "logs"), *extra],
-        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-        env={**os.environ, "PYTHONUNBUFFERED": "1"},
-    )
-    robot = Robot(endpoint, proc)
-    deadline = time.monotonic() + 20
-    while robot.ctl("status").returncode != 0:
-        assert proc.poll() is None, proc.stderr.read() if proc.stderr else ""
-        assert time.monotonic() < deadline, "robotd --sim did not come up"
-        time.sleep(0.2)
-    return robot
-
-
-def _stop(robot: Robot) -> None:
-    if robot.proc.poll() is None:
-        robot.proc.send_signal(signal.SIGTERM)
-    try:
-        robot.proc.wait(timeout=10)
-    except subprocess.TimeoutExpired:
-        robot.proc.kill()
-        robot.proc.wait()
 
 
 @pytest.fixture
 def robot(tmp_path: Path) -> Iterator[Robot]:
-    robot = _start(tmp_path)
-    try:
-        yield robot
-    finally:
-        _stop(robot)
+    with running_robotd(tmp_path) as daemon:
+        yield Robot(daemon)
 
 
 def _status(robot: Robot) -> dict:
@@ -102,7 +70,7 @@ def test_cmd_vel_to_a_daemon_killed_mid_command_exits_1(robot: Robot) -> None:
         deadline = time.monotonic() + 10
         while robot.odom()["mode"] != "velocity":
             assert time.monotonic() < deadline, "cmd-vel never drove the robot"
-        robot.proc.kill()
+        robot.daemon.proc.kill()
         _, err = drive.communicate(timeout=15)
     finally:
         if drive.poll() is None:
@@ -115,12 +83,10 @@ def test_cmd_vel_to_a_daemon_killed_mid_command_exits_1(robot: Robot) -> None:
 def test_start_latched_holds_until_release(tmp_path: Path) -> None:
     config = tmp_path / "robotd.toml"
     config.write_text("[safety]\nstart_latched = true\n")
-    robot = _start(tmp_path, "--config", str(config))
-    try:
+    with running_robotd(tmp_path, "--config", str(config)) as daemon:
+        robot = Robot(daemon)
         estop = _status(robot)["estop"]
         assert estop["latched"] is True and estop["source"] == "config"
         assert robot.ctl("cmd-vel", "0.1", "0", "--duration", "1").returncode == 1
         assert robot.ctl("release", "ready").returncode == 0
         assert robot.ctl("cmd-vel", "0.1", "0", "--duration", "1").returncode == 0
-    finally:
-        _stop(robot)
