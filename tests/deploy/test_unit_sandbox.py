@@ -164,9 +164,11 @@ def test_robotd_runs_under_the_units_sandbox_and_watchdog(manager: Manager) -> N
         # A control loop that stops ticking is killed by the watchdog and restarted.
         first = state["MainPID"]
         os.kill(int(first), signal.SIGSTOP)
-        wait_for(lambda: manager.show(unit, "NRestarts")["NRestarts"] != "0", timeout=30)
+        # Deadlines, not timings: the kill waits out TimeoutStopSec, the restart RestartSec,
+        # then a fresh start-up, all slower on a loaded machine.
+        wait_for(lambda: manager.show(unit, "NRestarts")["NRestarts"] != "0", timeout=60)
         wait_for(lambda: manager.show(unit, "ActiveState")["ActiveState"] == "active",
-                 timeout=30)
+                 timeout=60)
         assert manager.show(unit, "MainPID")["MainPID"] != first
 
         manager.run("systemctl", "--user", "stop", unit)
