@@ -13,7 +13,7 @@ from robotd.snapshot import Snapshot
 
 if TYPE_CHECKING:
     from robotd.bus import Bus
-    from robotd.logsink import LogSink
+    from robotd.logs.sink import LogSink
 
 
 class BusOutput:
@@ -44,7 +44,7 @@ class LogOutput:
         if snap.motor_seq is not None:
             sink.log("/serial/motor", {"seq": snap.motor_seq, "left": out.pwm_left,
                                        "right": out.pwm_right}, t)
-        sink.log("/control/input", snap.tick_input.to_dict(), t)
+        sink.log("/control/input", {"tick": snap.tick, **snap.tick_input.to_dict()}, t)
         sink.log("/control/output", out.to_dict(), t)
         sink.log("/odom", snap.odom, t)
         sink.log("/wheels", snap.wheels, t)
