@@ -152,6 +152,15 @@ class LoopStatus(BaseModel):
     work: LatencyStats = Field(description="time spent in a tick, last window")
 
 
+class FirmwareReportStatus(BaseModel):
+    model_config = _OUTPUT
+    applying: bool = Field(description="the firmware applies the host's motor commands")
+    watchdog_tripped: bool = Field(description="the newest judged sample had WATCHDOG_TRIPPED")
+    pwm_mismatch: bool = Field(description="the device applies a PWM other than commanded")
+    host_frames_dropped: int = Field(description="Telemetry samples with RX_ERROR, cumulative")
+    reboots: int = Field(description="device reboots seen over the link's life")
+
+
 class LinkStatus(BaseModel):
     model_config = _OUTPUT
     state: str = Field(description="up | down | connecting")
@@ -159,6 +168,9 @@ class LinkStatus(BaseModel):
     firmware: str | None = Field(description="firmware version from the Hello handshake")
     reason: str | None = Field(description="why the link is in this state")
     detail: dict[str, Any] = Field(default_factory=dict, description="link counters")
+    firmware_report: FirmwareReportStatus | None = Field(
+        default=None, description="what the device's own telemetry says of the host's commands"
+    )
 
 
 class EstopStatus(BaseModel):
@@ -217,6 +229,8 @@ EventKind = Literal[
     "log_salvage_failed",
     "estop",  # the e-stop latched (source, reason)
     "release",  # the e-stop released; the robot waits for a new command
+    "fault",  # a wheel's PID step overflowed: that wheel zeroed, its PID reset
+    "odometry_rebaselined",  # the device rebooted: counts restarted, pose kept
     # the serial link's own reports
     "version_mismatch",
     "handshake_timeout",

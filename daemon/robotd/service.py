@@ -89,6 +89,7 @@ class Daemon:
         self.last_output: core.TickOutput | None = None
         self.controller_rejected = 0
         self._last_sample: TelemetrySample | None = None
+        self._epoch = 0  # device reboots the link had seen at the previous tick
         self._stop_event: asyncio.Event | None = None
         self._ready = False
         self._tmpdir: tempfile.TemporaryDirectory[str] | None = None
@@ -403,13 +404,16 @@ class Daemon:
             t = sample.telemetry
             telemetry = core.Telemetry(t.mcu_us, t.left, t.right)
             self._last_sample = sample
+        # The newest sample's reboot epoch: a flagged sample this tick missed still shows.
+        if sample is not None:
+            self._epoch = sample.epoch
         params = self.commands.take_params()
         batch = self.inbox.take(now)
         for notice in batch.notices:
             self._event(notice.kind, notice.text, data={"source": notice.source})
         tick_in = core.TickInput(
             now=now, telemetry=telemetry, link_up=link.up, commands=batch.commands,
-            params=params,
+            params=params, firmware_applying=link.firmware_report.applying, epoch=self._epoch,
         )
         out = self.controller.tick(tick_in)
         self.last_output = out

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from typing import TYPE_CHECKING, Any
 
@@ -45,6 +46,9 @@ def status_payload(
             "firmware": firmware,
             "reason": link.reason if link is not None else None,
             "detail": link.counters.as_dict() if link is not None else {},
+            "firmware_report": None
+            if link is None
+            else dataclasses.asdict(link.firmware_report),
         },
         "loop": {
             "period": settings.controller.period,

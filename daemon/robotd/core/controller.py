@@ -13,16 +13,22 @@ One tick, in order (the course's "second approach" plus arbitration and safety):
    rejected with an event and change nothing;
 3. odometry from the newest telemetry sample (cumulative counts, MCU microseconds): pose and
    the real wheel speeds w_L, w_R ("Calculate Pose 2"); link state; expiries (a tuning run's
-   duration, the cmd_vel deadman ``cmd_timeout``);
+   duration, the cmd_vel deadman ``cmd_timeout``); a device reboot (``TickInput.epoch``
+   changed) re-baselines the odometry with the pose kept and aborts the goal;
 4. mode, highest first: ``stop`` (held until a new cmd_vel, goal or tune), ``link_down`` (link
    down or telemetry stale: PWM 0, goal and tuning dropped, PIDs reset), ``tuning`` (a
    :mod:`~robotd.core.experiments` run on one wheel, the other held at 0 rad/s), ``goal``,
-   ``velocity``, ``idle``; and the desired (v, w) of that mode;
+   ``velocity``, ``idle``; and the desired (v, w) of that mode. While the firmware does not
+   apply the host's commands (``TickInput.firmware_applying`` False) the wheels are held as
+   in ``stop`` (PWM 0, PIDs reset: no wind-up against an undriven motor) and the limiter
+   follows the MEASURED body velocity, so that when commands get through again the robot
+   resumes from what it really does, under the acceleration limits; a tuning run is aborted;
 5. that (v, w) limited (ROS-2 ``SpeedLimiter`` rules), inverse kinematics to the wheel
    targets w_L^d, w_R^d (:mod:`robotd.core.drive`);
 6. one PID per wheel -> PWM, an int in [-pwm_max, pwm_max]; PWM exactly 0 for a wheel whose
    target is 0 and which stands still (no integrator creep at rest). In ``tuning`` the
-   experiment gives its wheel's PWM.
+   experiment gives its wheel's PWM. A PID step that would overflow gives that wheel PWM 0,
+   resets its PID and a ``fault`` event, never an exception out of the tick.
 """
 
 from __future__ import annotations
@@ -111,6 +117,7 @@ class _Mutable:
     measured: tuple[float, float] = (0.0, 0.0)
     counts: tuple[int, int] = (0, 0)
     tune: TuneRun | None = None
+    epoch: int = 0
 
 
 _PLAIN = tuple(f.name for f in fields(_Mutable) if f.name != "tune")
@@ -200,8 +207,9 @@ class Controller:
         events: list[Event] = []
         dt = self._take_inputs(inp, events)
         demand = self._select_mode(events)
-        targets = self._wheel_targets(demand, dt)
-        left, right, tune = self._drive_wheels(demand.mode, targets, inp.now, dt)
+        hold = demand.mode in _HOLD or not inp.firmware_applying
+        targets = self._wheel_targets(demand, dt, hold)
+        left, right, tune = self._drive_wheels(demand.mode, targets, inp.now, dt, hold, events)
         g = self._params.geometry
         pose = self._odometry.pose
         odo = self._odometry.state
@@ -247,10 +255,14 @@ class Controller:
 
         for c in inp.commands:
             self._apply_command(c, inp.now, events)
+        if inp.epoch != s.epoch:
+            self._device_rebooted(inp.epoch, events)
         self._odometry_update(inp)
         if not self._link_state(inp, events):
             self._abort_goal("link down", events)
             self._end_tune("tune_aborted", "link down", events)
+        if not inp.firmware_applying:
+            self._end_tune("tune_aborted", "firmware not applying the host's commands", events)
         run = s.tune
         if run is not None and run.over(inp.now):
             self._end_tune(
@@ -274,6 +286,20 @@ class Controller:
             # Counter references may mean something else now; keep the pose, re-anchor counts.
             self._odometry = self._new_odometry(self._odometry.pose)
         events.append(Event("config_applied"))
+
+    def _device_rebooted(self, epoch: int, events: list[Event]) -> None:
+        """The MCU restarted: its counts begin again at 0, which is not travel. Keep the pose,
+        forget the count references (the next sample only initialises); a goal is dropped, as
+        the device lost its state and the operator should know."""
+        s = self._s
+        s.epoch = epoch
+        self._odometry.reset(self._odometry.pose)
+        s.measured = (0.0, 0.0)
+        events.append(
+            Event("odometry_rebaselined", f"device rebooted (epoch {epoch}): pose kept")
+        )
+        self._abort_goal(f"device rebooted (epoch {epoch})", events)
+        self._end_tune("tune_aborted", f"device rebooted (epoch {epoch})", events)
 
     def _abort_goal(self, reason: str, events: list[Event]) -> None:
         if self._s.goal is not None:
@@ -414,8 +440,15 @@ class Controller:
 
     # -- 5. limits and inverse kinematics -------------------------------------------------
 
-    def _wheel_targets(self, demand: _Demand, dt: float) -> WheelTargets:
+    def _wheel_targets(self, demand: _Demand, dt: float, hold: bool) -> WheelTargets:
         s = self._s
+        if hold and demand.mode not in _HOLD:
+            # The firmware does not apply our commands: the limiter follows what the robot
+            # really does, so a resume is limited from there (never a jump to the old command).
+            odo = self._odometry.state
+            v, w = (odo.v, odo.w) if all_finite(odo.v, odo.w) else (0.0, 0.0)
+            s.limiter = BodyLimiterState((v, w), (v, w))
+            return AT_REST
         if demand.mode in _HOLD or demand.mode == "tuning":
             # Immediate zero, not ramped; the next start ramps up from rest.
             s.limiter = BodyLimiterState()
@@ -432,10 +465,16 @@ class Controller:
     # -- 6. one PID (or the experiment) per wheel -> PWM ---------------------------------------
 
     def _drive_wheels(
-        self, mode: Mode, targets: WheelTargets, now: float, dt: float
+        self,
+        mode: Mode,
+        targets: WheelTargets,
+        now: float,
+        dt: float,
+        hold: bool,
+        events: list[Event],
     ) -> tuple[WheelOutput, WheelOutput, TuneStatus | None]:
         s, p = self._s, self._params
-        if mode in _HOLD:
+        if hold:
             self._pids.reset()
             return (
                 WheelOutput(s.counts[0], targets.left, s.measured[0]),
@@ -452,6 +491,14 @@ class Controller:
             if run is not None and run.command.wheel == side:
                 wheel, status = run.step(now, s.counts[k], s.measured[k], dt, p.pwm_max)
             else:
-                wheel = wheel_pwm(p, pid, s.counts[k], target, s.measured[k], dt)
+                try:
+                    wheel = wheel_pwm(p, pid, s.counts[k], target, s.measured[k], dt)
+                except ValueError as exc:
+                    if not str(exc).startswith("PID overflow"):
+                        raise
+                    # Refused rather than remembered: this wheel stops, its PID starts afresh.
+                    pid.reset()
+                    wheel = WheelOutput(s.counts[k], target, s.measured[k])
+                    events.append(Event("fault", f"{side} wheel: {exc}"))
             wheels.append(wheel)
         return wheels[0], wheels[1], status

@@ -51,6 +51,8 @@ class ControllerState:
     measured: tuple[float, float]
     counts: tuple[int, int]
     tune: TuneState | None = None
+    epoch: int = 0
+    """Device reboots seen (TickInput.epoch of the previous tick)."""
 
 
 # --- one value each way -------------------------------------------------------------------
@@ -325,6 +327,7 @@ def to_dict(s: ControllerState) -> dict[str, Any]:
         "measured": [_num_out(x) for x in s.measured],
         "counts": list(s.counts),
         "tune": None if s.tune is None else _tune_out(s.tune),
+        "epoch": s.epoch,
     }
 
 
@@ -344,7 +347,12 @@ def _from_dict(d: object) -> ControllerState:
     version = d["version"]
     if type(version) is not int or version != SCHEMA_VERSION:
         raise ValueError(f"schema version {version!r} is not {SCHEMA_VERSION} (this robotd's)")
+    if "epoch" not in d:  # written before reboots were tracked: none seen
+        d = {**d, "epoch": 0}
     m = _keys(d, "state", _TOP_KEYS)
+    epoch = m["epoch"]
+    if type(epoch) is not int or epoch < 0:
+        raise ValueError(f"state.epoch must be an int >= 0, got {epoch!r}")
     direction = m["goal_direction"]
     if direction not in (None, 1, -1) or isinstance(direction, bool | float):
         raise ValueError(f"state.goal_direction must be null, 1 or -1, got {direction!r}")
@@ -366,4 +374,5 @@ def _from_dict(d: object) -> ControllerState:
         measured=_pair_in(m["measured"], "state.measured", _num_in),
         counts=_pair_in(m["counts"], "state.counts", _int32_in),
         tune=None if m["tune"] is None else _tune_in(m["tune"], "state.tune"),
+        epoch=epoch,
     )

@@ -205,6 +205,11 @@ class TickInput:
     ``telemetry``: the newest sample received since the previous tick, None if none arrived.
     ``commands``: every command received since the previous tick, in arrival order.
     ``params``: a parameter change to apply (bumplessly) at this tick, or None.
+    ``firmware_applying``: the link's verdict from the device's own telemetry that the
+    firmware applies the host's motor commands (False: lost or garbled on the way).
+    ``epoch``: device reboots the link has seen so far; a change means the MCU restarted and
+    its counts began again at 0 (compared, not flagged, so a sample the tick missed is no loss).
+    Logs written before these fields existed read back with the defaults.
     """
 
     now: float
@@ -212,11 +217,15 @@ class TickInput:
     link_up: bool = True
     commands: tuple[Command, ...] = ()
     params: ControllerParams | None = None
+    firmware_applying: bool = True
+    epoch: int = 0
 
     def __post_init__(self) -> None:
         if not isinstance(self.now, int | float) or not math.isfinite(self.now):
             raise ValueError(f"TickInput.now must be a finite number, got {self.now!r}")
         object.__setattr__(self, "commands", tuple(self.commands))
+        if isinstance(self.epoch, bool) or not isinstance(self.epoch, int) or self.epoch < 0:
+            raise ValueError(f"TickInput.epoch must be an int >= 0, got {self.epoch!r}")
 
     def to_dict(self) -> dict[str, Any]:
         tel = self.telemetry
@@ -228,6 +237,8 @@ class TickInput:
             "link_up": self.link_up,
             "commands": [_command_to_dict(c) for c in self.commands],
             "params": None if self.params is None else self.params.model_dump(mode="json"),
+            "firmware_applying": self.firmware_applying,
+            "epoch": self.epoch,
         }
 
     @classmethod
@@ -240,6 +251,8 @@ class TickInput:
             link_up=bool(d.get("link_up", True)),
             commands=tuple(_command_from_dict(c) for c in d.get("commands", ())),
             params=None if params is None else ControllerParams.model_validate(params),
+            firmware_applying=bool(d.get("firmware_applying", True)),
+            epoch=d.get("epoch", 0),
         )
 
 
