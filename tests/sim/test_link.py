@@ -259,6 +259,13 @@ def test_version_mismatch_is_reported_not_fatal(sim_base: SimBase, sim_link: Fac
     asyncio.run(main())
 
 
+def _cleared_in_epoch(got: list[TelemetrySample], epoch: int) -> bool:
+    """A sample of `epoch` without JUST_BOOTED was delivered (the re-hello got through)."""
+    return any(
+        s.epoch == epoch and not s.telemetry.flags & TelemetryFlags.JUST_BOOTED for s in got
+    )
+
+
 def test_reboot_while_up_is_an_event(sim_link: Factory) -> None:
     async def main() -> None:
         async with sim_link(configure=Configure(telemetry_period_ms=10, watchdog_ms=300)) as h:
@@ -270,9 +277,10 @@ def test_reboot_while_up_is_an_event(sim_link: Factory) -> None:
             assert any(kind == "device_rebooted" for _, kind, _ in h.events)
             # The link said hello again (clearing JUST_BOOTED) and re-sent its Configure.
             await h.wait_for(lambda: h.sim.device.telemetry_period_ms == 10)
-            await h.wait_for(
-                lambda: bool(got) and not got[-1].telemetry.flags & TelemetryFlags.JUST_BOOTED
-            )
+            # Wait for DELIVERED samples of the new epoch: the simulator may have answered the
+            # re-sent Configure while the samples it sent before are still unread in the pty
+            # (a loaded host), and a pre-reboot sample also lacks JUST_BOOTED.
+            await h.wait_for(lambda: _cleared_in_epoch(got, 1))
             assert h.link.counters.device_reboots == 1  # the re-hello reply is not a reboot
             assert h.link.up
             assert h.link.counters.frames_missing == 0
@@ -288,6 +296,7 @@ def test_reboot_while_up_is_an_event(sim_link: Factory) -> None:
             await h.wait_for(lambda: h.sim.snapshot().telemetry_sent >= sent + 3)
             h.sim.set_drop(0.0)
             await h.wait_for(lambda: h.link.counters.device_reboots == 2)
+            await h.wait_for(lambda: any(s.epoch == 2 for s in got))
             assert [s.epoch for s in got if s.rebooted] == [1, 2]
 
     asyncio.run(main())
