@@ -17,6 +17,7 @@ from robotd.contract import KEYS
 from robotd.link import LinkCounters, LinkState
 from robotd.messages import Event, Odom, Status, Wheels
 from robotd.outputs import BusOutput
+from robotd.protocol.firmware import FirmwareReport
 from robotd.service import Daemon
 from robotd.ticker import DeadlineTicker
 
@@ -31,6 +32,7 @@ class FakeLink:
         self.sent: list[tuple[int, int]] = []
         self.state = LinkState.UP
         self.counters = LinkCounters()
+        self.firmware_report = FirmwareReport()
 
     def latest_telemetry(self) -> None:
         return None
