@@ -29,10 +29,11 @@ DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 
 TUNABLE_SECTIONS: frozenset[str] = frozenset(
     {"pid_left", "pid_right", "limits", "goal", "cmd_timeout", "max_wheel_speed",
-     "standstill_speed"}
+     "standstill_speed", "geometry"}
 )
-"""Keys of ``controller`` the ``config`` queryable may change at run time (gains and limits).
-Geometry, period, pwm_max and telemetry_timeout need a restart."""
+"""Keys of ``controller`` the ``config`` queryable may change at run time (gains, limits and
+the geometry that check and calibrate correct: the odometry keeps its pose). Period, pwm_max
+and telemetry_timeout need a restart."""
 
 
 class StatusSettings(BaseModel):
@@ -67,6 +68,31 @@ class SimSettings(BaseModel):
         default=None,
         description="stable symlink to the sim's pty; unset: a temporary directory",
     )
+    # The true robot, where it differs from what the controller is configured with
+    # (calibration and wiring faults to find with `robotctl calibrate` / `robotctl check`).
+    radius_left: float | None = Field(
+        default=None, ge=0.005, le=0.5, description="true left wheel radius, m; unset: geometry"
+    )
+    radius_right: float | None = Field(
+        default=None, ge=0.005, le=0.5, description="true right wheel radius, m; unset: geometry"
+    )
+    track: float | None = Field(
+        default=None, ge=0.02, le=2.0, description="true track, m; unset: geometry"
+    )
+    motor_gain_left: float = Field(
+        default=1.0, ge=0.5, le=2.0, description="left motor speed per PWM, x the nominal motor"
+    )
+    motor_gain_right: float = Field(
+        default=1.0, ge=0.5, le=2.0, description="right motor speed per PWM, x the nominal motor"
+    )
+    swap_motors: bool = Field(default=False, description="motors on each other's connectors")
+    swap_encoders: bool = Field(default=False, description="encoders on each other's connectors")
+    invert_motor_left: bool = Field(default=False, description="left motor leads reversed")
+    invert_motor_right: bool = Field(default=False, description="right motor leads reversed")
+    invert_encoder_left: bool = Field(default=False, description="left encoder A/B reversed")
+    invert_encoder_right: bool = Field(default=False, description="right encoder A/B reversed")
+    dead_encoder_left: bool = Field(default=False, description="left encoder gives no pulses")
+    dead_encoder_right: bool = Field(default=False, description="right encoder gives no pulses")
 
 
 class ZenohSettings(BaseModel):

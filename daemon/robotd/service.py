@@ -262,7 +262,8 @@ class Daemon:
         self.sink.log("/config", {"revision": 0, "config": as_plain(self.settings)}, _now_ns())
 
     def _start_sim(self) -> None:
-        from robotd.sim import EncoderParams, PlantParams, SimBase
+        from robotd.sim import SimBase
+        from robotd.sim.settings import sim_plant, sim_wiring
 
         s, g = self.settings.simulation, self.settings.controller.geometry
         if s.link_path is None:
@@ -270,16 +271,8 @@ class Daemon:
             link_path = Path(self._tmpdir.name) / "robot-base"
         else:
             link_path = Path(s.link_path)
-        params = PlantParams(
-            encoder=EncoderParams(
-                counts_per_rev=round(g.counts_per_rev_left), noise_std=s.encoder_noise,
-                seed=s.seed,
-            ),
-            radius=g.radius,
-            track=g.track,
-        )
-        self.sim = SimBase(params, link_path=link_path, seed=s.seed, corrupt=s.corrupt,
-                           drop=s.drop).start()
+        self.sim = SimBase(sim_plant(s, g), link_path=link_path, seed=s.seed,
+                           corrupt=s.corrupt, drop=s.drop, wiring=sim_wiring(s)).start()
         self.port = self.sim.path
 
     def _make_link(self) -> Link:

@@ -38,9 +38,10 @@ class TuneRequest(BaseModel):
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False, strict=True, frozen=True)
 
     wheel: Literal["left", "right"]
-    experiment: Literal["step", "relay", "ultimate"] = Field(
+    experiment: Literal["step", "relay", "ultimate", "spin"] = Field(
         description="step: speed step under the wheel's PID; relay: relay feedback around "
-        "target; ultimate: P-only control with gain kp (the course's experiment)"
+        "target; ultimate: P-only control with gain kp (the course's experiment); spin: "
+        "open-loop PWM amplitude in the sign of target, aborted beyond |target| (wiring check)"
     )
     target: float = Field(ge=-MAX_TARGET, le=MAX_TARGET, description="wheel speed, rad/s, non-zero")
     amplitude: float = Field(

@@ -27,6 +27,11 @@ the other wheel is held at 0 rad/s: the robot pivots about the held wheel, it do
 away. The experiment's PWM never leaves its amplitude limit; it ends at its duration
 (``tune_done``) and is aborted by stop, link down, a cmd_vel, a goal or another tune
 (``tune_aborted``).
+
+The ``spin`` experiment is the wiring check's: ONE wheel at a fixed PWM (``amplitude``, at most
+half of pwm_max, in the sign of ``target``), open loop, the other at PWM 0, so that a motor or
+encoder wired backwards cannot make a speed loop run away. It is refused while a goal or a
+non-zero cmd_vel runs, and aborted as soon as either wheel turns faster than ``|target|``.
 """
 
 from __future__ import annotations
@@ -82,7 +87,9 @@ __all__ = [
 ]
 
 Side = Literal["left", "right"]
-TUNE_EXPERIMENTS = ("step", "relay", "ultimate")
+TUNE_EXPERIMENTS = ("step", "relay", "ultimate", "spin")
+SPIN_MAX_PWM_FRACTION = 0.5
+"""spin is open loop: its PWM stays at or below this fraction of pwm_max."""
 WHEELS: tuple[Side, Side] = ("left", "right")
 
 
@@ -162,10 +169,6 @@ class _Mutable:
     tune: _TuneRun | None = None
 
 
-def _int32(x: int) -> int:
-    return (x + (1 << 31)) % (1 << 32) - (1 << 31)
-
-
 class Controller:
     """The control loop's state and its one operation, :meth:`tick`."""
 
@@ -207,8 +210,9 @@ class Controller:
         return Odometry(
             g.radius,
             g.track,
-            g.counts_per_rev_left,
-            g.counts_per_rev_right,
+            # a wheel radius * f travels as far per count as radius with C / f counts
+            g.counts_per_rev_left / g.radius_factor_left,
+            g.counts_per_rev_right / g.radius_factor_right,
             g.odometry_method,
             pose,
         )
@@ -275,7 +279,7 @@ class Controller:
                 events.append(Event("stop"))
             s.stopped = True
         elif isinstance(c, Tune):
-            problem = self._tune_problem(c)
+            problem = self._tune_problem(c) or self._spin_busy(c)
             if problem is not None:
                 events.append(Event("rejected", f"tune: {problem}"))
                 return
@@ -326,6 +330,11 @@ class Controller:
             return f"duration must be > 0 s, got {c.duration!r}"
         if c.hysteresis < 0.0:
             return f"hysteresis must be >= 0, got {c.hysteresis!r}"
+        if c.experiment == "spin" and c.amplitude > SPIN_MAX_PWM_FRACTION * p.pwm_max:
+            return (
+                f"spin amplitude must be <= {SPIN_MAX_PWM_FRACTION} * pwm_max = "
+                f"{SPIN_MAX_PWM_FRACTION * p.pwm_max!r}, got {c.amplitude!r}"
+            )
         if c.experiment == "ultimate" and (c.kp is None or c.kp <= 0.0):
             return f"kp must be > 0 for the ultimate experiment, got {c.kp!r}"
         if c.experiment == "relay":
@@ -333,6 +342,27 @@ class Controller:
             bias = self._feedforward(side, c.target) if c.bias is None else c.bias
             if abs(bias) + c.amplitude > p.pwm_max:
                 return f"bias {bias!r} +- amplitude {c.amplitude!r} is beyond pwm_max {p.pwm_max}"
+        return None
+
+    def _spin_busy(self, c: Tune) -> str | None:
+        """A wiring check never preempts driving: refused while a goal or a motion runs."""
+        s = self._s
+        if c.experiment != "spin":
+            return None
+        if s.goal is not None:
+            return "spin refused while a goal is active"
+        v = s.velocity
+        if v is not None and (v.linear != 0.0 or v.angular != 0.0):
+            return "spin refused while a velocity command (teleop) is active"
+        return None
+
+    def _spin_overspeed(self, run: _TuneRun) -> str | None:
+        """spin: why it must stop now, if a wheel turns faster than its bound ``|target|``.
+        Either wheel: with wrong wiring the one that turns may not be the one driven."""
+        bound = abs(run.command.target)
+        for side, speed in zip(WHEELS, self._s.measured, strict=True):
+            if abs(speed) > bound:
+                return f"{side} wheel at {speed:.2f} rad/s, beyond the bound {bound!r} rad/s"
         return None
 
     def _start_tune(self, c: Tune, now: float) -> _TuneRun:
@@ -373,7 +403,11 @@ class Controller:
         elapsed = self._s.last_now - run.start if self._s.last_now is not None else 0.0
         relay = 0
         phase = c.experiment
-        if run.pid is not None:
+        if c.experiment == "spin":
+            # open loop, in the direction of target; no PID that a wrong wiring could run away
+            pwm = (1 if c.target > 0 else -1) * min(limit, math.floor(c.amplitude))
+            wheel = WheelOutput(0, 0.0, measured, ff=float(pwm), pwm=pwm)
+        elif run.pid is not None:
             pid, target = run.pid, float(c.target)
             if run.settle is not None:
                 phase = "trial"
@@ -420,8 +454,7 @@ class Controller:
         tel = inp.telemetry
         if not inp.link_up or tel is None:
             return
-        left = _int32(-tel.left) if g.invert_left else tel.left
-        right = _int32(-tel.right) if g.invert_right else tel.right
+        left, right = g.wheel_counts(tel.left, tel.right)
         upd = self._odometry.update(left, right, tel.mcu_us)
         s.counts = (left, right)
         s.measured = (upd.w_left, upd.w_right)
@@ -501,6 +534,11 @@ class Controller:
             self._abort_goal("link down", events)
             self._end_tune("tune_aborted", "link down", events)
         run = s.tune
+        if run is not None and run.command.experiment == "spin":
+            overspeed = self._spin_overspeed(run)
+            if overspeed is not None:
+                self._end_tune("tune_aborted", overspeed, events)
+                run = None
         if run is not None and inp.now - run.start >= run.command.duration:
             self._end_tune(
                 "tune_done", f"duration {float(run.command.duration)!r} s reached", events
@@ -540,14 +578,18 @@ class Controller:
             assert s.tune is not None
             lim_v = lim_w = 0.0
             s.limiter = BodyLimiterState()
+            # spin leaves the other wheel at PWM 0; the others hold it at 0 rad/s
+            hold = s.tune.command.experiment != "spin"
             if s.tune.command.wheel == "left":
                 target_l, target_r = s.tune.command.target, 0.0
                 wheel_out, tune_status, pwm = self._tune_wheel(s.tune, measured_l, dt)
-                out_r = self._wheel(self._pids.right, 0.0, measured_r, dt)
+                if hold:
+                    out_r = self._wheel(self._pids.right, 0.0, measured_r, dt)
             else:
                 target_l, target_r = 0.0, s.tune.command.target
                 wheel_out, tune_status, pwm = self._tune_wheel(s.tune, measured_r, dt)
-                out_l = self._wheel(self._pids.left, 0.0, measured_l, dt)
+                if hold:
+                    out_l = self._wheel(self._pids.left, 0.0, measured_l, dt)
             tuned = (wheel_out, pwm)
         elif mode in ("stop", "link_down"):
             # Immediate zero, not ramped; the next start ramps up from rest.
@@ -577,13 +619,13 @@ class Controller:
                 pwm_l, wheel_l = tuned[1], replace(tuned[0], counts=s.counts[0])
             else:
                 pwm_r, wheel_r = tuned[1], replace(tuned[0], counts=s.counts[1])
-        g = p.geometry
+        channel_0, channel_1 = p.geometry.channel_pwm(pwm_l, pwm_r)
         pose = self._odometry.pose
         odo = self._odometry.state
         return TickOutput(
             now=inp.now,
-            pwm_left=-pwm_l if g.invert_left else pwm_l,
-            pwm_right=-pwm_r if g.invert_right else pwm_r,
+            pwm_left=channel_0,
+            pwm_right=channel_1,
             mode=mode,
             x=pose.x,
             y=pose.y,

@@ -24,7 +24,16 @@ _STRICT = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
 class Geometry(BaseModel):
     """Wheels and encoders. Counts must increase when the wheel drives the robot forward;
-    ``invert_*`` flips one side's count sign and its PWM sign together (mirrored mounting)."""
+    ``invert_*`` flips one side's count sign and its PWM sign together (mirrored mounting).
+
+    The wiring keys say how the MCU's channels are wired (``robotctl check`` finds them):
+    ``swap_encoders`` reads channel 0's count as the right wheel's, then ``invert_encoder_*``
+    flips that wheel's count; ``invert_motor_*`` flips that wheel's PWM, then ``swap_motors``
+    sends the left wheel's PWM on channel 1.
+
+    ``radius_factor_*`` (``robotctl calibrate``) scale one wheel's radius: the odometry counts
+    that wheel's travel with ``radius * factor``, and its speed loop runs on the equivalent
+    speed at ``radius`` (``measured`` is that), so one nominal radius serves the kinematics."""
 
     model_config = _STRICT
 
@@ -32,9 +41,38 @@ class Geometry(BaseModel):
     track: float = Field(default=0.16, gt=0, description="wheel-to-wheel distance b, m")
     counts_per_rev_left: float = Field(default=374, gt=0, description="C of the left wheel")
     counts_per_rev_right: float = Field(default=374, gt=0, description="C of the right wheel")
+    radius_factor_left: float = Field(default=1.0, ge=0.8, le=1.2, description="x radius, left")
+    radius_factor_right: float = Field(default=1.0, ge=0.8, le=1.2, description="x radius, right")
     invert_left: bool = False
     invert_right: bool = False
+    invert_motor_left: bool = False
+    invert_motor_right: bool = False
+    invert_encoder_left: bool = False
+    invert_encoder_right: bool = False
+    swap_motors: bool = False
+    swap_encoders: bool = False
     odometry_method: Method = "exact"
+
+    def wheel_counts(self, channel_0: int, channel_1: int) -> tuple[int, int]:
+        """(left, right) counts, forward positive, from the MCU's two count channels."""
+        left, right = (channel_1, channel_0) if self.swap_encoders else (channel_0, channel_1)
+        if self.invert_left != self.invert_encoder_left:
+            left = _int32(-left)
+        if self.invert_right != self.invert_encoder_right:
+            right = _int32(-right)
+        return left, right
+
+    def channel_pwm(self, left: int, right: int) -> tuple[int, int]:
+        """The MCU's (channel 0, channel 1) PWM for the wheels' (left, right) PWM."""
+        if self.invert_left != self.invert_motor_left:
+            left = -left
+        if self.invert_right != self.invert_motor_right:
+            right = -right
+        return (right, left) if self.swap_motors else (left, right)
+
+
+def _int32(x: int) -> int:
+    return (x + (1 << 31)) % (1 << 32) - (1 << 31)
 
 
 def default_wheel_pid() -> PidParams:

@@ -258,7 +258,7 @@ class Event:
 class WheelOutput:
     """One wheel this tick, in the robot's frame (forward positive, after the invert flag):
     counts, target and measured rad/s, PID terms and PWM. ``TickOutput.pwm_left/right`` are
-    what goes to the MCU (sign flipped back for an inverted side)."""
+    what goes to the MCU's channels 0 and 1 (after the geometry's invert and wiring keys)."""
 
     counts: int
     target: float

@@ -9,6 +9,7 @@ from .device import DeviceCounters, GroundTruth, SimDevice
 from .faults import ByteFaults
 from .plant import EncoderParams, MotorParams, PlantInput, PlantParams, PlantState, Pose
 from .pty_base import SimBase
+from .wiring import Wiring
 
 __all__ = [
     "ByteFaults",
@@ -22,4 +23,5 @@ __all__ = [
     "Pose",
     "SimBase",
     "SimDevice",
+    "Wiring",
 ]

@@ -44,7 +44,8 @@ from robotd.protocol import (
 from robotd.protocol.messages import MAX_ENCODED, MIN_FRAME
 
 from . import plant
-from .plant import PlantInput, PlantParams, PlantState
+from .plant import PlantInput, PlantParams, PlantState, Pose
+from .wiring import Wiring
 
 FIRMWARE_VERSION = (1, 0, 0)  # behaves as firmware/robot_base 1.0.0
 # As firmware 1.0.0 (0x000F): its counts are x2 decoded (both edges of channel A), and so are
@@ -107,6 +108,7 @@ class SimDevice:
     firmware_version: tuple[int, int, int] = FIRMWARE_VERSION
     stall_telemetry: bool = False  # fault: keep running but send no Telemetry
     load: tuple[float, float] = (0.0, 0.0)  # N*m load torque on (left, right) wheel
+    wiring: Wiring = field(default_factory=Wiring)  # motors/encoders to channels (faults)
     counters: DeviceCounters = field(default_factory=DeviceCounters)
     pwm_history: deque[tuple[float, int, int]] = field(
         default_factory=lambda: deque(maxlen=PWM_HISTORY_LEN)
@@ -209,6 +211,10 @@ class SimDevice:
         raw = self._raw_counts()
         return (_int32(raw[0] - self.count_offset[0]), _int32(raw[1] - self.count_offset[1]))
 
+    def truth(self) -> Pose:
+        """The true pose (the plant's), cheap: no copy of the rest of the world."""
+        return self.state.pose
+
     def snapshot(self) -> GroundTruth:
         return GroundTruth(
             time=self.sim_us / 1e6,
@@ -223,11 +229,13 @@ class SimDevice:
 
     # ------------------------------------------------------------------ internals
     def _raw_counts(self) -> tuple[int, int]:
-        return plant.encoder_counts(self.params, self.state, self.counters.telemetry_sent)
+        wheels = plant.encoder_counts(self.params, self.state, self.counters.telemetry_sent)
+        return self.wiring.channel_counts(wheels)
 
     def _step_plant(self, to_us: int) -> None:
         if to_us > self.sim_us:
-            inputs = PlantInput(self.pwm[0], self.pwm[1], self.load[0], self.load[1])
+            pwm_left, pwm_right = self.wiring.wheel_pwm(self.pwm)
+            inputs = PlantInput(pwm_left, pwm_right, self.load[0], self.load[1])
             self.state = plant.step(self.params, self.state, inputs, (to_us - self.sim_us) / 1e6)
             self.sim_us = to_us
 

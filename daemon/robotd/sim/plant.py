@@ -96,12 +96,24 @@ class PlantParams:
     radius: float = 0.033  # m, wheel radius (65-66 mm wheels)
     track: float = 0.16  # m, wheel-to-wheel distance b
     step: float = 0.001  # s, pose integration step
+    # A real base's wheels differ (tyre wear, manufacturing): these override `radius` per side.
+    radius_left: float | None = None
+    radius_right: float | None = None
 
     def __post_init__(self) -> None:
-        for name in ("radius", "track", "step"):
+        for name in ("radius", "track", "step", "radius_left", "radius_right"):
             value = getattr(self, name)
+            if value is None and name.startswith("radius_"):
+                continue
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"PlantParams.{name} must be a positive number, got {value!r}")
+
+    @property
+    def radii(self) -> tuple[float, float]:
+        """(left, right) true wheel radii, m."""
+        left = self.radius if self.radius_left is None else self.radius_left
+        right = self.radius if self.radius_right is None else self.radius_right
+        return left, right
 
 
 @dataclass(frozen=True)
@@ -191,14 +203,15 @@ def step(params: PlantParams, state: PlantState, inputs: PlantInput, dt: float) 
         raise ValueError(f"dt must be a finite number >= 0, got {dt!r}")
     remaining = dt
     left, right, pose = state.left, state.right, state.pose
+    r_left, r_right = params.radii
     while remaining > 1e-12:
         h = min(params.step, remaining)
         new_left = step_wheel(params.left, left, inputs.pwm_left, inputs.load_left, h)
         new_right = step_wheel(params.right, right, inputs.pwm_right, inputs.load_right, h)
         pose = integrate_arc(
             pose,
-            (new_left.angle - left.angle) * params.radius,
-            (new_right.angle - right.angle) * params.radius,
+            (new_left.angle - left.angle) * r_left,
+            (new_right.angle - right.angle) * r_right,
             params.track,
         )
         left, right = new_left, new_right

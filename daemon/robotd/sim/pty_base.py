@@ -28,7 +28,8 @@ from robotd.protocol import PROTOCOL_VERSION
 
 from .device import DeviceCounters, GroundTruth, SimDevice
 from .faults import ByteFaults
-from .plant import PlantParams
+from .plant import PlantParams, Pose
+from .wiring import Wiring
 
 T = TypeVar("T")
 _MAX_IDLE = 0.010  # s, longest sleep of the I/O thread between two looks at the clock
@@ -44,6 +45,7 @@ class SimBase:
             Without it, ``path`` is the bare /dev/pts/N, which changes on replug.
         realtime: run in real time on a thread (``start()``), else step with ``advance(dt)``.
         seed: seed of the byte fault generators.
+        wiring: how motors and encoders reach the MCU's channels (default: correctly).
     """
 
     def __init__(
@@ -56,11 +58,14 @@ class SimBase:
         corrupt: float = 0.0,
         drop: float = 0.0,
         protocol_version: int = PROTOCOL_VERSION,
+        wiring: Wiring | None = None,
     ) -> None:
         self.params = params or PlantParams()
         self.link_path = Path(link_path) if link_path is not None else None
         self.realtime = realtime
-        self.device = SimDevice(self.params, protocol_version=protocol_version)
+        self.device = SimDevice(
+            self.params, protocol_version=protocol_version, wiring=wiring or Wiring()
+        )
         self.to_host = ByteFaults(corrupt=corrupt, drop=drop, seed=seed)
         self.to_device = ByteFaults(seed=seed + 1)
         self.tx_overflow = 0  # bytes lost because nobody read the pty and its buffer was full
@@ -137,6 +142,11 @@ class SimBase:
         """Thread-safe ground truth: pose, wheel angles/speeds, counts, PWM, flags."""
         with self._lock:
             return self.device.snapshot()
+
+    def truth(self) -> Pose:
+        """The true pose now (thread-safe, cheap enough for every tick)."""
+        with self._lock:
+            return self.device.truth()
 
     def pwm_history(self) -> list[tuple[float, int, int]]:
         """(sim time s, left, right) each time the applied PWM changed."""
