@@ -40,7 +40,7 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 INPUT_KEYS = ("cmd_vel", "goal", "stop", "tune")
-OUTPUT_KEYS = ("odom", "wheels", "status", "events")
+OUTPUT_KEYS = ("odom", "wheels", "status", "events", "sim/truth")
 QUERY_KEYS = ("config", "status")
 """Queryables: ``config`` (get / change), ``status`` (the current status, so a client need
 not wait for the 1 Hz publication)."""

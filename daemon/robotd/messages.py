@@ -89,6 +89,16 @@ class Odom(BaseModel):
     goal: GoalProgress | None = None
 
 
+class SimTruth(BaseModel):
+    """``sim/truth`` (``--sim`` only): where the simulated robot really is, every tick."""
+
+    model_config = _OUTPUT
+    stamp: float = Field(description="Unix time, s")
+    x: float = Field(description="m, in the odom frame (both start at the origin)")
+    y: float
+    theta: float = Field(description="rad, wrapped to (-pi, pi]")
+
+
 class WheelState(BaseModel):
     model_config = _OUTPUT
     counts: int = Field(description="cumulative encoder counts (sign: forward positive)")
@@ -279,6 +289,7 @@ BUS_MODELS: dict[str, type[BaseModel]] = {
     "events": Event,
     "config": ConfigReply,
     "config/change": ConfigChange,
+    "sim/truth": SimTruth,
 }
 """Bus key (under ``robot/<name>/``) -> payload model."""
 
@@ -286,6 +297,7 @@ BUS_MODELS: dict[str, type[BaseModel]] = {
 LOG_MODELS: dict[str, type[BaseModel]] = {
     "/odom": Odom,
     "/wheels": Wheels,
+    "/sim/truth": SimTruth,
     "/status": Status,
     "/events": Event,
     "/cmd_vel": CmdVel,

@@ -527,6 +527,11 @@ class Daemon:
         self.bus.publish("odom", odom)
         self.bus.publish("wheels", wheels)
         self._log_tick(tick_in, out, odom, wheels, stamp_ns)
+        if self.sim is not None:
+            pose = self.sim.truth()
+            truth = {"stamp": odom["stamp"], "x": pose.x, "y": pose.y, "theta": pose.theta}
+            self.bus.publish("sim/truth", truth)
+            self.sink.log("/sim/truth", truth, stamp_ns)
         for ev in out.events:
             if ev.kind == "rejected":
                 self.controller_rejected += 1

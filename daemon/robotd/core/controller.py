@@ -31,7 +31,8 @@ away. The experiment's PWM never leaves its amplitude limit; it ends at its dura
 The ``spin`` experiment is the wiring check's: ONE wheel at a fixed PWM (``amplitude``, at most
 half of pwm_max, in the sign of ``target``), open loop, the other at PWM 0, so that a motor or
 encoder wired backwards cannot make a speed loop run away. It is refused while a goal or a
-non-zero cmd_vel runs, and aborted as soon as either wheel turns faster than ``|target|``.
+non-zero cmd_vel runs, and aborted as soon as either wheel turns faster than ``|target|``;
+however it ends, PWM 0 is then held as after a stop.
 """
 
 from __future__ import annotations
@@ -243,6 +244,10 @@ class Controller:
         c = run.command
         events.append(Event(kind, f"{c.experiment} {c.wheel}: {reason}"))
         self._s.tune = None
+        if c.experiment == "spin":
+            # The wiring may be wrong: no speed loop may brake the coasting wheel (it could
+            # run away); PWM 0 is held as after a stop, until the next command.
+            self._s.stopped = True
         # the wheel PIDs start again from rest, as after a stop
         self._pids.left.reset()
         self._pids.right.reset()
