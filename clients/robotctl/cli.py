@@ -19,6 +19,7 @@ from collections.abc import Sequence
 COMMAND_MODULES: tuple[str, ...] = (
     "robotctl.cmd_live",
     "robotctl.cmd_tune",
+    "robotctl.cmd_check",
     "robotctl.cmd_logs",
     "robotctl.cmd_sim",
 )
