@@ -20,6 +20,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "robotctl.cmd_live",
     "robotctl.cmd_tune",
     "robotctl.cmd_check",
+    "robotctl.cmd_calibrate",
     "robotctl.cmd_logs",
     "robotctl.cmd_sim",
 )

@@ -37,6 +37,7 @@ class Watch:
         self._seq: dict[str, int] = dict.fromkeys(self.TOPICS, 0)
         self.events: queue.Queue[dict[str, Any]] = queue.Queue()
         self._subs: list[Any] = []
+        self._recording: dict[str, list[dict[str, Any]]] | None = None
 
     def __enter__(self) -> Watch:
         for topic in self.TOPICS:
@@ -57,7 +58,19 @@ class Watch:
                 with self._lock:
                     self._latest[topic] = msg
                     self._seq[topic] += 1
+                    if self._recording is not None:
+                        self._recording[topic].append(msg)
         return callback
+
+    def record(self) -> None:
+        """Keep every message from now on (for a plot), until ``recorded()``."""
+        with self._lock:
+            self._recording = {t: [] for t in self.TOPICS}
+
+    def recorded(self) -> dict[str, list[dict[str, Any]]]:
+        with self._lock:
+            out, self._recording = self._recording or {}, None
+        return out
 
     def _event(self, sample: Any) -> None:
         msg = _decode(sample)
@@ -86,6 +99,14 @@ class Watch:
             return float(msg["x"]), float(msg["y"]), float(msg["theta"])
         except (KeyError, TypeError, ValueError):
             raise CommandFailed(f"malformed {key(self._args, 'sim/truth')}: {msg!r}") from None
+
+    def pose(self, timeout: float = 1.0) -> tuple[float, float, float]:
+        """The odometry's pose from the next odom message."""
+        msg = self.fresh("odom", timeout)
+        try:
+            return float(msg["x"]), float(msg["y"]), float(msg["theta"])
+        except (KeyError, TypeError, ValueError):
+            raise CommandFailed(f"malformed {key(self._args, 'odom')}: {msg!r}") from None
 
     def counts(self, timeout: float = 1.0) -> tuple[int, int]:
         msg = self.fresh("wheels", timeout)
