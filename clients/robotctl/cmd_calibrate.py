@@ -341,7 +341,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                      help="robotd --sim: where it stopped from robot/<name>/sim/truth")
     how.add_argument("--measured", type=_measured, default=None, metavar="CWX,CWY,CCWX,CCWY",
                      help="return errors measured earlier, m (true minus odometry, x forward, "
-                     "y left): compute only, no driving")
+                     "y left; write --measured=-0.01,... for a leading minus): compute only")
     p.add_argument("--straight-measured", type=_bounded(0.1, 12.0, "m"), default=None,
                    help="with --measured: the true length of the --straight run, m")
     p.add_argument("--apply", action="store_true", help="set the corrected geometry live")

@@ -1,0 +1,88 @@
+"""robotctl calibrate against a real robotd --sim whose left wheel is 1 % larger and whose
+track is 3 % wider than configured: two passes of --truth --apply take the UMBmark error to
+under a tenth. Bad measurements and arguments are refused before anything moves."""
+
+from __future__ import annotations
+
+import json
+import tomllib
+from pathlib import Path
+
+import pytest
+
+from tests.bringup.live import robotctl, robotd
+
+WRONG = "[simulation]\nradius_left = 0.03333\ntrack = 0.1648\n"
+SIZE = ("--size", "0.5")
+
+
+@pytest.mark.slow
+def test_two_passes_take_the_umbmark_error_below_a_tenth(tmp_path: Path) -> None:
+    toml = tmp_path / "robotd.toml"
+    toml.write_text("# my robot\n[controller.geometry]\nradius = 0.033  # measured\n")
+    with robotd(tmp_path, WRONG) as endpoint:
+        first = robotctl(endpoint, "calibrate", *SIZE, "--truth", "--apply", "--json",
+                         timeout=300)
+        assert first.returncode == 0, first.stderr
+        second = robotctl(endpoint, "calibrate", *SIZE, "--truth", "--apply", "--verify",
+                          "--json", "--write", str(toml), "--plot", str(tmp_path / "u.png"),
+                          timeout=400)
+        assert second.returncode == 0, second.stderr
+    one, two = json.loads(first.stdout), json.loads(second.stdout)
+    before, after = one["e_max"], two["after"]["e_max"]
+    assert before > 0.05  # the faults are really there: centimetres on a 0.5 m square
+    assert after <= before / 10, (before, two["e_max"], after)
+    corrected = two["corrected"]
+    true_left, true_right = 0.03333, 0.033
+    assert corrected["radius"] * corrected["radius_factor_left"] == pytest.approx(
+        true_left, rel=2e-3)
+    assert corrected["radius"] * corrected["radius_factor_right"] == pytest.approx(
+        true_right, rel=2e-3)
+    assert corrected["track"] == pytest.approx(0.1648, rel=5e-3)
+    written = tomllib.loads(toml.read_text())["controller"]["geometry"]
+    assert written == pytest.approx(corrected)
+    assert toml.read_text().startswith("# my robot\n")
+    assert (tmp_path / "u.png").stat().st_size > 10_000
+
+
+def test_typed_errors_compute_without_driving(tmp_path: Path) -> None:
+    with robotd(tmp_path, "") as endpoint:
+        good = robotctl(endpoint, "calibrate", "--measured=-0.02,-0.02,0.1,-0.1",
+                        "--straight-measured", "1.01", "--json")
+        bad = robotctl(endpoint, "calibrate", "--measured=-0.4,-0.4,0.4,-0.4", "--size",
+                       "0.3")
+        status = json.loads(robotctl(endpoint, "status", "--json").stdout)
+    assert good.returncode == 0, good.stderr
+    got = json.loads(good.stdout)
+    assert got["correction"]["alpha"] == pytest.approx(0.02)
+    assert got["correction"]["scale"] == pytest.approx(1.01)
+    assert "applied" not in got
+    assert bad.returncode == 1 and "refused" in bad.stderr and "larger than the square" in (
+        bad.stderr)
+    assert status["status"]["link"]["state"] == "up"
+
+
+def test_refused_while_a_goal_is_active(tmp_path: Path) -> None:
+    with robotd(tmp_path, "") as endpoint:
+        assert robotctl(endpoint, "goto", "3", "0").returncode == 0
+        done = robotctl(endpoint, "calibrate", "--truth")
+        robotctl(endpoint, "stop")
+    assert done.returncode == 1 and "refused: a goal is active" in done.stderr
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--measured", "1,2,3"], "give 4 numbers"),
+        (["--measured", "0.1,0.1,nan,0"], "must be finite"),
+        (["--measured", "0.1,0.1,x,0"], "not a number"),
+        (["--size", "50"], "must be in 0.2..5 m"),
+        (["--runs", "9"], "runs must be 1..5"),
+        (["--straight-measured", "1.0"], "--straight-measured goes with --measured"),
+        (["--truth", "--plot", "out.jpg"], "writes a PNG"),
+        ([], "no way to measure"),  # stdin is not a terminal: never waits on it
+    ],
+)
+def test_bad_arguments_are_usage_errors(argv: list[str], message: str) -> None:
+    done = robotctl("tcp/127.0.0.1:1", "calibrate", *argv, timeout=20)
+    assert done.returncode == 2 and message in done.stderr, done.stderr
