@@ -60,6 +60,9 @@ class CommandPort:
         self.revision = 0
         self._pending_params: ControllerParams | None = None
         self._waiting: list[Answer] = []
+        self.motion_lock: str | None = None
+        """Why motion is refused until a wiring check passed (None: not locked); only the
+        check's own ``spin`` passes."""
 
     # ------------------------------------------------------------------ commands
 
@@ -177,6 +180,9 @@ class CommandPort:
     # ------------------------------------------------------------------ internals
 
     def _submit(self, source: Source, key: str, command: core.Command) -> Verdict:
+        if self.motion_lock is not None and not (
+                isinstance(command, core.Tune) and command.experiment == "spin"):
+            return self._refuse(source, key, self.motion_lock)
         verdict = self.inbox.submit(source, command)
         if not verdict.accepted:
             assert verdict.reason is not None

@@ -95,6 +95,13 @@ class SimSettings(BaseModel):
     dead_encoder_right: bool = Field(default=False, description="right encoder gives no pulses")
 
 
+class SafetySettings(BaseModel):
+    model_config = _STRICT
+    require_wiring_check: bool = Field(
+        default=False, description="refuse motion until a robotctl check passed on this port"
+    )
+
+
 class ZenohSettings(BaseModel):
     """Zenoh connectivity. Default: a peer listening on loopback only, no multicast scouting.
 
@@ -159,6 +166,7 @@ class Settings(BaseModel):
     status: StatusSettings = StatusSettings()
     serial: SerialSettings = SerialSettings()
     simulation: SimSettings = SimSettings()
+    safety: SafetySettings = SafetySettings()
     zenoh: ZenohSettings = ZenohSettings()
     log: LogSettings = LogSettings()
 

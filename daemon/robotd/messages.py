@@ -224,6 +224,7 @@ EventKind = Literal[
     "log_salvaged",
     "log_salvage_failed",
     "estop",  # the e-stop latched (source, reason)
+    "wiring_checked",  # safety.require_wiring_check: a check passed, motion allowed
     "release",  # the e-stop released; the robot waits for a new command
     # the serial link's own reports
     "version_mismatch",

@@ -44,6 +44,7 @@ from robotd.sdnotify import Notifier
 from robotd.snapshot import OutputAdapter, build_snapshot
 from robotd.status import status_payload
 from robotd.ticker import DeadlineTicker, Window
+from robotd.wiring_check import WiringCheck
 
 log = logging.getLogger("robotd")
 
@@ -84,6 +85,7 @@ class Daemon:
         self._ready = False
         self._tmpdir: tempfile.TemporaryDirectory[str] | None = None
         self.port = settings.serial.port
+        self.wiring: WiringCheck | None = None
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -98,6 +100,8 @@ class Daemon:
             self._start_sink()
             if self.settings.sim:
                 self._start_sim()
+            if self.settings.safety.require_wiring_check:
+                self.wiring = WiringCheck(self.settings, self.port, self.commands, self._event)
             self.bus = Bus(self.settings.zenoh, self.settings.name, loop, self._on_inbound)
             try:
                 self.bus.open()
@@ -361,6 +365,8 @@ class Daemon:
         )
         out = self.controller.tick(tick_in)
         self.last_output = out
+        if self.wiring is not None:
+            self.wiring.on_tick(out, params)
         seq = link.send_motor(out.pwm_left, out.pwm_right) if link.up else None
         truth = None
         if self.sim is not None:
