@@ -3,12 +3,17 @@ fault, prints the fix, and with the fix applied the next check passes."""
 
 from __future__ import annotations
 
+import contextlib
 import json
+import queue
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import pytest
 
-from tests.bringup.live import robotctl, robotd
+from tests.bringup.live import NAME, robotctl, robotd, session
 
 FAULTS = {
     "invert_motor_left": ("inverted motor (left)", {"invert_motor_left": True}),
@@ -100,3 +105,29 @@ def test_refused_while_a_goal_is_active(tmp_path: Path) -> None:
 def test_bad_arguments_are_usage_errors(argv: list[str], message: str) -> None:
     done = robotctl("tcp/127.0.0.1:1", "check", *argv, timeout=20)
     assert done.returncode == 2 and message in done.stderr
+
+
+def test_estop_refuses_and_interrupts_the_check(tmp_path: Path) -> None:
+    with robotd(tmp_path, "") as endpoint:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "robotctl", "--name", NAME, "--connect", endpoint, "check",
+             "--truth", "--duration", "3"],
+            stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        events: queue.Queue[dict] = queue.Queue()
+        with session(endpoint) as s:
+            sub = s.declare_subscriber(f"robot/{NAME}/events",
+                                       lambda m: events.put(json.loads(m.payload.to_bytes())))
+            deadline = time.monotonic() + 20
+            while time.monotonic() < deadline:
+                with contextlib.suppress(queue.Empty):
+                    if events.get(timeout=0.2)["kind"] == "tune_started":
+                        break
+            s.put(f"robot/{NAME}/estop", json.dumps({"reason": "test"}))
+            sub.undeclare()
+        out, err = proc.communicate(timeout=30)
+        latched = robotctl(endpoint, "check", "--truth")
+        echo = robotctl(endpoint, "echo", "wheels", "--count", "1", "--json", timeout=10)
+    assert proc.returncode == 1 and "check interrupted" in err, out + err
+    assert latched.returncode == 1 and "e-stop latched" in latched.stderr, latched.stderr
+    wheels = json.loads(echo.stdout.splitlines()[0])
+    assert wheels["left"]["pwm"] == 0 and wheels["right"]["pwm"] == 0

@@ -6,30 +6,13 @@ from __future__ import annotations
 import json
 import queue
 import time
-from collections.abc import Iterator
-from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
-
-import zenoh
 
 from robotd.core.params import Geometry
 from robotd.core.tick_io import Event, TickOutput, TuneStatus, WheelOutput
 from robotd.core.wiring_gate import WiringGate
-from tests.bringup.live import NAME, robotctl, robotd
-
-
-@contextmanager
-def session(endpoint: str) -> Iterator[zenoh.Session]:
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"client"')
-    conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    s = zenoh.open(conf)
-    try:
-        yield s
-    finally:
-        s.close()
+from tests.bringup.live import NAME, robotctl, robotd, session
 
 
 def goal_answer(endpoint: str) -> dict[str, Any]:
