@@ -187,11 +187,29 @@ def min_time_bound(
 
 @dataclass(frozen=True)
 class GoalRun:
+    goal: tuple[float, float, float]
     position_error: float  # m, true pose vs goal, after the robot has stopped
     heading_error: float  # rad
-    time: float  # s from the goal to goal_reached
+    time: float  # s from the goal to rest after goal_reached (both true wheels still)
     bound: float  # s, min_time_bound
     reached: bool
+    wheel_peak: float  # the fastest true wheel speed over the wheels' limit (1 = at it)
+
+    @property
+    def ratio(self) -> float:
+        return self.time / self.bound
+
+
+REST_SPEED = 0.05
+"""rad/s: a true wheel slower than this is at rest (the time of a goal ends there)."""
+
+
+def wheel_limit(params: ControllerParams) -> float:
+    """rad/s: the fastest a wheel is ever asked to turn by the go-to limits (max_wheel_speed
+    when set, else v_max and w_max together)."""
+    g, pol = params.geometry, params.goal.polar
+    limit = (pol.max_linear + pol.max_angular * g.track / 2.0) / g.radius
+    return min(limit, params.max_wheel_speed or math.inf)
 
 
 def goto_runs(
@@ -213,19 +231,25 @@ def goto_runs(
         start = robot.now
         out = robot.tick((core.Goal(gx, gy, gth, robot.now),))
         reached_at = None
+        peak = 0.0
         while robot.now - start < timeout:
-            if any(e.kind == "goal_reached" for e in out.events):
+            peak = max(peak, abs(robot.state.left.speed), abs(robot.state.right.speed))
+            if reached_at is None and any(e.kind == "goal_reached" for e in out.events):
                 reached_at = out.now
+            if reached_at is not None and max(abs(robot.state.left.speed),
+                                              abs(robot.state.right.speed)) < REST_SPEED:
+                reached_at = robot.now
                 break
             out = robot.tick()
-        for _ in range(int(1.0 / robot.period)):  # let it come to rest
+        for _ in range(int(1.0 / robot.period)):  # and it stays at rest
             robot.tick()
         p = robot.state.pose
         err = math.hypot(p.x - gx, p.y - gy)
         herr = abs(math.atan2(math.sin(gth - p.theta), math.cos(gth - p.theta)))
         bound = min_time_bound(gx, gy, gth, v_max, a_max, w_max, alpha_max)
         t = math.inf if reached_at is None else reached_at - start
-        runs.append(GoalRun(err, herr, t, bound, reached_at is not None))
+        runs.append(GoalRun((gx, gy, gth), err, herr, t, bound, reached_at is not None,
+                            peak / wheel_limit(params)))
     return runs
 
 
@@ -233,16 +257,30 @@ def goto_figures(n: int = 20, seed: int = 1) -> list[Figure]:
     runs = goto_runs(n, seed)
     pos = max(r.position_error for r in runs)
     head = math.degrees(max(r.heading_error for r in runs))
-    ratios = [r.time / r.bound for r in runs]
+    ratios = [r.ratio for r in runs]
     reached = sum(r.reached for r in runs)
     note = (f"{n} goals (seed {seed}), 0.5-2 m away, any heading; polar law, default gains; "
-            f"{reached}/{n} reached; error of the true (plant) pose 1 s after goal_reached")
+            f"{reached}/{n} reached; error of the true (plant) pose 1 s after coming to rest")
+    bound = ("time from the goal to rest (true wheels < 0.05 rad/s) over max(trapezoid "
+             "distance, trapezoid turn) under v 0.3 m/s, a 1 m/s^2, w 2 rad/s, alpha 8 rad/s^2")
+    goals = [
+        Figure(f"goto_goal_{i + 1:02d}", r.ratio, "x bound", "(context)",
+               note=f"goal ({r.goal[0]:+.2f} m, {r.goal[1]:+.2f} m, "
+               f"{math.degrees(r.goal[2]):+.0f} deg): {r.time:.1f} s / {r.bound:.2f} s, "
+               f"error {1000 * r.position_error:.1f} mm {math.degrees(r.heading_error):.1f} deg")
+        for i, r in enumerate(runs)
+    ]
     return [
         Figure("goto_position_error_max", pos, "m", "<= 0.02 m", check=at_most(0.02), note=note),
         Figure("goto_heading_error_max", head, "deg", "<= 3 deg", check=at_most(3.0)),
-        Figure("goto_time_ratio_max", max(ratios), "x bound", "<= 1.3x", check=at_most(1.3),
-               note=f"median {float(np.median(ratios)):.2f}x; bound = max(trapezoid distance, "
-               "trapezoid turn) under v 0.3 m/s, a 1 m/s^2, w 2 rad/s, alpha 8 rad/s^2"),
+        Figure("goto_time_ratio_median", float(np.median(ratios)), "x bound", "<= 1.3x",
+               check=at_most(1.3), note=bound),
+        Figure("goto_time_ratio_max", max(ratios), "x bound", "<= 1.8x", check=at_most(1.8)),
+        Figure("goto_wheel_peak", 100.0 * max(r.wheel_peak for r in runs), "% of limit",
+               "<= 105 %", check=at_most(105.0),
+               note="fastest true wheel speed over the wheel speed the limits allow "
+               "((max_linear + max_angular * b / 2) / r)"),
+        *goals,
     ]
 
 

@@ -12,6 +12,7 @@ from robotd.core.goto import (
     CourseGoToParams,
     Goal,
     PolarGoToParams,
+    braking_speed,
     go_to_pose,
     go_to_pose_course,
     limit_rotation,
@@ -148,7 +149,7 @@ def test_polar_coordinates_worked_example() -> None:
     assert r.alpha == pytest.approx(PI / 4)  # -theta + atan2(dy, dx)
     assert r.beta == pytest.approx(PI / 4)  # theta_goal - theta - alpha
     assert r.heading_error == pytest.approx(PI / 2)
-    raw_v, raw_w = 3 * math.sqrt(2), 8 * PI / 4 - 1.5 * PI / 4
+    raw_v, raw_w = 3 * math.sqrt(2), POLAR.k_alpha * PI / 4 - 1.5 * PI / 4
     scale = min(POLAR.max_linear / raw_v, POLAR.max_angular / raw_w)
     assert (r.v, r.w) == pytest.approx((raw_v * scale, raw_w * scale))
     assert r.v / r.w == pytest.approx(raw_v / raw_w)  # curvature kept
@@ -169,8 +170,10 @@ def test_polar_goal_behind_drives_backwards() -> None:
 
 def test_polar_final_turn_and_reached() -> None:
     turn = go_to_pose(Pose(1, 1, 0), Goal(1.005, 1, 1.0), POLAR)
-    assert not turn.reached and turn.v == 0.0
-    assert turn.w == pytest.approx(min(POLAR.k_heading * 1.0, POLAR.max_angular))
+    assert not turn.reached and turn.turning
+    # the turn holds the position along the heading: 5 mm ahead at k_rho = 3
+    assert turn.v == pytest.approx(3 * 0.005)
+    assert turn.w == pytest.approx(POLAR.max_angular)  # far from the heading: full rate
     done = go_to_pose(Pose(1, 1, 0.99), Goal(1.005, 1, 1.0), POLAR)
     assert done.reached and (done.v, done.w) == (0.0, 0.0)
     position_only = go_to_pose(Pose(1, 1, 3.0), Goal(1.005, 1), POLAR)
@@ -194,12 +197,14 @@ def test_scale_to_limits_keeps_curvature(v: float, w: float, vmax: float, wmax: 
 def _drive(
     start: Pose, goal: Goal, params: PolarGoToParams, dt: float, lock: bool, t_max: float
 ) -> tuple[bool, Pose, float, list[tuple[float, float, int]]]:
-    pose, t, direction, log = start, 0.0, None, []
+    pose, t, direction, turning, log = start, 0.0, None, False, []
     while t < t_max:
-        res = go_to_pose(pose, goal, params, direction if lock else None)
+        res = go_to_pose(pose, goal, params, direction if lock else None, turning)
         if lock:
             direction = res.direction
-        log.append((res.v, res.w, res.direction))
+        turning = res.turning
+        # the final turn's position hold is no drive: logged with direction 0
+        log.append((res.v, res.w, 0 if turning else res.direction))
         if res.reached:
             return True, pose, t, log
         w_left, w_right = wheel_speeds(res.v, res.w, R_WHEEL, TRACK)
@@ -231,7 +236,7 @@ def test_polar_controller_converges_from_any_start(
     for v, w, _ in log:  # never beyond the limits
         assert abs(v) <= POLAR.max_linear and abs(w) <= POLAR.max_angular
     # Strong stability: the direction chosen at the start is kept (no back-and-forth).
-    moving = [d for v, _w, d in log if v != 0.0]
+    moving = [d for v, _w, d in log if v != 0.0 and d != 0]
     assert len(set(moving)) <= 1
 
 
@@ -240,3 +245,42 @@ def test_polar_backwards_goal_never_turns_around() -> None:
     assert reached
     assert all(v <= 0.0 for v, _w, _d in log)
     assert abs(pose.theta) <= POLAR.heading_tolerance
+
+
+def test_braking_profiles_stop_within_what_is_left() -> None:
+    # v * lag + v^2 / (2 a) is the distance left: worked for 0.1 m at 0.8 m/s^2, lag 0.15 s
+    v = braking_speed(0.1, 0.8, 0.15)
+    assert v == pytest.approx(0.8 * (math.sqrt(0.15**2 + 2 * 0.1 / 0.8) - 0.15))
+    assert v * 0.15 + v * v / (2 * 0.8) == pytest.approx(0.1)
+    assert braking_speed(0.0, 0.8, 0.15) == 0.0
+    # near the goal the robot drives at the profile, not the law's exponential k_rho * rho
+    r = go_to_pose(Pose(0, 0, 0), Goal(0.05, 0.0), POLAR)
+    assert r.v == pytest.approx(braking_speed(0.05, POLAR.brake_linear, POLAR.brake_lag))
+    assert r.v > POLAR.k_rho * 0.05
+    # and the final turn at the angular profile
+    t = go_to_pose(Pose(0, 0, 0), Goal(0.0, 0.0, 0.2), POLAR)
+    assert t.w == pytest.approx(braking_speed(0.2, POLAR.brake_angular, POLAR.brake_lag))
+
+
+def test_hysteresis_at_the_tolerance_boundary() -> None:
+    tol = POLAR.position_tolerance
+    goal = Goal(0.0, 0.0, 1.0)
+    just_out = Pose(-1.5 * tol, 0.0, 0.0)  # between tol and tol * (1 + hysteresis)
+    assert not go_to_pose(just_out, goal, POLAR).turning  # driving: stays driving
+    assert go_to_pose(just_out, goal, POLAR, turning=True).turning  # turning: stays turning
+    far = Pose(-2.5 * tol, 0.0, 0.0)
+    assert not go_to_pose(far, goal, POLAR, turning=True).turning  # beyond the band: drives
+    # reached needs the position within the tolerance itself, not the band
+    assert not go_to_pose(Pose(-1.5 * tol, 0.0, 1.0), goal, POLAR, turning=True).reached
+    assert go_to_pose(Pose(-0.5 * tol, 0.0, 1.0), goal, POLAR, turning=True).reached
+
+
+def test_turning_state_never_chatters_on_a_drifting_pivot() -> None:
+    """A pivot whose centre drifts back and forth across the tolerance: one switch at most."""
+    tol, goal, turning, switches = POLAR.position_tolerance, Goal(0.0, 0.0, 3.0), False, 0
+    for k in range(40):
+        x = -tol * (1.0 + 0.3 * math.sin(k))  # oscillates around the boundary
+        r = go_to_pose(Pose(x, 0.0, 0.05 * k), goal, POLAR, turning=turning)
+        switches += r.turning != turning
+        turning = r.turning
+    assert switches <= 1

@@ -69,7 +69,7 @@ def test_autotuned_step_on_the_simulated_wheel() -> None:
 
     overshoot, settling, error = step(tuned.model.time_constant)
     assert overshoot <= 5.0 and settling <= 5 and abs(error) <= 0.08  # 1 % of 8 rad/s
-    bare_overshoot, _, _ = step(None)
+    bare_overshoot, _, _ = step(0.0)  # the same gains without the model
     assert bare_overshoot > 4 * max(overshoot, 1.0)
 
 

@@ -160,6 +160,7 @@ class _Mutable:
     velocity: CmdVel | None = None
     goal: Goal | None = None
     goal_direction: int | None = None
+    goal_turning: bool = False
     stopped: bool = False
     last_now: float | None = None
     last_telemetry_now: float | None = None
@@ -235,6 +236,7 @@ class Controller:
             events.append(Event("goal_aborted", reason))
         self._s.goal = None
         self._s.goal_direction = None
+        self._s.goal_turning = False
 
     def _end_tune(self, kind: str, reason: str, events: list[Event]) -> None:
         """End the running experiment (if any) with a ``tune_done``/``tune_aborted`` event."""
@@ -272,6 +274,7 @@ class Controller:
             s.velocity = None
             s.goal = c
             s.goal_direction = None
+            s.goal_turning = False
             events.append(Event("goal_accepted", f"x={c.x!r} y={c.y!r} theta={c.theta!r}"))
         elif isinstance(c, Stop):
             if not all_finite(c.t):
@@ -382,7 +385,9 @@ class Controller:
         if c.experiment == "step":
             pid = Pid(own)
         elif c.experiment == "ultimate":
-            settle = Pid(own)
+            # the course's experiment settles on the bare PI: no reference model lagging the
+            # start of the P-only trial
+            settle = Pid(own.model_copy(update={"reference_tau": 0.0}))
             wheel = self._params.wheel_pid(side)
             assert c.kp is not None
             pid = Pid(
@@ -495,9 +500,10 @@ class Controller:
             heading_error = None
         else:
             res = goto.go_to_pose(
-                pose, goto.Goal(goal.x, goal.y, goal.theta), p.goal.polar, s.goal_direction
+                pose, goto.Goal(goal.x, goal.y, goal.theta), p.goal.polar, s.goal_direction,
+                s.goal_turning,
             )
-            s.goal_direction = res.direction
+            s.goal_direction, s.goal_turning = res.direction, res.turning
             v, w, reached, distance = res.v, res.w, res.reached, res.distance
             heading_error = res.heading_error
         status = GoalStatus(goal.x, goal.y, goal.theta, distance, heading_error)
@@ -505,6 +511,7 @@ class Controller:
             events.append(Event("goal_reached", f"x={goal.x!r} y={goal.y!r} theta={goal.theta!r}"))
             s.goal = None
             s.goal_direction = None
+            s.goal_turning = False
             return 0.0, 0.0, status
         return v, w, status
 

@@ -19,6 +19,19 @@
    drives backwards: the forward direction is redefined as theta + pi (alpha, beta shifted by pi,
    v negated). Speed limits scale v and w together, which keeps the curvature w/v and therefore
    the path (saturation is a change of time scale, so the stability argument still holds).
+
+   Time: the law's own speed k_rho * rho decays exponentially near the goal, and so would the
+   final turn on the spot with w = k_heading * e. Both are raised to a braking profile (the
+   speed from which the robot can still stop in what is left, at ``brake_linear`` m/s^2 and
+   ``brake_angular`` rad/s^2, set below the limiter's accelerations so the stop is on time):
+   |v| = max(k_rho * rho, min(max_linear, sqrt(2 * brake_linear * rho))) with the law's
+   curvature w / v kept, and |w| = max(k_heading |e|, sqrt(2 * brake_angular * |e|)) on the
+   spot. Again a change of time scale along the same path.
+
+   Hysteresis: the turn on the spot starts once rho <= position_tolerance and goes on until
+   rho > position_tolerance * (1 + hysteresis) (a pivot drifting at the boundary does not
+   switch the robot between driving and turning every tick); the caller feeds ``turning``
+   back as it does ``direction``.
 """
 
 from __future__ import annotations
@@ -36,6 +49,7 @@ __all__ = [
     "GoToStep",
     "Goal",
     "PolarGoToParams",
+    "braking_speed",
     "go_to_pose",
     "go_to_pose_course",
     "limit_rotation",
@@ -146,12 +160,14 @@ class Goal:
 class PolarGoToParams:
     """Gains, limits and tolerances of ``go_to_pose``; validated here, and only here.
 
-    Defaults: Siegwart's example gains (k_rho 3, k_alpha 8, k_beta -1.5), SI limits.
+    Defaults: Siegwart's example gains (k_rho 3, k_beta -1.5) with k_alpha raised from 8 to 12
+    (the robot faces the goal sooner: median time 1.32 -> 1.27x the bound on the bench's 20
+    goals, still strongly stable), SI limits.
     ``k_heading``: gain of the final turn on the spot once the position is within tolerance.
     """
 
     k_rho: float = 3.0
-    k_alpha: float = 8.0
+    k_alpha: float = 12.0
     k_beta: float = -1.5
     k_heading: float = 2.0
     max_linear: float = 0.3
@@ -159,12 +175,17 @@ class PolarGoToParams:
     position_tolerance: float = 0.015  # odometry-side: the true error adds coasting and drift
     heading_tolerance: float = 0.05
     allow_reverse: bool = True
+    brake_linear: float = 0.8  # m/s^2: the speed profile toward the goal (below the limiter's)
+    brake_angular: float = 6.0  # rad/s^2: the final turn's profile
+    brake_lag: float = 0.15  # s the robot goes on at its speed before it brakes (tick, PID)
+    hysteresis: float = 1.0  # the turn on the spot ends beyond tolerance * (1 + this)
 
     def __post_init__(self) -> None:
         _check_fields(
             self,
-            positive=("k_rho", "k_heading", "max_linear", "max_angular"),
-            nonnegative=("position_tolerance", "heading_tolerance"),
+            positive=("k_rho", "k_heading", "max_linear", "max_angular", "brake_linear",
+                      "brake_angular"),
+            nonnegative=("position_tolerance", "heading_tolerance", "hysteresis", "brake_lag"),
         )
         if self.k_beta >= 0.0:
             raise ValueError(f"k_beta must be < 0 for stability, got {self.k_beta!r}")
@@ -190,6 +211,7 @@ class GoToResult:
     ``direction`` is +1 (forward) or -1 (backwards); feed it back to keep the direction chosen at
     the start of a goal. ``heading_error`` is wrap(theta_goal - theta), None without a goal theta.
     ``rho``, ``alpha``, ``beta`` are the polar coordinates in the chosen direction.
+    ``turning``: in the final turn on the spot (feed it back, for the hysteresis).
     """
 
     reached: bool
@@ -201,6 +223,7 @@ class GoToResult:
     rho: float
     alpha: float
     beta: float
+    turning: bool = False
 
 
 def scale_to_limits(
@@ -219,8 +242,16 @@ def scale_to_limits(
     )
 
 
+def braking_speed(distance: float, deceleration: float, lag: float) -> float:
+    """The speed from which the robot stops within ``distance``: it goes on for ``lag`` s,
+    then brakes at ``deceleration`` (distance = v * lag + v^2 / (2 * deceleration))."""
+    a = deceleration
+    return a * (math.sqrt(lag * lag + 2.0 * distance / a) - lag)
+
+
 def go_to_pose(
-    pose: Pose, goal: Goal, params: PolarGoToParams, direction: int | None = None
+    pose: Pose, goal: Goal, params: PolarGoToParams, direction: int | None = None,
+    turning: bool = False,
 ) -> GoToResult:
     """One step of the polar go-to-pose law (see the module docstring).
 
@@ -249,13 +280,30 @@ def go_to_pose(
         # Driving backwards, the virtual robot's goal heading is theta_goal + pi as well.
         beta = wrap_angle(goal.theta - bearing + (0.0 if direction == 1 else math.pi))
 
-    if rho <= params.position_tolerance:
-        if heading_error is None or abs(heading_error) <= params.heading_tolerance:
+    tol = params.position_tolerance
+    if rho <= tol or (turning and rho <= tol * (1.0 + params.hysteresis)):
+        heading_ok = heading_error is None or abs(heading_error) <= params.heading_tolerance
+        if heading_ok and rho <= tol:
             return GoToResult(True, 0.0, 0.0, rho, heading_error, direction, rho, alpha, beta)
-        w = _saturate(params.k_heading * heading_error, params.max_angular)
-        return GoToResult(False, 0.0, w, rho, heading_error, direction, rho, alpha, beta)
+        # The turn on the spot holds the position along the heading (the robot arrives still
+        # moving, and a pivot drifts): v from the goal's offset along the heading.
+        along = dx * math.cos(pose.theta) + dy * math.sin(pose.theta)
+        v = math.copysign(min(params.k_rho * abs(along),
+                              braking_speed(abs(along), params.brake_linear, params.brake_lag)),
+                          along)
+        w = 0.0
+        if not heading_ok:
+            assert heading_error is not None
+            e = abs(heading_error)
+            rate = max(params.k_heading * e,
+                       braking_speed(e, params.brake_angular, params.brake_lag))
+            w = math.copysign(min(rate, params.max_angular), heading_error)
+        return GoToResult(False, v, w, rho, heading_error, direction, rho, alpha, beta, True)
 
-    v = direction * params.k_rho * rho
-    w = params.k_alpha * alpha + params.k_beta * beta
+    law_v = params.k_rho * rho
+    speed = max(law_v, min(params.max_linear,
+                           braking_speed(rho, params.brake_linear, params.brake_lag)))
+    v = direction * speed
+    w = (params.k_alpha * alpha + params.k_beta * beta) * (speed / law_v)  # same curvature
     v, w = scale_to_limits(v, w, params.max_linear, params.max_angular)
     return GoToResult(False, v, w, rho, heading_error, direction, rho, alpha, beta)

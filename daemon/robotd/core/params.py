@@ -95,6 +95,9 @@ def default_wheel_pid() -> PidParams:
         anti_windup=AntiWindup.BACK_CALCULATION,
         ff_static=25.0,
         ff_velocity=11.0,
+        # the simulated motor's time constant: the loop follows the wheel's own response to
+        # a target ramp instead of winding up and overshooting it (19 % at a goal's start)
+        reference_tau=0.07,
     )
 
 
