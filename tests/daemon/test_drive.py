@@ -282,7 +282,7 @@ def test_every_bad_payload_is_answered_and_changes_nothing(
         (b'{"controller": {"pid_left": {"kp": "high"}}}', "controller.pid_left.kp"),
         (b'{"controller": {"pid_left": {"kq": 1}}}', "controller.pid_left.kq: unknown key"),
         (b'{"controller": {"limits": {"linear": {"max_velocty": 1}}}}', "max_velocty"),
-        (b'{"controller": {"geometry": {"radius": 0.05}}}', "cannot change at run time"),
+        (b'{"controller": {"period": 0.05}}', "cannot change at run time"),
         (b'{"controller": {"pid_left": {"output_min": 10, "output_max": 5}}}', "output_min"),
         (b'{"gains": {}}', "gains: unknown key"),
         (b'{"controller": {}}', "nothing to change"),

@@ -15,7 +15,7 @@ from robotd.bus_frontend import ZenohFrontEnd
 from robotd.config import load_settings
 from robotd.contract import KEYS
 from robotd.link import LinkCounters, LinkState
-from robotd.messages import Event, Odom, Status, Wheels
+from robotd.messages import Event, Odom, SimTruth, Status, Wheels
 from robotd.outputs import BusOutput
 from robotd.service import Daemon
 from robotd.ticker import DeadlineTicker
@@ -189,7 +189,9 @@ def test_published_payloads_match_their_models() -> None:
     assert {k for k, _ in bus.published} == set(models)
     for key, payload in bus.published:
         models[key].model_validate(payload)
-    assert {k.name: k.model for k in KEYS if k.direction == "out"} == models
+    outputs = {k.name: k.model for k in KEYS if k.direction == "out"}
+    assert outputs.pop("sim/truth") is SimTruth  # published by robotd --sim only
+    assert outputs == models
 
 
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])

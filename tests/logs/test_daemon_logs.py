@@ -28,6 +28,7 @@ TOPICS = {
     "/serial/motor",
     "/control/input",
     "/control/output",
+    "/sim/truth",  # a --sim run
 }
 
 
@@ -86,6 +87,7 @@ def test_a_clean_run_is_complete_and_recomputes_exactly(tmp_path: Path) -> None:
     counts, times = read(files[0])
     assert set(counts) >= TOPICS, TOPICS - set(counts)
     assert counts["/control/input"] >= 20 and all(t > 0 for t in times)
+    assert counts["/sim/truth"] == counts["/odom"]  # one true pose per tick
     info = robotctl(endpoint, "info", str(files[0]), "--json")
     assert info.returncode == 0, info.stderr
     done = robotctl(endpoint, "recompute", str(files[0]), "--json")
