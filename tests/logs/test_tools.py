@@ -181,8 +181,11 @@ def test_recompute_reproduces_exactly(capsys: pytest.CaptureFixture[str], run_fi
 def test_recompute_finds_first_difference_from_other_gains(
     capsys: pytest.CaptureFixture[str], tmp_path: Path
 ) -> None:
-    # Logged with kp=6 but the metadata claims kp=7: the first PID output differs.
-    logged_params = ControllerParams()
+    # Logged with kp=6 but the metadata claims kp=7: the first PID output differs (on the
+    # bare setpoint: a reference model starts from rest, so tick 0's P would be 0 either way).
+    defaults = ControllerParams()
+    logged_params = defaults.model_copy(update={
+        "pid_left": defaults.pid_left.model_copy(update={"reference_tau": 0.0})})
     claimed = ControllerParams.model_validate(
         {**logged_params.model_dump(mode="json"),
          "pid_left": {**logged_params.pid_left.model_dump(mode="json"), "kp": 7.0}}
