@@ -22,6 +22,7 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from robotd.core.params import ControllerParams
+from robotd.sections import SafetySettings
 
 _STRICT = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True)
 
@@ -95,13 +96,6 @@ class SimSettings(BaseModel):
     dead_encoder_right: bool = Field(default=False, description="right encoder gives no pulses")
 
 
-class SafetySettings(BaseModel):
-    model_config = _STRICT
-    require_wiring_check: bool = Field(
-        default=False, description="refuse motion until a robotctl check passed on this port"
-    )
-
-
 class ZenohSettings(BaseModel):
     """Zenoh connectivity. Default: a peer listening on loopback only, no multicast scouting.
 
@@ -166,9 +160,9 @@ class Settings(BaseModel):
     status: StatusSettings = StatusSettings()
     serial: SerialSettings = SerialSettings()
     simulation: SimSettings = SimSettings()
-    safety: SafetySettings = SafetySettings()
     zenoh: ZenohSettings = ZenohSettings()
     log: LogSettings = LogSettings()
+    safety: SafetySettings = SafetySettings()
 
 
 class ConfigError(Exception):

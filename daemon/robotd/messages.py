@@ -199,6 +199,7 @@ class Status(BaseModel):
     goal: GoalProgress | None = None
     config_revision: int
     estop: EstopStatus
+    twins: list[str] = Field(description="zids of other daemons seen under this name")
 
 
 EventKind = Literal[
@@ -221,6 +222,7 @@ EventKind = Literal[
     "config_applied",
     "config_rejected",
     "log_off",
+    "log_on",  # logging works again after log_off (a new file)
     "log_salvaged",
     "log_salvage_failed",
     "estop",  # the e-stop latched (source, reason)
@@ -234,6 +236,7 @@ EventKind = Literal[
     "device_rebooted",
     "firmware_not_applying",  # the firmware does not apply the host's motor commands
     "firmware_applying",  # ... and does again
+    "twin",  # another daemon under this robot's name appeared (or left)
 ]
 
 
