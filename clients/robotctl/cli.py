@@ -48,10 +48,18 @@ def build_parser() -> argparse.ArgumentParser:
     sub.required = True
     # The command modules import this one (for the exceptions and exit codes): import them
     # here, when the parser is built, not at the top.
-    from robotctl import cmd_live, cmd_logs, cmd_safety, cmd_sim, cmd_tune
+    from robotctl import (
+        cmd_calibrate,
+        cmd_check,
+        cmd_live,
+        cmd_logs,
+        cmd_safety,
+        cmd_sim,
+        cmd_tune,
+    )
 
     # In the order they appear in --help.
-    for module in (cmd_live, cmd_safety, cmd_tune, cmd_logs, cmd_sim):
+    for module in (cmd_live, cmd_safety, cmd_tune, cmd_check, cmd_calibrate, cmd_logs, cmd_sim):
         module.register(sub)
     return parser
 

@@ -110,6 +110,16 @@ class Odom(BaseModel):
     goal: GoalProgress | None = None
 
 
+class SimTruth(BaseModel):
+    """``sim/truth`` (``--sim`` only): where the simulated robot really is, every tick."""
+
+    model_config = _OUTPUT
+    stamp: float = Field(description="Unix time, s")
+    x: float = Field(description="m, in the odom frame (both start at the origin)")
+    y: float
+    theta: float = Field(description="rad, wrapped to (-pi, pi]")
+
+
 class WheelState(BaseModel):
     model_config = _OUTPUT
     counts: int = Field(description="cumulative encoder counts (sign: forward positive)")
@@ -228,6 +238,7 @@ EventKind = Literal[
     "log_salvaged",
     "log_salvage_failed",
     "estop",  # the e-stop latched (source, reason)
+    "wiring_checked",  # safety.require_wiring_check: a check passed, motion allowed
     "release",  # the e-stop released; the robot waits for a new command
     "fault",  # a wheel's PID step overflowed: that wheel zeroed, its PID reset
     "odometry_rebaselined",  # the device rebooted: counts restarted, pose kept
@@ -345,9 +356,10 @@ class TuneRequest(BaseModel):
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False, strict=True, frozen=True)
 
     wheel: Literal["left", "right"]
-    experiment: Literal["step", "relay", "ultimate"] = Field(
+    experiment: Literal["step", "relay", "ultimate", "spin"] = Field(
         description="step: speed step under the wheel's PID; relay: relay feedback around "
-        "target; ultimate: P-only control with gain kp (the course's experiment)"
+        "target; ultimate: P-only control with gain kp (the course's experiment); spin: "
+        "open-loop PWM amplitude in the sign of target, aborted beyond |target| (wiring check)"
     )
     target: float = Field(ge=-MAX_TARGET, le=MAX_TARGET, description="wheel speed, rad/s, non-zero")
     amplitude: float = Field(

@@ -17,7 +17,8 @@ if TYPE_CHECKING:
 
 
 class BusOutput:
-    """``odom`` and ``wheels`` every tick, ``status`` at 1 Hz, ``events`` as they come."""
+    """``odom`` and ``wheels`` every tick (and ``sim/truth`` in --sim), ``status`` at 1 Hz,
+    ``events`` as they come."""
 
     def __init__(self, bus: Bus) -> None:
         self.bus = bus
@@ -25,6 +26,8 @@ class BusOutput:
     def on_tick(self, snap: Snapshot) -> None:
         self.bus.publish("odom", snap.odom)
         self.bus.publish("wheels", snap.wheels)
+        if snap.truth_payload is not None:
+            self.bus.publish("sim/truth", snap.truth_payload)
 
     def on_status(self, status: dict[str, Any]) -> None:
         self.bus.publish("status", status)
@@ -48,6 +51,8 @@ class LogOutput:
         sink.log("/control/output", out.to_dict(), t)
         sink.log("/odom", snap.odom, t)
         sink.log("/wheels", snap.wheels, t)
+        if snap.truth_payload is not None:
+            sink.log("/sim/truth", snap.truth_payload, t)
         sink.log("/tf", frame_transform(t, out.x, out.y, out.theta), t)
         sink.log("/pose", pose_in_frame(t, out.x, out.y, out.theta), t)
 

@@ -32,6 +32,7 @@ from robotd.commands import CommandPort
 from robotd.config import Settings, as_plain
 from robotd.contract import log_schemas
 from robotd.core import controller as core
+from robotd.core.odometry import Pose
 from robotd.election import rival
 from robotd.events import WARNING_KINDS, event_payload
 from robotd.frontends import FrontEndContext, FrontEndError, enabled
@@ -44,6 +45,7 @@ from robotd.sdnotify import Notifier
 from robotd.snapshot import OutputAdapter, build_snapshot
 from robotd.status import status_payload
 from robotd.ticker import DeadlineTicker, Window
+from robotd.wiring_check import WiringCheck
 
 log = logging.getLogger("robotd")
 
@@ -103,6 +105,7 @@ class Daemon:
         self._ready = False
         self._tmpdir: tempfile.TemporaryDirectory[str] | None = None
         self.port = settings.serial.port
+        self.wiring: WiringCheck | None = None
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -117,6 +120,8 @@ class Daemon:
             self._start_sink()
             if self.settings.sim:
                 self._start_sim()
+            if self.settings.safety.require_wiring_check:
+                self.wiring = WiringCheck(self.settings, self.port, self.commands, self._event)
             self.bus = Bus(self.settings.zenoh, self.settings.name, loop, self._on_inbound,
                            on_twin=self._on_twin)
             try:
@@ -289,7 +294,8 @@ class Daemon:
         return [("/control/state", state, _now_ns())]
 
     def _start_sim(self) -> None:
-        from robotd.sim import EncoderParams, PlantParams, SimBase
+        from robotd.sim import SimBase
+        from robotd.sim.settings import sim_plant, sim_wiring
 
         s, g = self.settings.simulation, self.settings.controller.geometry
         if s.link_path is None:
@@ -297,16 +303,8 @@ class Daemon:
             link_path = Path(self._tmpdir.name) / "robot-base"
         else:
             link_path = Path(s.link_path)
-        params = PlantParams(
-            encoder=EncoderParams(
-                counts_per_rev=round(g.counts_per_rev_left), noise_std=s.encoder_noise,
-                seed=s.seed,
-            ),
-            radius=g.radius,
-            track=g.track,
-        )
-        self.sim = SimBase(params, link_path=link_path, seed=s.seed, corrupt=s.corrupt,
-                           drop=s.drop).start()
+        self.sim = SimBase(sim_plant(s, g), link_path=link_path, seed=s.seed,
+                           corrupt=s.corrupt, drop=s.drop, wiring=sim_wiring(s)).start()
         self.port = self.sim.path
 
     def _make_link(self) -> Link:
@@ -427,9 +425,15 @@ class Daemon:
         )
         out = self.controller.tick(tick_in)
         self.last_output = out
+        if self.wiring is not None:
+            self.wiring.on_tick(out, params)
         seq = link.send_motor(out.pwm_left, out.pwm_right) if link.up else None
+        truth = None
+        if self.sim is not None:
+            true = self.sim.truth()
+            truth = Pose(true.x, true.y, true.theta)
         snap = build_snapshot(_now_ns(), self.ticker.ticks, tick_in, out, seq,
-                              self.inbox.estop_state)
+                              self.inbox.estop_state, truth)
         for adapter in self.outputs:
             adapter.on_tick(snap)
         for ev in out.events:

@@ -34,6 +34,8 @@ class Snapshot:
     estop: EstopState
     truth: Pose | None = None
     """The simulator's true pose (``--sim`` only)."""
+    truth_payload: dict[str, Any] | None = None
+    """The ``sim/truth`` payload (messages.SimTruth), when ``truth`` is there."""
 
 
 class OutputAdapter(Protocol):
@@ -65,7 +67,10 @@ def build_snapshot(
         "left": wheel_payload(out.left), "right": wheel_payload(out.right),
         "tune": None if out.tune is None else dataclasses.asdict(out.tune),
     }
-    return Snapshot(stamp_ns, tick, tick_input, out, motor_seq, odom, wheels, estop, truth)
+    true = None if truth is None else {"stamp": stamp, "x": truth.x, "y": truth.y,
+                                       "theta": truth.theta}
+    return Snapshot(stamp_ns, tick, tick_input, out, motor_seq, odom, wheels, estop, truth,
+                    true)
 
 
 def wheel_payload(w: WheelOutput) -> dict[str, Any]:

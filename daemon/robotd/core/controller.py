@@ -109,6 +109,7 @@ class _Mutable:
     velocity: CmdVel | None = None
     goal: Goal | None = None
     goal_direction: int | None = None
+    goal_turning: bool = False
     stopped: bool = False
     last_now: float | None = None
     last_telemetry_now: float | None = None
@@ -134,10 +135,6 @@ class _Demand:
 
 
 _HOLD: frozenset[Mode] = frozenset({"stop", "link_down"})
-
-
-def _int32(x: int) -> int:
-    return (x + (1 << 31)) % (1 << 32) - (1 << 31)
 
 
 class Controller:
@@ -194,8 +191,9 @@ class Controller:
         return Odometry(
             g.radius,
             g.track,
-            g.counts_per_rev_left,
-            g.counts_per_rev_right,
+            # a wheel radius * f travels as far per count as radius with C / f counts
+            g.counts_per_rev_left / g.radius_factor_left,
+            g.counts_per_rev_right / g.radius_factor_right,
             g.odometry_method,
             pose,
         )
@@ -210,14 +208,14 @@ class Controller:
         hold = demand.mode in _HOLD or not inp.firmware_applying
         targets = self._wheel_targets(demand, dt, hold)
         left, right, tune = self._drive_wheels(demand.mode, targets, inp.now, dt, hold, events)
-        g = self._params.geometry
+        channel_0, channel_1 = self._params.geometry.channel_pwm(left.pwm, right.pwm)
         pose = self._odometry.pose
         odo = self._odometry.state
         link_ok = self._s.link_ok
         return TickOutput(
             now=inp.now,
-            pwm_left=-left.pwm if g.invert_left else left.pwm,
-            pwm_right=-right.pwm if g.invert_right else right.pwm,
+            pwm_left=channel_0,
+            pwm_right=channel_1,
             mode=demand.mode,
             x=pose.x,
             y=pose.y,
@@ -264,6 +262,11 @@ class Controller:
         if not inp.firmware_applying:
             self._end_tune("tune_aborted", "firmware not applying the host's commands", events)
         run = s.tune
+        if run is not None:
+            overspeed = run.overspeed(s.measured)
+            if overspeed is not None:
+                self._end_tune("tune_aborted", overspeed, events)
+                run = None
         if run is not None and run.over(inp.now):
             self._end_tune(
                 "tune_done", f"duration {float(run.command.duration)!r} s reached", events
@@ -306,6 +309,7 @@ class Controller:
             events.append(Event("goal_aborted", reason))
         self._s.goal = None
         self._s.goal_direction = None
+        self._s.goal_turning = False
 
     def _end_tune(self, kind: str, reason: str, events: list[Event]) -> None:
         """End the running experiment (if any) with a ``tune_done``/``tune_aborted`` event."""
@@ -316,6 +320,10 @@ class Controller:
         events.append(Event(kind, f"{c.experiment} {c.wheel}: {reason}"))
         self._s.tune = None
         self._pids.reset()  # the wheel PIDs start again from rest, as after a stop
+        if c.experiment == "spin":
+            # The wiring may be wrong: no speed loop may brake the coasting wheel (it could
+            # run away); PWM 0 is held as after a stop, until the next command.
+            self._s.stopped = True
 
     def _apply_command(self, c: Command, now: float, events: list[Event]) -> None:
         s = self._s
@@ -337,6 +345,7 @@ class Controller:
             s.velocity = None
             s.goal = c
             s.goal_direction = None
+            s.goal_turning = False
             events.append(Event("goal_accepted", f"x={c.x!r} y={c.y!r} theta={c.theta!r}"))
         elif isinstance(c, Stop):
             if not all_finite(c.t):
@@ -349,7 +358,8 @@ class Controller:
                 events.append(Event("stop"))
             s.stopped = True
         elif isinstance(c, Tune):
-            problem = experiments.tune_problem(self._params, c)
+            problem = experiments.tune_problem(self._params, c) or experiments.spin_busy(
+                c, s.goal is not None, s.velocity)
             if problem is not None:
                 events.append(Event("rejected", f"tune: {problem}"))
                 return
@@ -368,8 +378,7 @@ class Controller:
         tel = inp.telemetry
         if not inp.link_up or tel is None:
             return
-        left = _int32(-tel.left) if g.invert_left else tel.left
-        right = _int32(-tel.right) if g.invert_right else tel.right
+        left, right = g.wheel_counts(tel.left, tel.right)
         upd = self._odometry.update(left, right, tel.mcu_us)
         s.counts = (left, right)
         s.measured = (upd.w_left, upd.w_right)
@@ -425,9 +434,10 @@ class Controller:
             heading_error = None
         else:
             res = goto.go_to_pose(
-                pose, goto.Goal(goal.x, goal.y, goal.theta), p.goal.polar, s.goal_direction
+                pose, goto.Goal(goal.x, goal.y, goal.theta), p.goal.polar, s.goal_direction,
+                s.goal_turning,
             )
-            s.goal_direction = res.direction
+            s.goal_direction, s.goal_turning = res.direction, res.turning
             v, w, reached, distance = res.v, res.w, res.reached, res.distance
             heading_error = res.heading_error
         status = GoalStatus(goal.x, goal.y, goal.theta, distance, heading_error)
@@ -435,6 +445,7 @@ class Controller:
             events.append(Event("goal_reached", f"x={goal.x!r} y={goal.y!r} theta={goal.theta!r}"))
             s.goal = None
             s.goal_direction = None
+            s.goal_turning = False
             return _Demand("goal", 0.0, 0.0, status)
         return _Demand("goal", v, w, status)
 
@@ -482,6 +493,7 @@ class Controller:
                 None,
             )
         # tuning: the experiment drives its wheel; the other one is held at 0 by its own PID
+        # (spin: at PWM 0, no speed loop on a wheel whose wiring is not known yet)
         run = s.tune if mode == "tuning" else None
         status: TuneStatus | None = None
         wheels: list[WheelOutput] = []
@@ -490,6 +502,9 @@ class Controller:
         ):
             if run is not None and run.command.wheel == side:
                 wheel, status = run.step(now, s.counts[k], s.measured[k], dt, p.pwm_max)
+            elif run is not None and run.command.experiment == "spin":
+                pid.reset()
+                wheel = WheelOutput(s.counts[k], 0.0, s.measured[k])
             else:
                 try:
                     wheel = wheel_pwm(p, pid, s.counts[k], target, s.measured[k], dt)

@@ -53,6 +53,8 @@ class ControllerState:
     tune: TuneState | None = None
     epoch: int = 0
     """Device reboots seen (TickInput.epoch of the previous tick)."""
+    goal_turning: bool = False
+    """The go-to law's final turn on the spot (its hysteresis)."""
 
 
 # --- one value each way -------------------------------------------------------------------
@@ -335,6 +337,7 @@ def to_dict(s: ControllerState) -> dict[str, Any]:
         "counts": list(s.counts),
         "tune": None if s.tune is None else _tune_out(s.tune),
         "epoch": s.epoch,
+        "goal_turning": s.goal_turning,
     }
 
 
@@ -382,4 +385,5 @@ def _from_dict(d: object) -> ControllerState:
         counts=_pair_in(m["counts"], "state.counts", _int32_in),
         tune=None if m["tune"] is None else _tune_in(m["tune"], "state.tune"),
         epoch=epoch,
+        goal_turning=_bool_in(m["goal_turning"], "state.goal_turning"),
     )

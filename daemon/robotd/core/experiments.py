@@ -9,6 +9,13 @@ down, a cmd_vel, a goal or another tune; analysing the recorded response is
 
 A run keeps the wheel's PID parameters of the tick it started: a parameter change during the
 experiment applies to the wheel PIDs, not to the experiment under way.
+
+The ``spin`` experiment is the wiring check's: ONE wheel at a fixed PWM (``amplitude``, at most
+half of pwm_max, in the sign of ``target``), open loop, the other at PWM 0 (the controller holds
+no speed loop on it), so that a motor or encoder wired backwards cannot make a loop run away. It
+is refused while a goal or a non-zero cmd_vel runs (:func:`spin_busy`), and aborted as soon as
+either wheel turns faster than ``|target|`` (:meth:`TuneRun.overspeed`); however it ends, the
+controller then holds PWM 0 as after a stop.
 """
 
 from __future__ import annotations
@@ -22,6 +29,7 @@ from robotd.core.pid import Pid, PidParams, PidState
 from robotd.core.tick_io import (
     ULTIMATE_SETTLE,
     ULTIMATE_START,
+    CmdVel,
     Tune,
     TuneStatus,
     WheelOutput,
@@ -36,12 +44,15 @@ __all__ = [
     "TuneRun",
     "TuneState",
     "pid_params",
+    "spin_busy",
     "start",
     "tune_problem",
 ]
 
 Side = Literal["left", "right"]
-TUNE_EXPERIMENTS = ("step", "relay", "ultimate")
+TUNE_EXPERIMENTS = ("step", "relay", "ultimate", "spin")
+SPIN_MAX_PWM_FRACTION = 0.5
+"""spin is open loop: its PWM stays at or below this fraction of pwm_max."""
 WHEELS: tuple[Side, Side] = ("left", "right")
 
 
@@ -79,6 +90,11 @@ def tune_problem(params: ControllerParams, c: Tune) -> str | None:
         return f"duration must be > 0 s, got {c.duration!r}"
     if c.hysteresis < 0.0:
         return f"hysteresis must be >= 0, got {c.hysteresis!r}"
+    if c.experiment == "spin" and c.amplitude > SPIN_MAX_PWM_FRACTION * p.pwm_max:
+        return (
+            f"spin amplitude must be <= {SPIN_MAX_PWM_FRACTION} * pwm_max = "
+            f"{SPIN_MAX_PWM_FRACTION * p.pwm_max!r}, got {c.amplitude!r}"
+        )
     if c.experiment == "ultimate" and (c.kp is None or c.kp <= 0.0):
         return f"kp must be > 0 for the ultimate experiment, got {c.kp!r}"
     if c.experiment == "relay":
@@ -86,6 +102,17 @@ def tune_problem(params: ControllerParams, c: Tune) -> str | None:
         bias = feedforward(wheel, c.target) if c.bias is None else c.bias
         if abs(bias) + c.amplitude > p.pwm_max:
             return f"bias {bias!r} +- amplitude {c.amplitude!r} is beyond pwm_max {p.pwm_max}"
+    return None
+
+
+def spin_busy(c: Tune, goal_active: bool, velocity: CmdVel | None) -> str | None:
+    """A wiring check never preempts driving: why this spin is refused (None: it is not)."""
+    if c.experiment != "spin":
+        return None
+    if goal_active:
+        return "spin refused while a goal is active"
+    if velocity is not None and (velocity.linear != 0.0 or velocity.angular != 0.0):
+        return "spin refused while a velocity command (teleop) is active"
     return None
 
 
@@ -116,6 +143,9 @@ def pid_params(c: Tune, wheel_pid: PidParams) -> tuple[PidParams | None, PidPara
     if c.experiment == "step":
         return own, None
     if c.experiment == "ultimate":
+        # the course's experiment settles on the bare PI: no reference model lagging the start
+        # of the P-only trial
+        own = own.model_copy(update={"reference_tau": 0.0})
         assert c.kp is not None
         p_only = PidParams(
             kp=c.kp,
@@ -160,6 +190,17 @@ class TuneRun:
         """The duration has run out at ``now``."""
         return now - self.start >= self.command.duration
 
+    def overspeed(self, measured: tuple[float, float]) -> str | None:
+        """spin: why it must stop now, if a wheel turns faster than its bound ``|target|``.
+        Either wheel: with wrong wiring the one that turns may not be the one driven."""
+        if self.command.experiment != "spin":
+            return None
+        bound = abs(self.command.target)
+        for side, speed in zip(WHEELS, measured, strict=True):
+            if abs(speed) > bound:
+                return f"{side} wheel at {speed:.2f} rad/s, beyond the bound {bound!r} rad/s"
+        return None
+
     def describe(self) -> str:
         """The ``tune_started`` event's detail."""
         c = self.command
@@ -178,7 +219,11 @@ class TuneRun:
         elapsed = now - self.start
         relay = 0
         phase = c.experiment
-        if self.pid is not None:
+        if c.experiment == "spin":
+            # open loop, in the direction of target; no PID that a wrong wiring could run away
+            pwm = (1 if c.target > 0 else -1) * min(pwm_max, math.floor(c.amplitude))
+            wheel = WheelOutput(counts, 0.0, measured, ff=float(pwm), pwm=pwm)
+        elif self.pid is not None:
             pid, target = self.pid, float(c.target)
             if self.settle is not None:
                 phase = "trial"
