@@ -33,11 +33,15 @@ def test_robotctl_sim_runs_until_ctrl_c(tmp_path: Path) -> None:
         with serial.Serial(str(link), 115200, timeout=0) as port:
             dec = Decoder()
             frames = []
-            deadline = time.monotonic() + 5
-            while time.monotonic() < deadline and len(frames) < 5:
+            deadline = time.monotonic() + 10
+
+            def telemetry() -> int:  # the boot Hello may be among the first frames
+                return sum(isinstance(f.message, Telemetry) for f in frames)
+
+            while time.monotonic() < deadline and telemetry() < 5:
                 frames += dec.feed(port.read(4096))
                 time.sleep(0.02)
-            assert sum(isinstance(f.message, Telemetry) for f in frames) >= 5
+            assert telemetry() >= 5
         proc.send_signal(signal.SIGINT)
         assert proc.wait(timeout=10) == 0
         assert not os.path.lexists(link)
