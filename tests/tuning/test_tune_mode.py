@@ -213,7 +213,9 @@ def test_amplitude_limit_never_exceeded(experiment, wheel, target, amplitude, kp
         assert isinstance(pwm, int)
         assert getattr(o, f"pwm_{held}") == 0
         if experiment == "relay":
-            assert o.tune.bias is not None and abs(pwm - o.tune.bias) <= amplitude
+            # bias +- amplitude is an integer PWM the float sum may miss by an ulp (38.2 - 1.2)
+            assert o.tune.bias is not None
+            assert abs(pwm - o.tune.bias) <= amplitude * (1 + 1e-12) + 1e-12
         else:
             assert abs(pwm) <= amplitude
 
