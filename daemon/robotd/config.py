@@ -28,6 +28,7 @@ from pydantic import (
 )
 
 from robotd.core.params import ControllerParams
+from robotd.protocol import messages as wire
 from robotd.sections import FoxgloveSettings, SafetySettings, WebSettings
 
 _STRICT = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True)
@@ -36,10 +37,11 @@ DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 
 TUNABLE_SECTIONS: frozenset[str] = frozenset(
     {"pid_left", "pid_right", "limits", "goal", "cmd_timeout", "max_wheel_speed",
-     "standstill_speed"}
+     "standstill_speed", "geometry"}
 )
-"""Keys of ``controller`` the ``config`` queryable may change at run time (gains and limits).
-Geometry, period, pwm_max and telemetry_timeout need a restart."""
+"""Keys of ``controller`` the ``config`` queryable may change at run time (gains, limits and
+the geometry that check and calibrate correct: the odometry keeps its pose). Period, pwm_max
+and telemetry_timeout need a restart."""
 
 
 class StatusSettings(BaseModel):
@@ -54,11 +56,19 @@ class SerialSettings(BaseModel):
     reconnect_interval: float = Field(
         default=0.5, gt=0.0, le=60.0, description="s between attempts to reopen the port"
     )
+    # The ranges are the protocol's (the firmware answers BAD_VALUE outside them): taken from
+    # the protocol module so a value the device refuses never gets past start-up.
     telemetry_period_ms: int = Field(
-        default=20, ge=1, le=1000, description="asked of the firmware at connect (Configure)"
+        default=wire.DEFAULT_TELEMETRY_PERIOD_MS,
+        ge=wire.TELEMETRY_PERIOD_MS_RANGE[0],
+        le=wire.TELEMETRY_PERIOD_MS_RANGE[1],
+        description="asked of the firmware at connect (Configure)",
     )
     watchdog_ms: int = Field(
-        default=300, ge=50, le=10000, description="firmware zeroes PWM after this without command"
+        default=wire.DEFAULT_WATCHDOG_MS,
+        ge=wire.WATCHDOG_MS_RANGE[0],
+        le=wire.WATCHDOG_MS_RANGE[1],
+        description="firmware zeroes PWM after this without command",
     )
 
 
@@ -74,6 +84,31 @@ class SimSettings(BaseModel):
         default=None,
         description="stable symlink to the sim's pty; unset: a temporary directory",
     )
+    # The true robot, where it differs from what the controller is configured with
+    # (calibration and wiring faults to find with `robotctl calibrate` / `robotctl check`).
+    radius_left: float | None = Field(
+        default=None, ge=0.005, le=0.5, description="true left wheel radius, m; unset: geometry"
+    )
+    radius_right: float | None = Field(
+        default=None, ge=0.005, le=0.5, description="true right wheel radius, m; unset: geometry"
+    )
+    track: float | None = Field(
+        default=None, ge=0.02, le=2.0, description="true track, m; unset: geometry"
+    )
+    motor_gain_left: float = Field(
+        default=1.0, ge=0.5, le=2.0, description="left motor speed per PWM, x the nominal motor"
+    )
+    motor_gain_right: float = Field(
+        default=1.0, ge=0.5, le=2.0, description="right motor speed per PWM, x the nominal motor"
+    )
+    swap_motors: bool = Field(default=False, description="motors on each other's connectors")
+    swap_encoders: bool = Field(default=False, description="encoders on each other's connectors")
+    invert_motor_left: bool = Field(default=False, description="left motor leads reversed")
+    invert_motor_right: bool = Field(default=False, description="right motor leads reversed")
+    invert_encoder_left: bool = Field(default=False, description="left encoder A/B reversed")
+    invert_encoder_right: bool = Field(default=False, description="right encoder A/B reversed")
+    dead_encoder_left: bool = Field(default=False, description="left encoder gives no pulses")
+    dead_encoder_right: bool = Field(default=False, description="right encoder gives no pulses")
 
 
 class ZenohSettings(BaseModel):
@@ -211,7 +246,7 @@ class ConfigError(Exception):
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """The flags of DESIGN.md's command line contract."""
+    """robotd's command line flags (docs/daemon.md, "Configuration")."""
     parser.add_argument("--config", metavar="FILE", help="TOML settings file")
     parser.add_argument(
         "--sim", action="store_true", default=None, help="drive the simulated base on a pty"

@@ -22,6 +22,7 @@ from robotd.messages import (
     Odom,
     SerialMotor,
     SerialTelemetry,
+    SimTruth,
     Status,
     StopRecord,
     TuneRequest,
@@ -54,6 +55,7 @@ KEYS: tuple[Key, ...] = (
     Key("tune", "in", TuneRequest, "run one tuning experiment on one wheel"),
     Key("odom", "out", Odom, "pose and body velocity, every tick"),
     Key("wheels", "out", Wheels, "per-wheel counts, targets, PID terms, PWM, every tick"),
+    Key("sim/truth", "out", SimTruth, "--sim only: the simulated robot's true pose, every tick"),
     Key("status", "out", Status, "health, 1 Hz (also a queryable)"),
     Key("events", "out", Event, "rejected inputs, goals, link, faults, latch"),
     Key("config", "query", ConfigReply, "the live config; a get with a payload changes it",
@@ -75,6 +77,7 @@ QUERYABLES = names("query")
 LOG_MODELS: dict[str, type[BaseModel]] = {
     "/odom": Odom,
     "/wheels": Wheels,
+    "/sim/truth": SimTruth,
     "/status": Status,
     "/events": Event,
     "/cmd_vel": CmdVel,

@@ -110,6 +110,16 @@ class Odom(BaseModel):
     goal: GoalProgress | None = None
 
 
+class SimTruth(BaseModel):
+    """``sim/truth`` (``--sim`` only): where the simulated robot really is, every tick."""
+
+    model_config = _OUTPUT
+    stamp: float = Field(description="Unix time, s")
+    x: float = Field(description="m, in the odom frame (both start at the origin)")
+    y: float
+    theta: float = Field(description="rad, wrapped to (-pi, pi]")
+
+
 class WheelState(BaseModel):
     model_config = _OUTPUT
     counts: int = Field(description="cumulative encoder counts (sign: forward positive)")
@@ -152,6 +162,15 @@ class LoopStatus(BaseModel):
     work: LatencyStats = Field(description="time spent in a tick, last window")
 
 
+class FirmwareReportStatus(BaseModel):
+    model_config = _OUTPUT
+    applying: bool = Field(description="the firmware applies the host's motor commands")
+    watchdog_tripped: bool = Field(description="the newest judged sample had WATCHDOG_TRIPPED")
+    pwm_mismatch: bool = Field(description="the device applies a PWM other than commanded")
+    host_frames_dropped: int = Field(description="Telemetry samples with RX_ERROR, cumulative")
+    reboots: int = Field(description="device reboots seen over the link's life")
+
+
 class LinkStatus(BaseModel):
     model_config = _OUTPUT
     state: str = Field(description="up | down | connecting")
@@ -159,6 +178,9 @@ class LinkStatus(BaseModel):
     firmware: str | None = Field(description="firmware version from the Hello handshake")
     reason: str | None = Field(description="why the link is in this state")
     detail: dict[str, Any] = Field(default_factory=dict, description="link counters")
+    firmware_report: FirmwareReportStatus | None = Field(
+        default=None, description="what the device's own telemetry says of the host's commands"
+    )
 
 
 class EstopStatus(BaseModel):
@@ -217,7 +239,10 @@ EventKind = Literal[
     "log_salvage_failed",
     "log_deleted",  # the disk budget deleted the oldest finished log (file, bytes)
     "estop",  # the e-stop latched (source, reason)
+    "wiring_checked",  # safety.require_wiring_check: a check passed, motion allowed
     "release",  # the e-stop released; the robot waits for a new command
+    "fault",  # a wheel's PID step overflowed: that wheel zeroed, its PID reset
+    "odometry_rebaselined",  # the device rebooted: counts restarted, pose kept
     # the serial link's own reports
     "version_mismatch",
     "handshake_timeout",
@@ -332,9 +357,10 @@ class TuneRequest(BaseModel):
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False, strict=True, frozen=True)
 
     wheel: Literal["left", "right"]
-    experiment: Literal["step", "relay", "ultimate"] = Field(
+    experiment: Literal["step", "relay", "ultimate", "spin"] = Field(
         description="step: speed step under the wheel's PID; relay: relay feedback around "
-        "target; ultimate: P-only control with gain kp (the course's experiment)"
+        "target; ultimate: P-only control with gain kp (the course's experiment); spin: "
+        "open-loop PWM amplitude in the sign of target, aborted beyond |target| (wiring check)"
     )
     target: float = Field(ge=-MAX_TARGET, le=MAX_TARGET, description="wheel speed, rad/s, non-zero")
     amplitude: float = Field(

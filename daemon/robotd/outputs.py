@@ -21,7 +21,8 @@ STATUS_HEARTBEAT_S = 60.0
 
 
 class BusOutput:
-    """``odom`` and ``wheels`` every tick, ``status`` at 1 Hz, ``events`` as they come."""
+    """``odom`` and ``wheels`` every tick (and ``sim/truth`` in --sim), ``status`` at 1 Hz,
+    ``events`` as they come."""
 
     def __init__(self, bus: Bus) -> None:
         self.bus = bus
@@ -29,6 +30,8 @@ class BusOutput:
     def on_tick(self, snap: Snapshot) -> None:
         self.bus.publish("odom", snap.odom)
         self.bus.publish("wheels", snap.wheels)
+        if snap.truth_payload is not None:
+            self.bus.publish("sim/truth", snap.truth_payload)
 
     def on_status(self, status: dict[str, Any]) -> None:
         self.bus.publish("status", status)
@@ -60,6 +63,8 @@ class LogOutput:
         sink.log("/odom", records.odom_record(snap.odom), t)
         sink.log("/wheels", records.wheels_record(snap.wheels), t)
         sink.log("/tf", records.tf_record(t, out.x, out.y, out.theta), t)
+        if snap.truth_payload is not None:
+            sink.log("/sim/truth", snap.truth_payload, t)
 
     def on_status(self, status: dict[str, Any]) -> None:
         stamp = status["stamp"]

@@ -36,6 +36,9 @@ class SafetySettings(BaseModel):
         default=256, ge=1, le=10000, description="motion commands per tick beyond which the "
         "rest are dropped and counted"
     )
+    require_wiring_check: bool = Field(
+        default=False, description="refuse motion until a robotctl check passed on this port"
+    )
 
     def priorities(self) -> dict[str, int]:
         return {"web": self.priority_web, "foxglove": self.priority_foxglove,

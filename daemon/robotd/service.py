@@ -32,6 +32,7 @@ from robotd.commands import CommandPort
 from robotd.config import Settings, as_plain
 from robotd.contract import log_schemas
 from robotd.core import controller as core
+from robotd.core.odometry import Pose
 from robotd.election import rival
 from robotd.events import WARNING_KINDS, event_payload
 from robotd.frontends import FrontEndContext, FrontEndError, enabled
@@ -46,6 +47,7 @@ from robotd.sdnotify import Notifier
 from robotd.snapshot import OutputAdapter, build_snapshot
 from robotd.status import status_payload
 from robotd.ticker import DeadlineTicker, Window
+from robotd.wiring_check import WiringCheck
 
 log = logging.getLogger("robotd")
 
@@ -103,10 +105,12 @@ class Daemon:
         self.controller_rejected = 0
         self._last_sample: TelemetrySample | None = None
         self._serial: list[dict[str, Any]] = []
+        self._epoch = 0  # device reboots the link had seen at the previous tick
         self._stop_event: asyncio.Event | None = None
         self._ready = False
         self._tmpdir: tempfile.TemporaryDirectory[str] | None = None
         self.port = settings.serial.port
+        self.wiring: WiringCheck | None = None
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -121,6 +125,8 @@ class Daemon:
             self._start_sink()
             if self.settings.sim:
                 self._start_sim()
+            if self.settings.safety.require_wiring_check:
+                self.wiring = WiringCheck(self.settings, self.port, self.commands, self._event)
             self.bus = Bus(self.settings.zenoh, self.settings.name, loop, self._on_inbound,
                            on_twin=self._on_twin)
             try:
@@ -296,7 +302,8 @@ class Daemon:
         return [("/control/state", state, _now_ns())]
 
     def _start_sim(self) -> None:
-        from robotd.sim import EncoderParams, PlantParams, SimBase
+        from robotd.sim import SimBase
+        from robotd.sim.settings import sim_plant, sim_wiring
 
         s, g = self.settings.simulation, self.settings.controller.geometry
         if s.link_path is None:
@@ -304,16 +311,8 @@ class Daemon:
             link_path = Path(self._tmpdir.name) / "robot-base"
         else:
             link_path = Path(s.link_path)
-        params = PlantParams(
-            encoder=EncoderParams(
-                counts_per_rev=round(g.counts_per_rev_left), noise_std=s.encoder_noise,
-                seed=s.seed,
-            ),
-            radius=g.radius,
-            track=g.track,
-        )
-        self.sim = SimBase(params, link_path=link_path, seed=s.seed, corrupt=s.corrupt,
-                           drop=s.drop).start()
+        self.sim = SimBase(sim_plant(s, g), link_path=link_path, seed=s.seed,
+                           corrupt=s.corrupt, drop=s.drop, wiring=sim_wiring(s)).start()
         self.port = self.sim.path
 
     def _make_link(self) -> Link:
@@ -422,20 +421,29 @@ class Daemon:
             t = sample.telemetry
             telemetry = core.Telemetry(t.mcu_us, t.left, t.right)
             self._last_sample = sample
+        # The newest sample's reboot epoch: a flagged sample this tick missed still shows.
+        if sample is not None:
+            self._epoch = sample.epoch
         params = self.commands.take_params()
         batch = self.inbox.take(now)
         for notice in batch.notices:
             self._event(notice.kind, notice.text, data={"source": notice.source})
         tick_in = core.TickInput(
             now=now, telemetry=telemetry, link_up=link.up, commands=batch.commands,
-            params=params,
+            params=params, firmware_applying=link.firmware_report.applying, epoch=self._epoch,
         )
         out = self.controller.tick(tick_in)
         self.last_output = out
+        if self.wiring is not None:
+            self.wiring.on_tick(out, params)
         seq = link.send_motor(out.pwm_left, out.pwm_right) if link.up else None
+        truth = None
+        if self.sim is not None:
+            true = self.sim.truth()
+            truth = Pose(true.x, true.y, true.theta)
         serial, self._serial = tuple(self._serial), []
         snap = build_snapshot(_now_ns(), self.ticker.ticks, tick_in, out, seq,
-                              self.inbox.estop_state, serial=serial)
+                              self.inbox.estop_state, truth, serial=serial)
         for adapter in self.outputs:
             adapter.on_tick(snap)
         for ev in out.events:

@@ -34,6 +34,8 @@ class Snapshot:
     estop: EstopState
     truth: Pose | None = None
     """The simulator's true pose (``--sim`` only)."""
+    truth_payload: dict[str, Any] | None = None
+    """The ``sim/truth`` payload (messages.SimTruth), when ``truth`` is there."""
     serial: tuple[dict[str, Any], ...] = ()
     """Every telemetry frame received since the previous tick, as logged (``/control/input``)."""
 
@@ -55,7 +57,10 @@ def build_snapshot(
 ) -> Snapshot:
     stamp = stamp_ns / 1e9
     odom, wheels = odom_payload(stamp, tick, out), wheels_payload(stamp, tick, out)
-    return Snapshot(stamp_ns, tick, tick_input, out, motor_seq, odom, wheels, estop, truth, serial)
+    true = None if truth is None else {"stamp": stamp, "x": truth.x, "y": truth.y,
+                                       "theta": truth.theta}
+    return Snapshot(stamp_ns, tick, tick_input, out, motor_seq, odom, wheels, estop, truth,
+                    true, serial)
 
 
 def odom_payload(stamp: float, tick: int, out: TickOutput) -> dict[str, Any]:

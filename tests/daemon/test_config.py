@@ -22,6 +22,7 @@ from robotd.config import (
     validate,
 )
 from robotd.main import build_parser, main
+from robotd.protocol import messages as wire
 
 REPO = Path(__file__).resolve().parents[2]
 EXAMPLE = REPO / "deploy" / "robotd.toml"
@@ -208,3 +209,33 @@ def test_unphysical_files_are_refused_with_the_field(tmp_path: Path, text: str,
     path.write_text(text)
     with pytest.raises(ConfigError, match=re.escape(field)):
         load_settings(path)
+
+
+def _serial_cases() -> list[tuple[str, int, bool]]:
+    """(field, value, accepted by the protocol) at and just past each end of its range."""
+    cases = []
+    for field, (lo, hi) in (("telemetry_period_ms", wire.TELEMETRY_PERIOD_MS_RANGE),
+                            ("watchdog_ms", wire.WATCHDOG_MS_RANGE)):
+        cases += [(field, lo - 1, False), (field, lo, True), (field, hi, True),
+                  (field, hi + 1, False)]
+    return cases
+
+
+@pytest.mark.parametrize(("field", "value", "ok"), _serial_cases())
+def test_serial_ranges_are_the_protocols(tmp_path: Path, field: str, value: int, ok: bool,
+                                         capsys: pytest.CaptureFixture[str]) -> None:
+    """The config accepts exactly what the firmware accepts in a Configure (no BAD_VALUE)."""
+    settings = {"telemetry_period_ms": wire.DEFAULT_TELEMETRY_PERIOD_MS,
+                "watchdog_ms": wire.DEFAULT_WATCHDOG_MS, field: value}
+    assert (wire.configure_problem(wire.Configure(**settings)) is None) is ok
+    cfg = _write(tmp_path, f"[serial]\n{field} = {value}\n")
+    if ok:
+        assert getattr(load_settings(cfg).serial, field) == value
+        return
+    assert main(["--config", str(cfg)]) == 2
+    assert f"{cfg}: serial.{field}: Input should be" in capsys.readouterr().err
+
+
+def test_serial_defaults_are_the_firmwares() -> None:
+    assert Settings().serial.telemetry_period_ms == wire.DEFAULT_TELEMETRY_PERIOD_MS
+    assert Settings().serial.watchdog_ms == wire.DEFAULT_WATCHDOG_MS

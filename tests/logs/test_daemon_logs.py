@@ -25,6 +25,7 @@ TOPICS = {
     "/tf",
     "/log",
     "/control/input",
+    "/sim/truth",  # a --sim run
     "/control/state",
 }
 NOT_LOGGED = {"/pose", "/control/output", "/serial/telemetry"}
@@ -90,6 +91,7 @@ def test_a_clean_run_is_complete_and_recomputes_exactly(tmp_path: Path) -> None:
     assert not set(counts) & NOT_LOGGED
     assert counts["/control/input"] >= 20 and all(t > 0 for t in times)
     assert counts["/odom"] == counts["/wheels"] == counts["/tf"] == counts["/control/input"]
+    assert counts["/sim/truth"] == counts["/odom"]  # one true pose per tick
     info = robotctl(endpoint, "info", str(files[0]), "--json")
     assert info.returncode == 0, info.stderr
     done = robotctl(endpoint, "recompute", str(files[0]), "--json")

@@ -84,8 +84,11 @@ def test_every_file_of_a_rotated_run_verifies_on_its_own(
 def test_a_difference_is_the_first_field_that_moved(
     capsys: pytest.CaptureFixture[str], tmp_path: Path
 ) -> None:
-    # Run with kp=6 but the state record claims kp=7: the first PID output differs.
-    logged_params = ControllerParams()
+    # Run with kp=6 but the state record claims kp=7: the first PID output differs (on the
+    # bare setpoint, the PID's reference model off: it would delay the first difference).
+    defaults = ControllerParams()
+    logged_params = defaults.model_copy(update={
+        "pid_left": defaults.pid_left.model_copy(update={"reference_tau": 0.0})})
     claimed = logged_params.model_copy(
         update={"pid_left": logged_params.pid_left.model_copy(update={"kp": 7.0})}
     ).model_dump(mode="json")

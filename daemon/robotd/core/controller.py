@@ -13,16 +13,22 @@ One tick, in order (the course's "second approach" plus arbitration and safety):
    rejected with an event and change nothing;
 3. odometry from the newest telemetry sample (cumulative counts, MCU microseconds): pose and
    the real wheel speeds w_L, w_R ("Calculate Pose 2"); link state; expiries (a tuning run's
-   duration, the cmd_vel deadman ``cmd_timeout``);
+   duration, the cmd_vel deadman ``cmd_timeout``); a device reboot (``TickInput.epoch``
+   changed) re-baselines the odometry with the pose kept and aborts the goal;
 4. mode, highest first: ``stop`` (held until a new cmd_vel, goal or tune), ``link_down`` (link
    down or telemetry stale: PWM 0, goal and tuning dropped, PIDs reset), ``tuning`` (a
    :mod:`~robotd.core.experiments` run on one wheel, the other held at 0 rad/s), ``goal``,
-   ``velocity``, ``idle``; and the desired (v, w) of that mode;
+   ``velocity``, ``idle``; and the desired (v, w) of that mode. While the firmware does not
+   apply the host's commands (``TickInput.firmware_applying`` False) the wheels are held as
+   in ``stop`` (PWM 0, PIDs reset: no wind-up against an undriven motor) and the limiter
+   follows the MEASURED body velocity, so that when commands get through again the robot
+   resumes from what it really does, under the acceleration limits; a tuning run is aborted;
 5. that (v, w) limited (ROS-2 ``SpeedLimiter`` rules), inverse kinematics to the wheel
    targets w_L^d, w_R^d (:mod:`robotd.core.drive`);
 6. one PID per wheel -> PWM, an int in [-pwm_max, pwm_max]; PWM exactly 0 for a wheel whose
    target is 0 and which stands still (no integrator creep at rest). In ``tuning`` the
-   experiment gives its wheel's PWM.
+   experiment gives its wheel's PWM. A PID step that would overflow gives that wheel PWM 0,
+   resets its PID and a ``fault`` event, never an exception out of the tick.
 """
 
 from __future__ import annotations
@@ -103,6 +109,7 @@ class _Mutable:
     velocity: CmdVel | None = None
     goal: Goal | None = None
     goal_direction: int | None = None
+    goal_turning: bool = False
     stopped: bool = False
     last_now: float | None = None
     last_telemetry_now: float | None = None
@@ -111,6 +118,7 @@ class _Mutable:
     measured: tuple[float, float] = (0.0, 0.0)
     counts: tuple[int, int] = (0, 0)
     tune: TuneRun | None = None
+    epoch: int = 0
 
 
 _PLAIN = tuple(f.name for f in fields(_Mutable) if f.name != "tune")
@@ -127,10 +135,6 @@ class _Demand:
 
 
 _HOLD: frozenset[Mode] = frozenset({"stop", "link_down"})
-
-
-def _int32(x: int) -> int:
-    return (x + (1 << 31)) % (1 << 32) - (1 << 31)
 
 
 class Controller:
@@ -187,8 +191,9 @@ class Controller:
         return Odometry(
             g.radius,
             g.track,
-            g.counts_per_rev_left,
-            g.counts_per_rev_right,
+            # a wheel radius * f travels as far per count as radius with C / f counts
+            g.counts_per_rev_left / g.radius_factor_left,
+            g.counts_per_rev_right / g.radius_factor_right,
             g.odometry_method,
             pose,
         )
@@ -200,16 +205,17 @@ class Controller:
         events: list[Event] = []
         dt = self._take_inputs(inp, events)
         demand = self._select_mode(events)
-        targets = self._wheel_targets(demand, dt)
-        left, right, tune = self._drive_wheels(demand.mode, targets, inp.now, dt)
-        g = self._params.geometry
+        hold = demand.mode in _HOLD or not inp.firmware_applying
+        targets = self._wheel_targets(demand, dt, hold)
+        left, right, tune = self._drive_wheels(demand.mode, targets, inp.now, dt, hold, events)
+        channel_0, channel_1 = self._params.geometry.channel_pwm(left.pwm, right.pwm)
         pose = self._odometry.pose
         odo = self._odometry.state
         link_ok = self._s.link_ok
         return TickOutput(
             now=inp.now,
-            pwm_left=-left.pwm if g.invert_left else left.pwm,
-            pwm_right=-right.pwm if g.invert_right else right.pwm,
+            pwm_left=channel_0,
+            pwm_right=channel_1,
             mode=demand.mode,
             x=pose.x,
             y=pose.y,
@@ -247,11 +253,20 @@ class Controller:
 
         for c in inp.commands:
             self._apply_command(c, inp.now, events)
+        if inp.epoch != s.epoch:
+            self._device_rebooted(inp.epoch, events)
         self._odometry_update(inp)
         if not self._link_state(inp, events):
             self._abort_goal("link down", events)
             self._end_tune("tune_aborted", "link down", events)
+        if not inp.firmware_applying:
+            self._end_tune("tune_aborted", "firmware not applying the host's commands", events)
         run = s.tune
+        if run is not None:
+            overspeed = run.overspeed(s.measured)
+            if overspeed is not None:
+                self._end_tune("tune_aborted", overspeed, events)
+                run = None
         if run is not None and run.over(inp.now):
             self._end_tune(
                 "tune_done", f"duration {float(run.command.duration)!r} s reached", events
@@ -275,11 +290,26 @@ class Controller:
             self._odometry = self._new_odometry(self._odometry.pose)
         events.append(Event("config_applied"))
 
+    def _device_rebooted(self, epoch: int, events: list[Event]) -> None:
+        """The MCU restarted: its counts begin again at 0, which is not travel. Keep the pose,
+        forget the count references (the next sample only initialises); a goal is dropped, as
+        the device lost its state and the operator should know."""
+        s = self._s
+        s.epoch = epoch
+        self._odometry.reset(self._odometry.pose)
+        s.measured = (0.0, 0.0)
+        events.append(
+            Event("odometry_rebaselined", f"device rebooted (epoch {epoch}): pose kept")
+        )
+        self._abort_goal(f"device rebooted (epoch {epoch})", events)
+        self._end_tune("tune_aborted", f"device rebooted (epoch {epoch})", events)
+
     def _abort_goal(self, reason: str, events: list[Event]) -> None:
         if self._s.goal is not None:
             events.append(Event("goal_aborted", reason))
         self._s.goal = None
         self._s.goal_direction = None
+        self._s.goal_turning = False
 
     def _end_tune(self, kind: str, reason: str, events: list[Event]) -> None:
         """End the running experiment (if any) with a ``tune_done``/``tune_aborted`` event."""
@@ -290,6 +320,10 @@ class Controller:
         events.append(Event(kind, f"{c.experiment} {c.wheel}: {reason}"))
         self._s.tune = None
         self._pids.reset()  # the wheel PIDs start again from rest, as after a stop
+        if c.experiment == "spin":
+            # The wiring may be wrong: no speed loop may brake the coasting wheel (it could
+            # run away); PWM 0 is held as after a stop, until the next command.
+            self._s.stopped = True
 
     def _apply_command(self, c: Command, now: float, events: list[Event]) -> None:
         s = self._s
@@ -311,6 +345,7 @@ class Controller:
             s.velocity = None
             s.goal = c
             s.goal_direction = None
+            s.goal_turning = False
             events.append(Event("goal_accepted", f"x={c.x!r} y={c.y!r} theta={c.theta!r}"))
         elif isinstance(c, Stop):
             if not all_finite(c.t):
@@ -323,7 +358,8 @@ class Controller:
                 events.append(Event("stop"))
             s.stopped = True
         elif isinstance(c, Tune):
-            problem = experiments.tune_problem(self._params, c)
+            problem = experiments.tune_problem(self._params, c) or experiments.spin_busy(
+                c, s.goal is not None, s.velocity)
             if problem is not None:
                 events.append(Event("rejected", f"tune: {problem}"))
                 return
@@ -342,8 +378,7 @@ class Controller:
         tel = inp.telemetry
         if not inp.link_up or tel is None:
             return
-        left = _int32(-tel.left) if g.invert_left else tel.left
-        right = _int32(-tel.right) if g.invert_right else tel.right
+        left, right = g.wheel_counts(tel.left, tel.right)
         upd = self._odometry.update(left, right, tel.mcu_us)
         s.counts = (left, right)
         s.measured = (upd.w_left, upd.w_right)
@@ -399,9 +434,10 @@ class Controller:
             heading_error = None
         else:
             res = goto.go_to_pose(
-                pose, goto.Goal(goal.x, goal.y, goal.theta), p.goal.polar, s.goal_direction
+                pose, goto.Goal(goal.x, goal.y, goal.theta), p.goal.polar, s.goal_direction,
+                s.goal_turning,
             )
-            s.goal_direction = res.direction
+            s.goal_direction, s.goal_turning = res.direction, res.turning
             v, w, reached, distance = res.v, res.w, res.reached, res.distance
             heading_error = res.heading_error
         status = GoalStatus(goal.x, goal.y, goal.theta, distance, heading_error)
@@ -409,13 +445,21 @@ class Controller:
             events.append(Event("goal_reached", f"x={goal.x!r} y={goal.y!r} theta={goal.theta!r}"))
             s.goal = None
             s.goal_direction = None
+            s.goal_turning = False
             return _Demand("goal", 0.0, 0.0, status)
         return _Demand("goal", v, w, status)
 
     # -- 5. limits and inverse kinematics --------------------------------------------------------
 
-    def _wheel_targets(self, demand: _Demand, dt: float) -> WheelTargets:
+    def _wheel_targets(self, demand: _Demand, dt: float, hold: bool) -> WheelTargets:
         s = self._s
+        if hold and demand.mode not in _HOLD:
+            # The firmware does not apply our commands: the limiter follows what the robot
+            # really does, so a resume is limited from there (never a jump to the old command).
+            odo = self._odometry.state
+            v, w = (odo.v, odo.w) if all_finite(odo.v, odo.w) else (0.0, 0.0)
+            s.limiter = BodyLimiterState((v, w), (v, w))
+            return AT_REST
         if demand.mode in _HOLD or demand.mode == "tuning":
             # Immediate zero, not ramped; the next start ramps up from rest.
             s.limiter = BodyLimiterState()
@@ -432,10 +476,16 @@ class Controller:
     # -- 6. one PID (or the experiment) per wheel -> PWM -----------------------------------------
 
     def _drive_wheels(
-        self, mode: Mode, targets: WheelTargets, now: float, dt: float
+        self,
+        mode: Mode,
+        targets: WheelTargets,
+        now: float,
+        dt: float,
+        hold: bool,
+        events: list[Event],
     ) -> tuple[WheelOutput, WheelOutput, TuneStatus | None]:
         s, p = self._s, self._params
-        if mode in _HOLD:
+        if hold:
             self._pids.reset()
             return (
                 WheelOutput(s.counts[0], targets.left, s.measured[0]),
@@ -443,6 +493,7 @@ class Controller:
                 None,
             )
         # tuning: the experiment drives its wheel; the other one is held at 0 by its own PID
+        # (spin: at PWM 0, no speed loop on a wheel whose wiring is not known yet)
         run = s.tune if mode == "tuning" else None
         status: TuneStatus | None = None
         wheels: list[WheelOutput] = []
@@ -451,7 +502,18 @@ class Controller:
         ):
             if run is not None and run.command.wheel == side:
                 wheel, status = run.step(now, s.counts[k], s.measured[k], dt, p.pwm_max)
+            elif run is not None and run.command.experiment == "spin":
+                pid.reset()
+                wheel = WheelOutput(s.counts[k], 0.0, s.measured[k])
             else:
-                wheel = wheel_pwm(p, pid, s.counts[k], target, s.measured[k], dt)
+                try:
+                    wheel = wheel_pwm(p, pid, s.counts[k], target, s.measured[k], dt)
+                except ValueError as exc:
+                    if not str(exc).startswith("PID overflow"):
+                        raise
+                    # Refused rather than remembered: this wheel stops, its PID starts afresh.
+                    pid.reset()
+                    wheel = WheelOutput(s.counts[k], target, s.measured[k])
+                    events.append(Event("fault", f"{side} wheel: {exc}"))
             wheels.append(wheel)
         return wheels[0], wheels[1], status

@@ -76,8 +76,9 @@ QUEUE_LIMIT = 512
 STATUS_PER_SECOND = 5
 """Refusal status messages per client, key and second (the rest are only counted)."""
 JSON_TOPICS = ("/odom", "/wheels", "/status", "/events")
-LIVE_ONLY = frozenset({"/scene"})
-"""Served but not logged (a 200-pose trail at 10 Hz would be ~12 MB of log an hour)."""
+LIVE_ONLY = frozenset({"/scene", "/pose"})
+"""Served but not logged (a 200-pose trail at 10 Hz would be ~12 MB of log an hour; ``/pose``
+is ``/tf``'s pose again, which the log has)."""
 
 
 @dataclass(slots=True)
