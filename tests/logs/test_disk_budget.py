@@ -15,7 +15,7 @@ from mcap.writer import CompressionType, Writer
 from robotd.logs.budget import Budget, enforce, finished_logs
 from robotd.logs.salvage import salvage
 from tests.daemon.harness import running_daemon
-from tests.daemon.helpers import wait_for
+from tests.daemon_harness import wait_for
 
 MiB = 2**20
 
@@ -66,7 +66,7 @@ def test_budget_full_disk_and_recovery_without_stopping_control(
     config = tmp_path / "robotd.toml"
     config.write_text(f"[log]\nmax_total_bytes = {int(3.5 * MiB)}\nmin_free_bytes = "
                       f"{MiB // 2}\nretry_seconds = 0.5\n")
-    with running_daemon(tmp_path, "/nonexistent", "--sim", "--config", str(config),
+    with running_daemon(tmp_path, None, "--config", str(config),
                         name="diskbot") as (daemon, client):
         # At start (before the bus is up: the events go to stderr and the log): the two
         # oldest go (5 MiB -> 3 MiB + the new file), one event each.
