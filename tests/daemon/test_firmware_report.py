@@ -21,8 +21,9 @@ from collections.abc import Iterator
 import pytest
 
 from robotd.sim import SimBase
+from tests.daemon_harness import Robotd
 
-from .harness import Client, DaemonProcess, running_daemon
+from .harness import Client, running_daemon
 from .helpers import wait_for
 
 V_LIMIT = 0.5
@@ -41,7 +42,7 @@ def sim(tmp_path_factory: pytest.TempPathFactory) -> Iterator[SimBase]:
 @pytest.fixture(scope="module")
 def robot(
     sim: SimBase, tmp_path_factory: pytest.TempPathFactory
-) -> Iterator[tuple[DaemonProcess, Client]]:
+) -> Iterator[tuple[Robotd, Client]]:
     with running_daemon(tmp_path_factory.mktemp("daemon"), sim.path, name="fw") as pair:
         yield pair
 
@@ -84,7 +85,7 @@ def _status_link(client: Client) -> dict:
 
 
 def test_garbage_on_the_line_is_seen_and_the_resume_is_limited(
-    robot: tuple[DaemonProcess, Client], sim: SimBase
+    robot: tuple[Robotd, Client], sim: SimBase
 ) -> None:
     _, client = robot
     _settle(client, sim)
@@ -135,7 +136,7 @@ def _garbage_then_resume(client: Client, sim: SimBase) -> None:
 
 
 def test_reboot_at_rest_keeps_the_pose(
-    robot: tuple[DaemonProcess, Client], sim: SimBase
+    robot: tuple[Robotd, Client], sim: SimBase
 ) -> None:
     _, client = robot
     client.drive(0.2, 0.0, 1.0)  # counts well away from 0
@@ -152,7 +153,7 @@ def test_reboot_at_rest_keeps_the_pose(
 
 
 def test_reboot_during_a_goal_aborts_it(
-    robot: tuple[DaemonProcess, Client], sim: SimBase
+    robot: tuple[Robotd, Client], sim: SimBase
 ) -> None:
     _, client = robot
     _settle(client, sim)
@@ -170,7 +171,7 @@ def test_reboot_during_a_goal_aborts_it(
 
 
 def test_estop_latch_survives_a_link_drop_and_a_reboot(
-    robot: tuple[DaemonProcess, Client], sim: SimBase
+    robot: tuple[Robotd, Client], sim: SimBase
 ) -> None:
     _, client = robot
     _settle(client, sim)

@@ -26,8 +26,9 @@ from mcap.stream_reader import StreamReader
 from robotd.foxglove import inputs
 from robotd.foxglove.server import LIVE_ONLY
 from tests.conftest import pick_free_port
-from tests.daemon.harness import Client, DaemonProcess, running_daemon
+from tests.daemon.harness import Client, running_daemon
 from tests.daemon.helpers import wait_for
+from tests.daemon_harness import Robotd
 
 from .wsclient import FoxgloveClient
 
@@ -36,7 +37,7 @@ STILL = ("idle", "stop")
 
 
 class Live:
-    def __init__(self, daemon: DaemonProcess, bus: Client, port: int) -> None:
+    def __init__(self, daemon: Robotd, bus: Client, port: int) -> None:
         self.daemon, self.bus, self.port = daemon, bus, port
 
     @property

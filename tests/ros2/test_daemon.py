@@ -19,8 +19,9 @@ import pytest
 
 from robotd.ros2 import types as rt
 from robotd.sim import SimBase
-from tests.daemon.harness import Client, DaemonProcess, running_daemon
+from tests.daemon.harness import Client, running_daemon
 from tests.daemon.helpers import wait_for
+from tests.daemon_harness import Robotd
 
 from .harness import RosNode, Router
 
@@ -49,7 +50,7 @@ def sim(tmp_path_factory: pytest.TempPathFactory) -> Iterator[SimBase]:
 
 @pytest.fixture(scope="module")
 def robot(sim: SimBase, router: Router,
-          tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[DaemonProcess, Client]]:
+          tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Robotd, Client]]:
     with running_daemon(tmp_path_factory.mktemp("daemon"), sim.path, "--ros2",
                         router.endpoint, name="r1") as pair:
         yield pair
@@ -57,7 +58,7 @@ def robot(sim: SimBase, router: Router,
 
 @pytest.fixture(scope="module")
 def node(side_python: Path, router: Router,
-         robot: tuple[DaemonProcess, Client]) -> Iterator[RosNode]:
+         robot: tuple[Robotd, Client]) -> Iterator[RosNode]:
     n = RosNode(side_python, router.endpoint)
     try:
         wait_for(lambda: n.subscriptions("/cmd_vel") and n.stats("/odom").get("count"), TIMEOUT)
@@ -104,7 +105,7 @@ def test_graph_has_robotd_with_types_and_hashes(node: RosNode) -> None:
     assert diagnostics[-1]["msg"]["status"][0]["hardware_id"] == "r1"
 
 
-def test_odometry_matches_native_odom(robot: tuple[DaemonProcess, Client],
+def test_odometry_matches_native_odom(robot: tuple[Robotd, Client],
                                       node: RosNode) -> None:
     _, client = robot
     # Something non-trivial to compare; driven from ROS (robotctl's zenoh source has a higher
@@ -133,7 +134,7 @@ def test_odometry_matches_native_odom(robot: tuple[DaemonProcess, Client],
     _settle(client)
 
 
-def test_twist_moves_the_robot(robot: tuple[DaemonProcess, Client], node: RosNode,
+def test_twist_moves_the_robot(robot: tuple[Robotd, Client], node: RosNode,
                                sim: SimBase) -> None:
     _, client = robot
     _settle(client)
@@ -147,7 +148,7 @@ def test_twist_moves_the_robot(robot: tuple[DaemonProcess, Client], node: RosNod
     _settle(client)
 
 
-def test_pose_stamped_reaches_a_goal(robot: tuple[DaemonProcess, Client], node: RosNode,
+def test_pose_stamped_reaches_a_goal(robot: tuple[Robotd, Client], node: RosNode,
                                      sim: SimBase) -> None:
     _, client = robot
     _settle(client)
@@ -175,7 +176,7 @@ def _rejected(client: Client, since: float, n: int) -> list[dict[str, Any]]:
 
 
 def test_bad_samples_are_refused_and_motors_untouched(
-    robot: tuple[DaemonProcess, Client], node: RosNode, sim: SimBase
+    robot: tuple[Robotd, Client], node: RosNode, sim: SimBase
 ) -> None:
     _, client = robot
     _settle(client)
@@ -208,7 +209,7 @@ def test_bad_samples_are_refused_and_motors_untouched(
 
 
 def test_router_restart_resumes(side_python: Path, router: Router, node: RosNode,
-                                robot: tuple[DaemonProcess, Client]) -> None:
+                                robot: tuple[Robotd, Client]) -> None:
     port = int(router.endpoint.rsplit(":", 1)[1])
     router.kill()
     wait_for(lambda: not node.publishers("/odom"), TIMEOUT)

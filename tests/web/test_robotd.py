@@ -18,7 +18,8 @@ from typing import Any
 import pytest
 
 from tests.conftest import pick_free_port
-from tests.daemon.harness import Client, DaemonProcess, running_daemon
+from tests.daemon.harness import Client, running_daemon
+from tests.daemon_harness import Robotd
 
 from .browser import (
     HIDE,
@@ -44,7 +45,7 @@ MOVED = 0.1  # m: far enough that the wheels are past their start-up overshoot
 
 @dataclass
 class Robot:
-    daemon: DaemonProcess
+    daemon: Robotd
     client: Client
     url: str
 
