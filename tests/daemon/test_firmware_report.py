@@ -21,10 +21,9 @@ from collections.abc import Iterator
 import pytest
 
 from robotd.sim import SimBase
-from tests.daemon_harness import Robotd
+from tests.daemon_harness import Robotd, wait_for
 
 from .harness import Client, running_daemon
-from .helpers import wait_for
 
 V_LIMIT = 0.5
 DETECT_TICKS = 5

@@ -27,8 +27,7 @@ from robotd.foxglove import inputs
 from robotd.foxglove.server import LIVE_ONLY
 from tests.conftest import pick_free_port
 from tests.daemon.harness import Client, running_daemon
-from tests.daemon.helpers import wait_for
-from tests.daemon_harness import Robotd
+from tests.daemon_harness import Robotd, wait_for
 
 from .wsclient import FoxgloveClient
 

@@ -14,7 +14,7 @@ from typing import Any
 import pytest
 
 from robotd.ros2 import types as rt
-from tests.daemon.helpers import wait_for
+from tests.daemon_harness import wait_for
 
 from .harness import InProcessBridge, RosNode, Router
 

@@ -20,8 +20,7 @@ import pytest
 from robotd.ros2 import types as rt
 from robotd.sim import SimBase
 from tests.daemon.harness import Client, running_daemon
-from tests.daemon.helpers import wait_for
-from tests.daemon_harness import Robotd
+from tests.daemon_harness import Robotd, wait_for
 
 from .harness import RosNode, Router
 
