@@ -193,10 +193,14 @@ def secure_toml(tmp_path: Path, edit: bool) -> tuple[Path, int]:
                                                          f"tls/127.0.0.1:{port}"))
     text = (REPO / "deploy" / "robotd.toml").read_text()
     assert "\n[zenoh]" in text
-    if edit:
+    if edit:  # in the [zenoh] section only ([foxglove] and [web] have a listen of their own)
+        start = text.index("\n[zenoh]")
+        end = text.index("\n[", start + 1)
+        section = text[start:end]
         for old, new in DOCUMENTED_EDIT:
-            assert text.count(old) <= 1, old  # once in [zenoh], or already commented out
-            text = text.replace(old, new)
+            assert section.count(old) <= 1, old  # once in [zenoh], or already commented out
+            section = section.replace(old, new)
+        text = text[:start] + section + text[end:]
     text = text.replace("\n[zenoh]", f'\n[zenoh]\nconfig_file = "{zenoh_file}"', 1)
     toml = tmp_path / "robotd.toml"
     toml.write_text(text)

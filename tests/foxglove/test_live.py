@@ -229,7 +229,7 @@ def test_parameters_read_and_set_through_config_validation(live: Live) -> None:
         assert new == [{"name": "controller.pid_left.kp", "type": "float64", "value": 7.5}]
         # A restart-only field, a string for a number, an unknown name: refused, unchanged.
         for bad, text in (
-            ({"name": "controller.geometry.radius", "value": 0.05}, "cannot change at run time"),
+            ({"name": "controller.period", "value": 0.05}, "cannot change at run time"),
             ({"name": "controller.pid_left.ki", "value": "40"}, "expected a number"),
             ({"name": "controller.nope", "value": 1}, "no such parameter"),
             ({"name": "controller.pid_left.kd", "value": -3.0}, "controller.pid_left.kd"),
