@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import json
 import logging
 import signal
 import tempfile
@@ -30,7 +29,6 @@ from robotd.bus import Bus, describe_endpoints
 from robotd.bus_frontend import ZenohFrontEnd
 from robotd.commands import CommandPort
 from robotd.config import Settings, as_plain
-from robotd.contract import log_schemas
 from robotd.core import controller as core
 from robotd.core.odometry import Pose
 from robotd.election import rival
@@ -39,12 +37,11 @@ from robotd.frontends import FrontEndContext, FrontEndError, enabled
 from robotd.inbox import EstopState, Inbox, InboxParams
 from robotd.link import Link, TelemetrySample
 from robotd.logs.api import LogSink, McapLogHandler, NullLogSink
-from robotd.logs.budget import Budget
-from robotd.logs.sink import McapLogSink
 from robotd.outputs import BusOutput, LogOutput
 from robotd.protocol import Configure
 from robotd.sdnotify import Notifier
 from robotd.snapshot import OutputAdapter, build_snapshot
+from robotd.startup import banner, start_log_sink, start_sim
 from robotd.status import status_payload
 from robotd.ticker import DeadlineTicker, Window
 from robotd.wiring_check import WiringCheck
@@ -60,15 +57,6 @@ ELECTION_SETTLE_S = 0.3
 
 class _Shutdown(Exception):
     """Raised inside the TaskGroup to end it on a signal (not an error)."""
-
-
-def _log_profile(settings: Settings) -> Any:
-    """None for the default JSON log; the ros2 profile imports rosbags, so only when chosen."""
-    if settings.log.profile != "ros2":
-        return None
-    from robotd.ros2.log_profile import Ros2LogProfile
-
-    return Ros2LogProfile(settings)
 
 
 def _now_ns() -> int:
@@ -150,7 +138,7 @@ class Daemon:
             self.zenoh = ZenohFrontEnd(self.bus, self.commands, self.status)
             self.outputs.append(BusOutput(self.bus))
             self.link = self._make_link()
-            self._banner()
+            banner(self.settings, self.port, self.sim is not None)
             self._event("started", f"robotd {__version__} started", data={"port": self.port})
             try:
                 async with asyncio.TaskGroup() as tg:
@@ -261,31 +249,8 @@ class Daemon:
         if not cfg.enabled:
             self.sink = NullLogSink("disabled in config")
             return
-        loop = asyncio.get_running_loop()
-
-        def on_event(kind: str, text: str) -> None:  # writer thread -> loop
-            with contextlib.suppress(RuntimeError):
-                loop.call_soon_threadsafe(self._event, kind, text)
-
-        sink = McapLogSink(
-            Path(cfg.dir),
-            schemas=log_schemas(),
-            metadata={
-                "name": self.settings.name,
-                "version": __version__,
-                "config": json.dumps(as_plain(self.settings)),
-            },
-            rotate_seconds=cfg.rotate_seconds,
-            rotate_bytes=cfg.rotate_bytes,
-            flush_seconds=cfg.flush_seconds,
-            retry_seconds=cfg.retry_seconds,
-            queue_size=cfg.queue_size,
-            on_event=on_event,
-            budget=Budget(cfg.max_total_bytes, cfg.min_free_bytes),
-            profile=_log_profile(self.settings),
-        )
-        # ticks count from 1; a killed file's salvage must not hold up control
-        sink.start(first=self._state_record(1), salvage_in_background=True)
+        # ticks count from 1
+        sink = start_log_sink(self.settings, self._event, self._state_record(1))
         self.sink = sink
         self.outputs.append(LogOutput(sink))
         handler = McapLogHandler(sink, level=logging.INFO)
@@ -302,17 +267,13 @@ class Daemon:
         return [("/control/state", state, _now_ns())]
 
     def _start_sim(self) -> None:
-        from robotd.sim import SimBase
-        from robotd.sim.settings import sim_plant, sim_wiring
-
-        s, g = self.settings.simulation, self.settings.controller.geometry
+        s = self.settings.simulation
         if s.link_path is None:
             self._tmpdir = tempfile.TemporaryDirectory(prefix="robotd-sim-")
             link_path = Path(self._tmpdir.name) / "robot-base"
         else:
             link_path = Path(s.link_path)
-        self.sim = SimBase(sim_plant(s, g), link_path=link_path, seed=s.seed,
-                           corrupt=s.corrupt, drop=s.drop, wiring=sim_wiring(s)).start()
+        self.sim = start_sim(self.settings, link_path)
         self.port = self.sim.path
 
     def _make_link(self) -> Link:
@@ -327,26 +288,6 @@ class Daemon:
             on_telemetry=self._on_telemetry,
             on_event=self._on_link_event,
         )
-
-    def _banner(self) -> None:
-        z = self.settings.zenoh
-        name = self.settings.name
-        where = "simulated base on " + self.port if self.sim is not None else self.port
-        log.info("robotd %s: robot %r, serial %s, control period %.3f s",
-                 __version__, name, where, self.settings.controller.period)
-        log.info("%s; keys robot/%s/*", describe_endpoints(z), name)
-        endpoint = next((e for e in z.listen if e.startswith("tcp/")), None) or (
-            z.connect[0] if z.connect else "tcp/127.0.0.1:7447"
-        )
-        mode_flag = f"--connect {endpoint}"
-        log.info("drive it:   robotctl --name %s %s cmd-vel 0.2 0 --duration 2", name, mode_flag)
-        log.info("or with any Zenoh client, e.g. zenoh-cli (pip install zenoh-cli):")
-        log.info("  zenoh --mode client %s put -k robot/%s/cmd_vel "
-                 "-v '{\"linear\": 0.2, \"angular\": 0.0}'", mode_flag, name)
-        log.info("  zenoh --mode client %s subscribe --decoder json -k robot/%s/odom",
-                 mode_flag, name)
-        log.info("  zenoh --mode client %s get --decoder json -s robot/%s/config",
-                 mode_flag, name)
 
     # ------------------------------------------------------------------ events and records
 

@@ -1,0 +1,142 @@
+"""What :meth:`robotd.core.controller.Controller.tick` learns from its inputs (steps 2 and
+3): a command applied (cmd_vel, goal, stop, tune; non-finite values rejected with an event),
+a goal aborted, a tuning run ended, a device reboot handled, the odometry updated from the
+newest telemetry sample, the link state followed.
+
+:class:`~robotd.core.controller.Controller` inherits these methods, which read and write its
+state and nothing else; the order in which a tick calls them stays in the controller.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+from robotd.core import experiments
+from robotd.core.tick_io import CmdVel, Command, Event, Goal, Stop, TickInput, Tune, all_finite
+
+if TYPE_CHECKING:
+    from robotd.core.controller import _Mutable, _Wheels
+    from robotd.core.odometry import Odometry
+    from robotd.core.params import ControllerParams
+
+
+class InputSteps:
+    """The input handling of the controller (a base of ``Controller``)."""
+
+    _params: ControllerParams
+    _pids: _Wheels
+    _odometry: Odometry
+    _s: _Mutable
+
+    def _device_rebooted(self, epoch: int, events: list[Event]) -> None:
+        """The MCU restarted: its counts begin again at 0, which is not travel. Keep the pose,
+        forget the count references (the next sample only initialises); a goal is dropped, as
+        the device lost its state and the operator should know."""
+        s = self._s
+        s.epoch = epoch
+        self._odometry.reset(self._odometry.pose)
+        s.measured = (0.0, 0.0)
+        events.append(
+            Event("odometry_rebaselined", f"device rebooted (epoch {epoch}): pose kept")
+        )
+        self._abort_goal(f"device rebooted (epoch {epoch})", events)
+        self._end_tune("tune_aborted", f"device rebooted (epoch {epoch})", events)
+
+    def _abort_goal(self, reason: str, events: list[Event]) -> None:
+        if self._s.goal is not None:
+            events.append(Event("goal_aborted", reason))
+        self._s.goal = None
+        self._s.goal_direction = None
+        self._s.goal_turning = False
+
+    def _end_tune(self, kind: str, reason: str, events: list[Event]) -> None:
+        """End the running experiment (if any) with a ``tune_done``/``tune_aborted`` event."""
+        run = self._s.tune
+        if run is None:
+            return
+        c = run.command
+        events.append(Event(kind, f"{c.experiment} {c.wheel}: {reason}"))
+        self._s.tune = None
+        self._pids.reset()  # the wheel PIDs start again from rest, as after a stop
+        if c.experiment == "spin":
+            # The wiring may be wrong: no speed loop may brake the coasting wheel (it could
+            # run away); PWM 0 is held as after a stop, until the next command.
+            self._s.stopped = True
+
+    def _apply_command(self, c: Command, now: float, events: list[Event]) -> None:
+        s = self._s
+        if isinstance(c, CmdVel):
+            if not all_finite(c.linear, c.angular, c.t):
+                events.append(Event("rejected", f"cmd_vel with a non-finite value: {c!r}"))
+                return
+            self._abort_goal("preempted by cmd_vel", events)
+            self._end_tune("tune_aborted", "preempted by cmd_vel", events)
+            s.stopped = False
+            s.velocity = c
+        elif isinstance(c, Goal):
+            if not all_finite(c.x, c.y, c.t) or (c.theta is not None and not all_finite(c.theta)):
+                events.append(Event("rejected", f"goal with a non-finite value: {c!r}"))
+                return
+            self._abort_goal("preempted by a new goal", events)
+            self._end_tune("tune_aborted", "preempted by a goal", events)
+            s.stopped = False
+            s.velocity = None
+            s.goal = c
+            s.goal_direction = None
+            s.goal_turning = False
+            events.append(Event("goal_accepted", f"x={c.x!r} y={c.y!r} theta={c.theta!r}"))
+        elif isinstance(c, Stop):
+            if not all_finite(c.t):
+                events.append(Event("rejected", f"stop with a non-finite time: {c!r}"))
+                return
+            self._abort_goal("stopped", events)
+            self._end_tune("tune_aborted", "stopped", events)
+            s.velocity = None
+            if not s.stopped:
+                events.append(Event("stop"))
+            s.stopped = True
+        elif isinstance(c, Tune):
+            problem = experiments.tune_problem(self._params, c) or experiments.spin_busy(
+                c, s.goal is not None, s.velocity)
+            if problem is not None:
+                events.append(Event("rejected", f"tune: {problem}"))
+                return
+            self._abort_goal("preempted by tune", events)
+            self._end_tune("tune_aborted", "preempted by a new tune", events)
+            s.stopped = False
+            s.velocity = None
+            s.tune = experiments.start(self._params, c, now)
+            self._pids.reset()
+            events.append(Event("tune_started", s.tune.describe()))
+        else:
+            events.append(Event("rejected", f"unknown command {c!r}"))
+
+    def _odometry_update(self, inp: TickInput) -> None:
+        s, g = self._s, self._params.geometry
+        tel = inp.telemetry
+        if not inp.link_up or tel is None:
+            return
+        left, right = g.wheel_counts(tel.left, tel.right)
+        upd = self._odometry.update(left, right, tel.mcu_us)
+        s.counts = (left, right)
+        s.measured = (upd.w_left, upd.w_right)
+        s.last_telemetry_now = inp.now
+
+    def _link_state(self, inp: TickInput, events: list[Event]) -> bool:
+        s = self._s
+        fresh = (
+            s.last_telemetry_now is not None
+            and inp.now - s.last_telemetry_now <= self._params.telemetry_timeout
+        )
+        ok = inp.link_up and fresh
+        if ok != s.link_ok:
+            if ok:
+                events.append(Event("link_up"))
+            else:
+                reason = "link down" if not inp.link_up else "telemetry timeout"
+                events.append(Event("link_down", reason))
+                # The MCU may restart its counters: keep the pose, forget the references.
+                self._odometry.reset(self._odometry.pose)
+                s.measured = (0.0, 0.0)
+        s.link_ok = ok
+        return ok

@@ -1,0 +1,98 @@
+"""The daemon's start-up parts that need little of it but the settings: the MCAP log sink,
+the simulated base and the banner that says how to drive the robot."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import logging
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from robotd import __version__
+from robotd.bus import describe_endpoints
+from robotd.config import Settings, as_plain
+from robotd.contract import log_schemas
+from robotd.logs.budget import Budget
+from robotd.logs.sink import McapLogSink
+
+log = logging.getLogger("robotd")
+
+
+def log_profile(settings: Settings) -> Any:
+    """None for the default JSON log; the ros2 profile imports rosbags, so only when chosen."""
+    if settings.log.profile != "ros2":
+        return None
+    from robotd.ros2.log_profile import Ros2LogProfile
+
+    return Ros2LogProfile(settings)
+
+
+def start_log_sink(
+    settings: Settings,
+    emit: Callable[[str, str], None],
+    first: list[tuple[str, dict[str, Any], int]],
+) -> McapLogSink:
+    """The running MCAP sink of ``settings.log``; its writer thread's events reach ``emit`` on
+    the running loop; ``first`` is what every file begins with."""
+    cfg = settings.log
+    loop = asyncio.get_running_loop()
+
+    def on_event(kind: str, text: str) -> None:  # writer thread -> loop
+        with contextlib.suppress(RuntimeError):
+            loop.call_soon_threadsafe(emit, kind, text)
+
+    sink = McapLogSink(
+        Path(cfg.dir),
+        schemas=log_schemas(),
+        metadata={
+            "name": settings.name,
+            "version": __version__,
+            "config": json.dumps(as_plain(settings)),
+        },
+        rotate_seconds=cfg.rotate_seconds,
+        rotate_bytes=cfg.rotate_bytes,
+        flush_seconds=cfg.flush_seconds,
+        retry_seconds=cfg.retry_seconds,
+        queue_size=cfg.queue_size,
+        on_event=on_event,
+        budget=Budget(cfg.max_total_bytes, cfg.min_free_bytes),
+        profile=log_profile(settings),
+    )
+    # a killed file's salvage must not hold up control
+    sink.start(first=first, salvage_in_background=True)
+    return sink
+
+
+def start_sim(settings: Settings, link_path: Path) -> Any:
+    """The simulated base of ``settings.simulation``, started on ``link_path``; the daemon's
+    port is its ``path``."""
+    from robotd.sim import SimBase
+    from robotd.sim.settings import sim_plant, sim_wiring
+
+    s, g = settings.simulation, settings.controller.geometry
+    return SimBase(sim_plant(s, g), link_path=link_path, seed=s.seed,
+                   corrupt=s.corrupt, drop=s.drop, wiring=sim_wiring(s)).start()
+
+
+def banner(settings: Settings, port: str, simulated: bool) -> None:
+    z = settings.zenoh
+    name = settings.name
+    where = "simulated base on " + port if simulated else port
+    log.info("robotd %s: robot %r, serial %s, control period %.3f s",
+             __version__, name, where, settings.controller.period)
+    log.info("%s; keys robot/%s/*", describe_endpoints(z), name)
+    endpoint = next((e for e in z.listen if e.startswith("tcp/")), None) or (
+        z.connect[0] if z.connect else "tcp/127.0.0.1:7447"
+    )
+    mode_flag = f"--connect {endpoint}"
+    log.info("drive it:   robotctl --name %s %s cmd-vel 0.2 0 --duration 2", name, mode_flag)
+    log.info("or with any Zenoh client, e.g. zenoh-cli (pip install zenoh-cli):")
+    log.info("  zenoh --mode client %s put -k robot/%s/cmd_vel "
+             "-v '{\"linear\": 0.2, \"angular\": 0.0}'", mode_flag, name)
+    log.info("  zenoh --mode client %s subscribe --decoder json -k robot/%s/odom",
+             mode_flag, name)
+    log.info("  zenoh --mode client %s get --decoder json -s robot/%s/config",
+             mode_flag, name)
