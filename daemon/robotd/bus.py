@@ -33,7 +33,7 @@ from robotd.contract import INPUTS, OUTPUTS, QUERYABLES
 from robotd.messages import MAX_PAYLOAD_BYTES
 
 if TYPE_CHECKING:
-    from robotd.config import ZenohSettings
+    from robotd.link_sections import ZenohSettings
 
 log = logging.getLogger(__name__)
 

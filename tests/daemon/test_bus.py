@@ -10,7 +10,7 @@ from collections.abc import Callable
 import zenoh
 
 from robotd.bus import Bus, Inbound, zenoh_config
-from robotd.config import ZenohSettings
+from robotd.link_sections import ZenohSettings
 from robotd.messages import MAX_PAYLOAD_BYTES
 
 from .helpers import client_config, free_port

@@ -15,7 +15,8 @@ from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
 
-from robotd.config import Ros2Settings, Settings
+from robotd.config import Settings
+from robotd.link_sections import Ros2Settings
 from robotd.ros2 import bridge as bridge_mod
 
 HERE = Path(__file__).parent / "rosside"

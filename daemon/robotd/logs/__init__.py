@@ -1,5 +1,6 @@
-"""robotd's MCAP logs: the writer (:mod:`.sink`), crash salvage (:mod:`.salvage`), reading a
-file or a run (:mod:`.reader`) and re-running the controller over a file (:mod:`.recompute`).
+"""robotd's MCAP logs: the writer (:mod:`.sink`, its thread in :mod:`.writer`), crash salvage
+(:mod:`.salvage`), reading a file or a run (:mod:`.reader`) and re-running the controller over a
+file (:mod:`.recompute`).
 
 See docs/logs.md for the file layout and the tools built on these modules.
 """

@@ -27,62 +27,28 @@ file is finished and logging is off until a retry finds the space back.
 from __future__ import annotations
 
 import contextlib
-import errno
 import itertools
-import json
-import logging
 import queue
 import threading
 import time
 from collections.abc import Callable, Iterator, Mapping
-from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from robotd.foxglove import FOXGLOVE_SCHEMAS
 from robotd.logs import ACTIVE_SUFFIX
 from robotd.logs.api import FirstRecords
-from robotd.logs.budget import Budget, enforce
-from robotd.logs.mcapfile import (
-    PERMISSIVE_SCHEMA,
-    JsonSchema,
-    OpenFile,
-    log_file_name,
-    metadata_strings,
-    unique_stem,
-)
+from robotd.logs.budget import Budget
+from robotd.logs.mcapfile import JsonSchema, OpenFile, metadata_strings
+from robotd.logs.writer import _STOP, LogWriter, _Record, _Rotate
 
 SchemaMap = Mapping[str, tuple[str, JsonSchema]]
 
 if TYPE_CHECKING:
     from robotd.logs.salvage import SalvageReport
 
-_log = logging.getLogger(__name__)
 
-
-def _why(exc: Exception) -> str:
-    if isinstance(exc, OSError) and exc.strerror:
-        return exc.strerror
-    return f"{type(exc).__name__}: {exc}"
-
-
-@dataclass
-class _Record:
-    topic: str
-    payload: Mapping[str, Any]
-    log_time_ns: int
-    sequence: int
-
-
-@dataclass
-class _Rotate:
-    first: list[_Record]
-
-
-_STOP = object()
-
-
-class McapLogSink:
+class McapLogSink(LogWriter):
     """The daemon's MCAP log (see module doc and docs/logs.md)."""
 
     def __init__(
@@ -292,188 +258,3 @@ class McapLogSink:
         self._accepting = False
         if self._state == "ok":
             self._state = "disabled"
-
-    # ---- the writer thread
-
-    def _run(self, current: OpenFile | None) -> None:
-        next_flush = time.monotonic() + self._flush_seconds
-        retry_at = time.monotonic() + self._retry_seconds
-        next_budget = time.monotonic() + self._budget_seconds
-        while True:
-            timeout = max(0.0, next_flush - time.monotonic())
-            try:
-                item = self._queue.get(timeout=timeout)
-            except queue.Empty:
-                item = None
-            if item is _STOP:
-                break
-            if isinstance(item, _Rotate):
-                current = self._rotate(current, item)
-                retry_at = time.monotonic() + self._retry_seconds
-                continue
-            now = time.monotonic()
-            if current is None:  # logging is off: count what comes, retry in a while
-                if isinstance(item, _Record):
-                    self._drop()
-                if now >= retry_at and self._due is None:
-                    self._due = "retry"
-                next_flush = now + self._flush_seconds  # nothing to flush: only wake up
-                continue
-            try:
-                if isinstance(item, _Record):
-                    self._write(current, item)
-                if now >= next_flush:
-                    self._flush(current)
-                    next_flush = now + self._flush_seconds
-                if now >= next_budget:
-                    next_budget = now + self._budget_seconds
-                    current = self._keep_budget(current)
-                    if current is None:
-                        retry_at = now + self._retry_seconds
-            except Exception as exc:  # OSError: disk full, dir gone; anything else: a bug
-                current = self._fail(current, f"writing {current.active.name}: {_why(exc)}")
-                retry_at = time.monotonic() + self._retry_seconds
-        if current is not None:
-            try:
-                self._finish(current)
-            except OSError as exc:
-                self._fail(current, f"finishing {current.active.name}: {exc.strerror or exc}")
-
-    def _rotate(self, current: OpenFile | None, rotate: _Rotate) -> OpenFile | None:
-        self._due = None  # before _done: rotation_due() must not see the old reason again
-        self._done += 1
-        was_off = current is None
-        try:
-            if current is not None:
-                self._finish(current)
-                current = None
-            current = self._open_file()
-            for record in rotate.first:
-                self._write(current, record)
-        except Exception as exc:
-            what = current.active.name if current is not None else f"a file in {self.directory}"
-            self._drop(len(rotate.first))
-            return self._fail(current, f"rotating ({what}): {_why(exc)}")
-        self._accepting = True
-        if was_off:
-            with self._lock:
-                self._state, self._error = "ok", None
-            self._event("log_on", f"logging again, into {current.active.name}")
-        return current
-
-    def _fail(self, current: OpenFile | None, reason: str) -> None:
-        """Logging off after an error: leave the broken file as .active (salvaged at the
-        next start), drop what comes until a rotation opens a new file."""
-        if self._asked == self._done:  # else a rotation is on its way: records follow it
-            self._accepting = False
-        self._turn_off(reason)
-        if current is not None:
-            current.close()
-
-    def _keep_budget(self, current: OpenFile | None) -> OpenFile | None:
-        """Delete the oldest finished logs as the budget says; less than ``min_free_bytes``
-        free even so: finish `current`, logging off (-> None). Raises OSError from the
-        directory only when no file is open (see :meth:`_open_file`)."""
-        budget = self._budget
-        if budget is None:
-            return current
-        try:
-            usage = enforce(self.directory, budget, keep_prefixes=tuple(self._salvaging),
-                            on_delete=self._deleted_one)
-        except OSError as exc:
-            if current is None:
-                raise
-            _log.warning("log budget: cannot check %s: %s", self.directory, _why(exc))
-            return current
-        with self._lock:
-            self._free = usage.free_bytes
-        if usage.free_bytes >= budget.min_free_bytes:
-            return current
-        reason = (f"disk almost full: {usage.free_bytes / 2**20:.1f} MiB free in "
-                  f"{self.directory}, below min_free_bytes ({budget.min_free_bytes / 2**20:.1f}"
-                  " MiB), and no finished log left to delete")
-        if current is None:
-            raise OSError(errno.ENOSPC, reason)
-        try:
-            self._finish(current)
-        except Exception as exc:
-            reason += f"; finishing {current.active.name}: {_why(exc)}"
-            self._fail(current, reason)
-            return None
-        self._fail(None, reason)
-        return None
-
-    def _deleted_one(self, path: Path, size: int) -> None:
-        with self._lock:
-            self._deleted += 1
-            self._deleted_bytes += size
-        self._event("log_deleted", f"deleted the oldest log {path.name} ({size} bytes) to stay "
-                    "within the disk budget")
-
-    def _open_file(self) -> OpenFile:
-        self._keep_budget(None)  # room first; below min_free_bytes: OSError, logging stays off
-        stem = unique_stem(self.directory, log_file_name(self._clock_ns()))
-        current = OpenFile(self.directory, stem, self._metadata, index=self._files,
-                           opened_ns=self._clock_ns(), fsync=self._fsync,
-                           profile=self._profile)
-        with self._lock:
-            self._file_name = str(current.active)
-            self._files += 1
-            self._bytes_open = current.size()
-        return current
-
-    def _write(self, current: OpenFile, record: _Record) -> None:
-        try:
-            if self._profile is not None:
-                data = self._profile.encode(record.topic, record.payload, record.log_time_ns)
-            else:
-                data = json.dumps(record.payload, separators=(",", ":"), allow_nan=False).encode()
-        except (TypeError, ValueError, KeyError) as exc:
-            with self._lock:
-                self._invalid += 1
-            _log.debug("not logging %s: %s", record.topic, exc)
-            return
-        schema = self._schemas.get(record.topic)
-        if schema is None:
-            schema = PERMISSIVE_SCHEMA
-            with self._lock:
-                self._unknown_topics.add(record.topic)
-        current.add(record.topic, schema, data, record.log_time_ns, record.sequence)
-        assert current.first_log_time is not None
-        # Time follows the records' own clock, so a file holds rotate_seconds of data
-        # whatever the writer's pace.
-        if self._due is None and record.log_time_ns - current.first_log_time >= self._rotate_ns:
-            self._due = "time"
-        with self._lock:
-            self._written += 1
-
-    def _flush(self, current: OpenFile) -> None:
-        size = current.flush()  # everything logged so far is now in whole chunks, on disk
-        if self._due is None and size >= self._rotate_bytes:  # size grows chunk by chunk
-            self._due = "size"
-        with self._lock:
-            self._flushes += 1
-            self._flushed = self._written
-            self._bytes_open = size
-
-    def _finish(self, current: OpenFile) -> None:
-        size = current.finish()
-        with self._lock:
-            self._bytes_done += size
-            self._bytes_open = 0
-            self._flushed = self._written
-            self._file_name = str(current.final)
-
-    def _turn_off(self, reason: str) -> None:
-        with self._lock:
-            self._state = "off"
-            self._error = reason
-        _log.error("MCAP logging off: %s", reason)
-        self._event("log_off", reason)
-
-    def _event(self, kind: str, text: str) -> None:
-        if self._on_event is not None:
-            try:
-                self._on_event(kind, text)
-            except Exception:  # a faulty callback must not stop logging
-                _log.exception("on_event callback failed")

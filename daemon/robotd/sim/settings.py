@@ -8,8 +8,8 @@ from __future__ import annotations
 
 from dataclasses import fields, replace
 
-from robotd.config import SimSettings
 from robotd.core.params import Geometry
+from robotd.link_sections import SimSettings
 
 from .plant import EncoderParams, MotorParams, PlantParams
 from .wiring import Wiring
