@@ -22,7 +22,8 @@ from robotd.core.controller import Tune
 from robotd.core.odometry import Odometry
 from robotd.core.params import ControllerParams
 from robotd.sim import plant
-from robotd.tuning_session import relay_result, simulate, step_result, with_gains
+from robotd.tuning_session import relay_result, step_result, with_gains
+from robotd.tuning_sim import simulate
 
 PERIOD = 0.1
 

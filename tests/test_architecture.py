@@ -40,7 +40,8 @@ def modules() -> dict[str, Path]:
 
 # Pure modules outside core/ and protocol/ (docs/architecture.md lists them).
 PURE_MODULES = ("robotd.inbox", "robotd.config_change", "robotd.election", "robotd.snapshot",
-                "robotd.foxglove", "robotd.tuning_session")
+                "robotd.foxglove", "robotd.tuning_session", "robotd.tuning_trace",
+                "robotd.tuning_model", "robotd.tuning_sim")
 
 
 def pure_modules() -> list[str]:

@@ -206,7 +206,7 @@ def _print(diag: Diagnosis) -> None:
 
 def cmd_check(args: argparse.Namespace) -> int:
     from robotctl.cmd_live import fetch_status
-    from robotctl.cmd_tune import is_simulated
+    from robotctl.tune_experiment import is_simulated
 
     with open_session(args) as session:
         require_alive(session, args)

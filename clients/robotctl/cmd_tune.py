@@ -2,8 +2,8 @@
 
 Each experiment is one ``robot/<name>/tune`` message; the daemon's controller runs it on one
 wheel (the other is held at 0: the robot pivots on it) and ends it by itself at its duration
-or on stop. Meanwhile this records ``wheels`` (and ``odom`` for the mode), then turns the
-recording into numbers with :mod:`robotd.tuning_session`:
+or on stop. Meanwhile :mod:`robotctl.tune_experiment` records ``wheels`` (and ``odom`` for the
+mode), then this turns the recording into numbers with :mod:`robotd.tuning_session`:
 
 - ``step WHEEL SPEED``: rise time, overshoot, settling time, steady-state error;
 - ``tune WHEEL --method relay``: relay feedback -> K_u, P_u -> Ziegler-Nichols and
@@ -19,24 +19,26 @@ from __future__ import annotations
 
 import argparse
 import json
-import queue
 import sys
-import time
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from robotctl.argtypes import finite, non_negative, positive
 from robotctl.cli import EXIT_OK, UsageError
-from robotctl.session import Unreachable, fail, key, open_session, put_json, require_alive
+from robotctl.session import fail, key, open_session, require_alive
+from robotctl.tune_experiment import (
+    ExperimentFailed,
+    _counts_per_rev,
+    _period,
+    _status,
+    is_simulated,
+    run_experiment,
+)
+from robotctl.tune_plots import plot_relay, plot_step, plot_ultimate
 
 if TYPE_CHECKING:
-    from robotd.tuning_session import RelayTuning, StepResult, Trace, UltimateTuning
+    from robotd.tuning_trace import Trace
 
-START_TIMEOUT_S = 2.0
-"""The daemon answers a tune within a tick or two: tune_started, or a rejection."""
-END_GRACE_S = 2.0
-DEFAULT_PERIOD = 0.1
 TABLE_OF_EFFECTS = (
     "course's table: raising Kp lowers rise time and SS error, raises overshoot; "
     "Ki removes SS error, raises overshoot and settling; Kd lowers overshoot and settling"
@@ -56,264 +58,6 @@ def _speed(text: str) -> float:
         raise argparse.ArgumentTypeError(f"wheel speed must be non-zero, |v| <= 100 rad/s: {text}")
     return value
 
-
-# ------------------------------------------------------------------------- bus experiment
-
-
-@dataclass
-class _Recorder:
-    """What the Zenoh callbacks hand over (thread-safe queues; parsed on the main thread)."""
-
-    wheels: queue.Queue[Any] = field(default_factory=queue.Queue)
-    odom: queue.Queue[Any] = field(default_factory=queue.Queue)
-    events: queue.Queue[Any] = field(default_factory=queue.Queue)
-
-
-def _decode(sample: Any) -> Any:
-    try:
-        return json.loads(sample.payload.to_bytes())
-    except ValueError:
-        return None
-
-
-def _drain(q: queue.Queue[Any]) -> list[Any]:
-    items = []
-    while True:
-        try:
-            items.append(q.get_nowait())
-        except queue.Empty:
-            return items
-
-
-class ExperimentFailed(Exception):
-    """The daemon refused or aborted the experiment; the message says why."""
-
-
-def _is_tune_event(event: Any) -> bool:
-    if not isinstance(event, dict):
-        return False
-    kind, text = event.get("kind"), str(event.get("text", ""))
-    if kind in ("tune_started", "tune_done", "tune_aborted"):
-        return True
-    return kind == "rejected" and (event.get("key") == "tune" or text.startswith("tune"))
-
-
-def run_experiment(
-    session: Any, args: argparse.Namespace, payload: dict[str, Any], period: float
-) -> Trace:
-    """Send one tune request, record until the daemon ends it, return the trace."""
-    from robotd.core.controller import Tune
-    from robotd.tuning_session import trace_from_wheels
-
-    rec = _Recorder()
-    subs = [
-        session.declare_subscriber(key(args, "wheels"), lambda s: rec.wheels.put(_decode(s))),
-        session.declare_subscriber(key(args, "odom"), lambda s: rec.odom.put(_decode(s))),
-        session.declare_subscriber(key(args, "events"), lambda s: rec.events.put(_decode(s))),
-    ]
-    wheels: list[dict[str, Any]] = []
-    modes: dict[int, str] = {}
-    end = ""
-    try:
-        time.sleep(0.1)  # let the subscriptions reach the router before the request
-        put_json(session, key(args, "tune"), payload)
-        started = False
-        start = time.monotonic()
-        deadline = start + START_TIMEOUT_S
-        while True:
-            try:
-                event = rec.events.get(timeout=0.05)
-            except queue.Empty:
-                event = None
-            if _is_tune_event(event):
-                kind = event["kind"]
-                if kind == "rejected":
-                    raise ExperimentFailed(f"robotd refused the experiment: {event.get('text')}")
-                if kind == "tune_started":
-                    started = True
-                    deadline = time.monotonic() + payload["duration"] + END_GRACE_S
-                else:
-                    end = f"{kind}: {event.get('text', '')}"
-                    time.sleep(2 * period)  # the last ticks' wheels messages are in flight
-                    break
-            if time.monotonic() > deadline:
-                if not started:
-                    raise ExperimentFailed(
-                        f"robotd did not start the experiment within {START_TIMEOUT_S} s "
-                        f"(no tune_started on {key(args, 'events')}: does this robotd "
-                        f"subscribe to {key(args, 'tune')}?)"
-                    )
-                end = "timeout"
-                break
-    except KeyboardInterrupt:
-        put_json(session, key(args, "stop"), {})
-        raise ExperimentFailed("interrupted: stop sent") from None
-    finally:
-        for sub in subs:
-            sub.undeclare()
-    for msg in _drain(rec.odom):
-        if isinstance(msg, dict) and isinstance(msg.get("tick"), int):
-            modes[msg["tick"]] = str(msg.get("mode"))
-    for msg in _drain(rec.wheels):
-        if not isinstance(msg, dict):
-            continue
-        tune_info = msg.get("tune")
-        if tune_info is not None or modes.get(msg.get("tick", -1)) == "tuning":
-            wheels.append(msg)
-    wheels.sort(key=lambda m: m.get("tick", 0))
-    tune = Tune(
-        wheel=payload["wheel"],
-        experiment=payload["experiment"],
-        target=payload["target"],
-        amplitude=payload["amplitude"],
-        duration=payload["duration"],
-        t=0.0,
-        kp=payload.get("kp"),
-        hysteresis=payload.get("hysteresis", 0.0),
-        bias=payload.get("bias"),
-    )
-    trace = trace_from_wheels(tune, wheels, period, end)
-    if end.startswith("tune_aborted"):
-        raise ExperimentFailed(f"the experiment was aborted: {end.split(': ', 1)[1]}")
-    return trace
-
-
-def _status(session: Any, args: argparse.Namespace) -> dict[str, Any]:
-    from robotctl.cmd_live import fetch_status
-
-    return fetch_status(session, args) or {}
-
-
-def _period(status: dict[str, Any]) -> float:
-    loop = status.get("loop")
-    period = loop.get("period") if isinstance(loop, dict) else None
-    return float(period) if isinstance(period, int | float) and period > 0 else DEFAULT_PERIOD
-
-
-def _counts_per_rev(session: Any, args: argparse.Namespace) -> float | None:
-    """The wheel's encoder counts per revolution from the live config (None if unknown)."""
-    from robotctl.cmd_live import _query_json
-
-    try:
-        reply = _query_json(session, key(args, "config"), timeout=1.0)
-    except (Unreachable, ValueError):
-        return None
-    config = reply.get("config", reply) if isinstance(reply, dict) else {}
-    geometry = (config.get("controller") or {}).get("geometry") or {}
-    value = geometry.get(f"counts_per_rev_{args.wheel}")
-    return float(value) if isinstance(value, int | float) and value > 0 else None
-
-
-def is_simulated(status: dict[str, Any]) -> bool:
-    """Whether the daemon drives the simulated base (``robotd --sim``).
-
-    A ``sim: true`` status field is what we want; until the daemon has it, a firmware
-    version or serial port that names the simulator counts.
-    """
-    if status.get("sim") is True:
-        return True
-    link = status.get("link") if isinstance(status.get("link"), dict) else {}
-    texts = (status.get("firmware"), link.get("firmware"), link.get("port"))
-    return any(isinstance(t, str) and "sim" in t.lower() for t in texts)
-
-
-# ------------------------------------------------------------------------- plots
-
-
-def _figure(rows: int) -> tuple[Any, Any]:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(rows, 1, figsize=(8, 2.6 * rows), sharex=True, squeeze=False)
-    return fig, axes[:, 0]
-
-
-def _save(fig: Any, path: str | Path) -> None:
-    import matplotlib.pyplot as plt
-
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-
-
-def plot_step(trace: Trace, result: StepResult, path: str | Path) -> None:
-    """Speed and PWM of a step, with the four numbers of the course's table marked."""
-    t, y, u = trace.arrays()
-    m = result.metrics
-    fig, (ax, ax_pwm) = _figure(2)
-    target = result.target
-    ax.step(t, [s.target for s in trace.samples], where="post", color="0.5", label="target")
-    ax.plot(t, y, "o-", ms=3, label="measured")
-    band = result.settling_band * abs(target)
-    ax.axhspan(target - band, target + band, color="g", alpha=0.1, label="settling band")
-    if m.overshoot > 0:
-        ax.annotate(
-            f"overshoot {m.overshoot:.1f} %",
-            (m.peak_time, m.peak),
-            xytext=(10, -5),
-            textcoords="offset points",
-        )
-    if m.settling_time is not None:
-        ax.axvline(m.settling_time, color="g", ls=":", label=f"settled {m.settling_time:.2f} s")
-    rise = "-" if m.rise_time is None else f"{m.rise_time:.3f} s"
-    ax.set_title(
-        f"step {trace.tune.wheel} wheel to {target:g} rad/s: rise {rise}, "
-        f"overshoot {m.overshoot:.1f} %, SS error {result.steady_state_error:+.3f} rad/s"
-    )
-    ax.set_ylabel("wheel speed, rad/s")
-    ax.legend(loc="lower right", fontsize=8)
-    ax_pwm.step(t, u, where="post", color="C3")
-    ax_pwm.set_ylabel("PWM")
-    ax_pwm.set_xlabel("time since the step, s")
-    _save(fig, path)
-
-
-def plot_relay(trace: Trace, result: RelayTuning, path: str | Path) -> None:
-    t, y, u = trace.arrays()
-    fig, (ax, ax_pwm) = _figure(2)
-    ax.axhline(trace.tune.target, color="0.5", label="target")
-    if trace.tune.hysteresis > 0:
-        h = trace.tune.hysteresis
-        ax.axhspan(
-            trace.tune.target - h, trace.tune.target + h, color="0.8", alpha=0.5, label="hysteresis"
-        )
-    ax.plot(t, y, "o-", ms=3, label="measured")
-    ax.set_ylabel("wheel speed, rad/s")
-    ax.set_title(
-        f"relay on the {trace.tune.wheel} wheel: K_u = {result.k_u:.1f} PWM/(rad/s), "
-        f"P_u = {result.p_u:.3f} s ({result.basis})"
-    )
-    ax.legend(loc="lower right", fontsize=8)
-    ax_pwm.step(t, u, where="post", color="C3", label="PWM")
-    if u.size:
-        ax_pwm.axhline((u.max() + u.min()) / 2, color="0.5", ls=":", label="bias")
-    ax_pwm.set_ylabel("PWM")
-    ax_pwm.set_xlabel("time, s")
-    ax_pwm.legend(loc="lower right", fontsize=8)
-    _save(fig, path)
-
-
-def plot_ultimate(traces: list[Trace], result: UltimateTuning, path: str | Path) -> None:
-    """The last few P-only trials, one row each (the course's "sustained oscillation")."""
-    shown = traces[-4:]
-    fig, axes = _figure(len(shown))
-    ratios = dict(result.trials)
-    for ax, tr in zip(axes, shown, strict=True):
-        t, y, _ = tr.arrays()
-        ax.plot(t, y, "o-", ms=3)
-        ax.step(t, [s.target for s in tr.samples], where="post", color="0.5")
-        kp = tr.tune.kp or 0.0
-        ax.set_ylabel("rad/s")
-        ax.set_title(f"Kp = {kp:.1f}: peak ratio {ratios.get(kp, float('nan')):.2f}", fontsize=9)
-    axes[0].set_title(
-        f"P only, Ti = inf, Td = 0 -> K_cr = {result.k_cr:.1f}, P_cr = {result.p_cr:.3f} s\n"
-        + axes[0].get_title(),
-        fontsize=9,
-    )
-    axes[-1].set_xlabel("time since the trial began, s")
-    _save(fig, path)
 
 
 # ------------------------------------------------------------------------- output

@@ -1,10 +1,8 @@
 """Tuning experiments as data: a recorded trace in, gains out (pure: no I/O, no clock).
 
-A :class:`Trace` is what one :class:`~robotd.core.controller.Tune` experiment produced on its
-wheel, tick by tick (time since its start, target, measured speed, PWM). It comes either from
-the bus (:func:`trace_from_wheels`: the ``robot/<name>/wheels`` messages that ``robotctl``
-recorded while the mode was ``tuning``) or from the plant model (:func:`simulate`, the offline
-twin used by the tests and the docs). Then:
+A :class:`~robotd.tuning_trace.Trace` comes from the bus
+(:func:`~robotd.tuning_trace.trace_from_wheels`) or from the plant model
+(:func:`~robotd.tuning_sim.simulate`, the offline twin used by the tests and the docs). Then:
 
 - step -> :func:`step_result`: rise time, overshoot, settling time and steady-state error
   (the course's table of gain effects), in seconds and in control ticks;
@@ -20,13 +18,12 @@ the wheel's feedforward stays as configured.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-from robotd.core.controller import Controller, Telemetry, TickInput, TickOutput, Tune
 from robotd.core.params import ControllerParams
 from robotd.core.pid import PidParams
 from robotd.core.tuning import (
@@ -41,110 +38,13 @@ from robotd.core.tuning import (
     ultimate_gain,
     ziegler_nichols,
 )
-from robotd.sim import plant
+from robotd.tuning_model import WheelModel, fit_wheel_model
+from robotd.tuning_trace import Trace, _need
 
 RULES = ("zn", "tyreus-luyben")
 
 
-@dataclass(frozen=True, slots=True)
-class Sample:
-    """One control tick of the experiment's wheel."""
-
-    t: float
-    """s since the experiment's first tick."""
-    target: float
-    measured: float
-    pwm: int
-    other_pwm: int = 0
-    """PWM of the wheel held at 0 (should stay ~0)."""
-    phase: str = ""
-    """The controller's phase name (ultimate: ``settle`` then ``trial``), if known."""
-
-
-@dataclass(frozen=True, slots=True)
-class Trace:
-    """One experiment: the command that ran it, its samples and how it ended."""
-
-    tune: Tune
-    samples: tuple[Sample, ...]
-    period: float
-    """The control period T, s (to give times in ticks)."""
-    end: str = ""
-    """``tune_done``, ``tune_aborted: <reason>``, or empty when unknown."""
-
-    def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """t, measured, pwm as numpy arrays."""
-        t = np.array([s.t for s in self.samples], dtype=float)
-        y = np.array([s.measured for s in self.samples], dtype=float)
-        u = np.array([s.pwm for s in self.samples], dtype=float)
-        return t, y, u
-
-
-# --- from the bus ----------------------------------------------------------------------------
-
-
-def trace_from_wheels(
-    tune: Tune,
-    messages: Iterable[Mapping[str, Any]],
-    period: float,
-    end: str = "",
-) -> Trace:
-    """A trace from ``wheels`` payloads recorded during the experiment, in arrival order.
-
-    Time comes from the message's ``tune.elapsed`` when the daemon publishes it, else from
-    its ``stamp`` (Unix s) relative to the first message. Messages without the wheel's
-    fields are skipped; repeated or backward times are dropped (the analysis needs strictly
-    increasing t).
-    """
-    other = "right" if tune.wheel == "left" else "left"
-    samples: list[Sample] = []
-    t0: float | None = None
-    for msg in messages:
-        wheel, held = msg.get(tune.wheel), msg.get(other)
-        if not isinstance(wheel, Mapping):
-            continue
-        tune_info = msg.get("tune")
-        phase = ""
-        if isinstance(tune_info, Mapping) and isinstance(tune_info.get("elapsed"), int | float):
-            t = float(tune_info["elapsed"])
-            phase = str(tune_info.get("phase", ""))
-        elif isinstance(msg.get("stamp"), int | float):
-            if t0 is None:
-                t0 = float(msg["stamp"])
-            t = float(msg["stamp"]) - t0
-        else:
-            continue
-        if samples and t <= samples[-1].t:
-            continue
-        try:
-            samples.append(
-                Sample(
-                    t,
-                    float(wheel["target"]),
-                    float(wheel["measured"]),
-                    int(wheel["pwm"]),
-                    int(held["pwm"]) if isinstance(held, Mapping) else 0,
-                    phase,
-                )
-            )
-        except (KeyError, TypeError, ValueError):
-            continue
-    return Trace(tune, tuple(samples), period, end)
-
-
 # --- analyses --------------------------------------------------------------------------------
-
-
-def _need(trace: Trace, experiment: str, minimum: int = 3) -> None:
-    if trace.tune.experiment != experiment:
-        raise ValueError(
-            f"expected a trace of a {experiment!r} experiment, got {trace.tune.experiment!r}"
-        )
-    if len(trace.samples) < minimum:
-        raise ValueError(
-            f"{experiment} trace has {len(trace.samples)} samples, need at least {minimum} "
-            f"(end: {trace.end or 'unknown'})"
-        )
 
 
 @dataclass(frozen=True, slots=True)
@@ -219,181 +119,6 @@ def gain_sets(k_u: float, p_u: float, controller: str = "PI") -> dict[str, GainS
         "zn": GainSet("zn", ziegler_nichols(k_u, p_u, controller)),
         "tyreus-luyben": GainSet("tyreus-luyben", tyreus_luyben(k_u, p_u, controller)),
     }
-
-
-@dataclass(frozen=True, slots=True)
-class WheelModel:
-    """The wheel as the control loop sees it, fitted to a trace.
-
-    A first-order motor (``gain`` rad/s per PWM beyond ``deadband``, time constant
-    ``time_constant``) driven by the PWM held over each control period; the measured speed
-    m[k] is the average over one period ending ``lag`` s before tick k (encoder counts over
-    one period, from a telemetry sample that is up to one telemetry period old). With
-    lag = 0 the sampled loop is exactly::
-
-        m[k+1] = a*m[k] + b0*u[k] + b1*u[k-1]
-        a = exp(-T/tau), c = tau/T*(1 - a), b0 = K*(1 - c), b1 = K*(c*(1 - a) - a*(1 - c))
-
-    ``k_u`` and ``p_u`` are those of this sampled loop under P-only control: the numbers the
-    course's experiment finds on the robot (the smallest Kp with a closed-loop pole on the
-    unit circle, and the period of that pole).
-    """
-
-    gain: float
-    time_constant: float
-    deadband: float
-    lag: float
-    """s."""
-    rms: float
-    """Residual of the fit, rad/s (the encoder quantises m by 2 pi/(C T))."""
-    period: float
-    k_u: float
-    p_u: float
-    """s."""
-
-
-def _segment(tau: float, h: float) -> tuple[float, float]:
-    """Over h s with a constant input: speed decay factor, and travel per unit (y0 - v)."""
-    if h <= 0:
-        return 1.0, 0.0
-    e = math.exp(-h / tau)
-    return e, tau * (1.0 - e)
-
-
-def _step_matrix(tau: float, lag: float, period: float) -> np.ndarray:
-    """Linear map of one period: [p_prev, v_prev, v] -> [p, m_next].
-
-    p is the speed at the measurement instant (lag s before a tick), v the steady speed the
-    PWM of a period asks for (gain * effective PWM), m_next the measured average speed.
-    """
-    e_a, t_a = _segment(tau, lag)  # from the last measurement instant to the tick
-    e_b, t_b = _segment(tau, period - lag)  # from the tick to the next measurement instant
-    # y at the tick: v_prev + (p_prev - v_prev) e_a
-    y = np.array([e_a, 1.0 - e_a, 0.0])
-    travel_a = np.array([t_a, lag - t_a, 0.0])
-    p_next = e_b * y + np.array([0.0, 0.0, 1.0 - e_b])
-    travel_b = t_b * y + np.array([0.0, 0.0, (period - lag) - t_b])
-    m_next = (travel_a + travel_b) / period
-    return np.vstack([p_next, m_next])
-
-
-def _responses(tau: float, lag: float, period: float, u: np.ndarray) -> np.ndarray:
-    """Columns of m: for unit gain input u, for -sign(u) (the deadband term), and from a
-    unit initial speed; the PWM before the trace is taken as 0."""
-    mat = _step_matrix(tau, lag, period)
-    inputs = np.vstack([u, -np.sign(u), np.zeros(u.size)]).T
-    n = u.size
-    out = np.zeros((n, 3))
-    p = np.array([0.0, 0.0, 1.0])
-    v_prev = np.zeros(3)
-    for k in range(n - 1):
-        v = inputs[k]
-        nxt = mat @ np.vstack([p, v_prev, v])
-        p, out[k + 1] = nxt[0], nxt[1]
-        v_prev = v
-    return out
-
-
-def _critical_gain(gain: float, tau: float, lag: float, period: float) -> tuple[float, float]:
-    """Smallest kp > 0 giving the sampled P-only loop a pole on the unit circle, and the
-    period of that pole's oscillation."""
-    mat = _step_matrix(tau, lag, period)
-
-    def closed_loop(kp: float) -> np.ndarray:
-        # state [p_prev, v_prev, m]; the tick's PWM deviation is -kp*m, v = -gain*kp*m
-        v = np.array([0.0, 0.0, -gain * kp])
-        rows = mat[:, :2] @ np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]) + np.outer(mat[:, 2], v)
-        return np.array([rows[0], v, rows[1]])
-
-    def radius(kp: float) -> float:
-        return float(np.max(np.abs(np.linalg.eigvals(closed_loop(kp)))))
-
-    lo, hi = 0.0, 1e-3
-    while radius(hi) < 1.0:
-        lo, hi = hi, hi * 1.5
-        if hi > 1e9:
-            raise ValueError("the fitted wheel model never oscillates under P control")
-    for _ in range(60):
-        mid = 0.5 * (lo + hi)
-        lo, hi = (mid, hi) if radius(mid) < 1.0 else (lo, mid)
-    poles = np.linalg.eigvals(closed_loop(hi))
-    angle = abs(float(np.angle(poles[int(np.argmax(np.abs(poles)))])))
-    if angle == 0.0:
-        raise ValueError("the fitted wheel model drifts (real pole at +1) instead of oscillating")
-    return hi, 2.0 * math.pi / angle * period
-
-
-def _golden(f: Any, lo: float, hi: float, iterations: int = 30) -> float:
-    g = (math.sqrt(5) - 1) / 2
-    x1, x2 = hi - g * (hi - lo), lo + g * (hi - lo)
-    f1, f2 = f(x1), f(x2)
-    for _ in range(iterations):
-        if f1 < f2:
-            hi, x2, f2 = x2, x1, f1
-            x1 = hi - g * (hi - lo)
-            f1 = f(x1)
-        else:
-            lo, x1, f1 = x1, x2, f2
-            x2 = lo + g * (hi - lo)
-            f2 = f(x2)
-    return 0.5 * (lo + hi)
-
-
-def fit_wheel_model(trace: Trace, max_lag: float | None = None) -> WheelModel:
-    """Least-squares fit of :class:`WheelModel` to a trace (PWM in, measured speed out).
-
-    For a given time constant and lag the model is linear in the gain, gain * deadband and
-    the initial speed: those come from linear least squares. The time constant is searched
-    on a log grid and refined by golden section, for each lag of a grid over
-    [0, ``max_lag``] (default: half a period), the best lag refined the same way.
-    """
-    _, m, u = trace.arrays()
-    if m.size < 10:
-        raise ValueError(f"trace too short to fit a model: {m.size} samples")
-    if np.ptp(u) == 0:
-        raise ValueError("the PWM never changed: nothing to fit")
-    period = trace.period
-    max_lag = 0.5 * period if max_lag is None else max_lag
-
-    def solve(log_tau: float, lag: float) -> tuple[float, np.ndarray]:
-        cols = _responses(math.exp(log_tau), lag, period, u)[1:]
-        coef, *_ = np.linalg.lstsq(cols, m[1:], rcond=None)
-        r = m[1:] - cols @ coef
-        return float(r @ r), coef
-
-    grid = np.linspace(math.log(0.2 * period), math.log(50.0 * period), 24)
-
-    def best_tau(lag: float) -> float:
-        costs = [solve(g, lag)[0] for g in grid]
-        i = int(np.argmin(costs))
-        lo, hi = grid[max(0, i - 1)], grid[min(grid.size - 1, i + 1)]
-        return _golden(lambda x: solve(x, lag)[0], lo, hi)
-
-    def lag_cost(lag: float) -> float:
-        return solve(best_tau(lag), lag)[0]
-
-    lags = np.linspace(0.0, max_lag, 6)
-    costs = [lag_cost(g) for g in lags]
-    i = int(np.argmin(costs))
-    lag = float(lags[i])
-    if max_lag > 0:
-        lag = _golden(
-            lag_cost,
-            float(lags[max(0, i - 1)]),
-            float(lags[min(lags.size - 1, i + 1)]),
-            iterations=16,
-        )
-        if lag_cost(lag) > costs[i]:
-            lag = float(lags[i])
-    log_tau = best_tau(lag)
-    best, coef = solve(log_tau, lag)
-    gain, gain_db = float(coef[0]), float(coef[1])
-    if not (math.isfinite(gain) and gain > 0):
-        raise ValueError(f"model fit failed: the wheel gain came out as {gain!r}")
-    tau = math.exp(log_tau)
-    k_u, p_u = _critical_gain(gain, tau, lag, period)
-    rms = math.sqrt(best / (m.size - 1))
-    return WheelModel(gain, tau, gain_db / gain, lag, rms, period, k_u, p_u)
 
 
 @dataclass(frozen=True, slots=True)
@@ -613,68 +338,6 @@ def ultimate_search(
         kp *= factor
     raise ValueError(f"no sustained oscillation up to kp_max={kp_max}")
 
-
-# --- the offline twin: the same experiment on the plant model --------------------------------
-
-
-@dataclass(frozen=True, slots=True)
-class Simulated:
-    trace: Trace
-    outputs: tuple[TickOutput, ...]
-    final: plant.PlantState
-
-
-def simulate(
-    tune: Tune,
-    params: ControllerParams | None = None,
-    plant_params: plant.PlantParams | None = None,
-    extra_ticks: int = 0,
-    commands: Mapping[int, Sequence[Any]] | None = None,
-) -> Simulated:
-    """Run one experiment in simulated time: the controller ticks every ``period``, the plant
-    runs one period with the tick's PWM, telemetry is sampled at the tick (ideal encoders
-    unless ``plant_params`` adds noise). Deterministic.
-
-    ``commands``: extra commands by tick index (e.g. a Stop at tick 20), to test aborts.
-    Runs until the experiment ends (+ ``extra_ticks``).
-    """
-    params = params or ControllerParams()
-    pp = plant_params or plant.PlantParams(
-        radius=params.geometry.radius, track=params.geometry.track
-    )
-    ctl = Controller(params)
-    state = plant.PlantState()
-    period = params.period
-    outputs: list[TickOutput] = []
-    samples: list[Sample] = []
-    end = ""
-    limit = math.ceil(tune.duration / period) + 2
-    k = 0
-    mcu_us = 0
-    tail = 0
-    while True:
-        now = k * period
-        left, right = plant.encoder_counts(pp, state, k)
-        cmds: tuple[Any, ...] = ((tune,) if k == 0 else ()) + tuple((commands or {}).get(k, ()))
-        out = ctl.tick(TickInput(now, Telemetry(mcu_us, left, right), True, cmds))
-        outputs.append(out)
-        for ev in out.events:
-            if ev.kind in ("tune_done", "tune_aborted"):
-                end = f"{ev.kind}: {ev.detail}"
-        if out.tune is not None:
-            w = out.left if tune.wheel == "left" else out.right
-            held = out.right if tune.wheel == "left" else out.left
-            samples.append(
-                Sample(out.tune.elapsed, w.target, w.measured, w.pwm, held.pwm, out.tune.phase)
-            )
-        elif k > 0:
-            tail += 1
-        if (k > 0 and out.tune is None and tail > extra_ticks) or k > limit + extra_ticks:
-            break
-        state = plant.step(pp, state, plant.PlantInput(out.pwm_left, out.pwm_right), period)
-        mcu_us = (mcu_us + round(period * 1e6)) % (1 << 32)
-        k += 1
-    return Simulated(Trace(tune, tuple(samples), period, end), tuple(outputs), state)
 
 
 def _pid_update(gains: ParallelGains, reference_tau: float | None) -> dict[str, float]:

@@ -10,7 +10,8 @@ from pydantic import ValidationError
 
 from robotd.core.controller import ControllerParams, Tune
 from robotd.core.pid import Pid, PidParams
-from robotd.tuning_session import relay_result, simulate, step_result, with_gains
+from robotd.tuning_session import relay_result, step_result, with_gains
+from robotd.tuning_sim import simulate
 
 TAU, DT = 0.07, 0.1
 

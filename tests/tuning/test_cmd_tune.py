@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from robotctl.cli import main
-from robotctl.cmd_tune import is_simulated
+from robotctl.tune_experiment import is_simulated
 
 
 @pytest.mark.parametrize(

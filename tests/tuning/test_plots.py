@@ -8,16 +8,16 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from robotctl.cmd_tune import plot_relay, plot_step, plot_ultimate
+from robotctl.tune_plots import plot_relay, plot_step, plot_ultimate
 from robotd.core.controller import Tune
 from robotd.core.params import ControllerParams
 from robotd.tuning_session import (
     relay_result,
-    simulate,
     step_result,
     ultimate_search,
     with_gains,
 )
+from robotd.tuning_sim import simulate
 
 PNG = b"\x89PNG\r\n\x1a\n"
 

@@ -11,20 +11,19 @@ from robotd.core.controller import Tune
 from robotd.core.params import ControllerParams
 from robotd.core.tuning import ParallelGains
 from robotd.sim import plant
+from robotd.tuning_model import fit_wheel_model
 from robotd.tuning_session import (
     RelayTuning,
-    Trace,
     UltimateTuning,
     config_change,
-    fit_wheel_model,
     relay_result,
-    simulate,
     step_result,
-    trace_from_wheels,
     ultimate_result,
     ultimate_search,
     with_gains,
 )
+from robotd.tuning_sim import simulate
+from robotd.tuning_trace import Trace, trace_from_wheels
 
 MOTOR = plant.MotorParams()
 TARGET = 8.0
@@ -185,7 +184,7 @@ def test_config_change_payload() -> None:
 
 
 def test_constant_pwm_cannot_be_fitted() -> None:
-    from robotd.tuning_session import Sample
+    from robotd.tuning_trace import Sample
 
     tune = Tune("left", "relay", 8.0, 60.0, 2.0, 0.0)
     flat = Trace(tune, tuple(Sample(0.1 * k, 8.0, 7.0, 100) for k in range(20)), 0.1)

@@ -23,7 +23,7 @@ from robotd.core.controller import (
 )
 from robotd.core.pid import PidParams
 from robotd.sim import plant
-from robotd.tuning_session import simulate
+from robotd.tuning_sim import simulate
 
 T = 0.1
 
