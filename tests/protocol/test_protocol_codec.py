@@ -26,6 +26,7 @@ from robotd.protocol import (
     Ping,
     ResetCounts,
     Telemetry,
+    TelemetryBatch,
     cobs_decode,
     cobs_encode,
     configure_problem,
@@ -35,14 +36,26 @@ from robotd.protocol import (
     encode_raw,
 )
 from robotd.protocol.cobs import CobsError
-from robotd.protocol.messages import _RANGES
+from robotd.protocol.messages import (
+    _RANGES,
+    BATCH_HEAD_LAYOUT,
+    BATCH_STEP_LAYOUT,
+    MAX_BATCH,
+)
 
 # --- strategies -------------------------------------------------------------------------------
 
 
+def _ints(layout: str) -> list[st.SearchStrategy[int]]:
+    return [st.integers(*_RANGES[code]) for code in layout]
+
+
 def _message_strategy(cls: type[Message]) -> st.SearchStrategy[Message]:
-    ranges = [_RANGES[code] for code in cls.LAYOUT]
-    return st.builds(cls, *(st.integers(lo, hi) for lo, hi in ranges))
+    if cls is TelemetryBatch:
+        steps = st.lists(st.tuples(*_ints(BATCH_STEP_LAYOUT)), max_size=MAX_BATCH - 1)
+        return st.builds(TelemetryBatch, *_ints(BATCH_HEAD_LAYOUT[:-1]),
+                         steps=steps.map(tuple))
+    return st.builds(cls, *_ints(cls.LAYOUT))
 
 
 messages = st.one_of([_message_strategy(cls) for cls in MESSAGE_CLASSES.values()])
@@ -119,6 +132,7 @@ def test_payload_sizes() -> None:
         MessageType.HELLO_REQUEST: 1,
         MessageType.MOTOR_COMMAND: 4,
         MessageType.CONFIGURE: 4,
+        MessageType.CONFIGURE_BATCH: 4,
         MessageType.PING: 4,
         MessageType.RESET_COUNTS: 0,
         MessageType.HELLO: 10,

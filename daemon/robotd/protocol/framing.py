@@ -9,12 +9,13 @@ from .cobs import CobsError, cobs_decode, cobs_encode
 from .messages import (
     CRC_SIZE,
     HEADER_SIZE,
+    MAX_BATCH,
     MAX_ENCODED,
     MESSAGE_CLASSES,
     MIN_FRAME,
-    PAYLOAD_SIZES,
     Message,
     MessageType,
+    payload_size,
     unpack,
 )
 
@@ -90,12 +91,12 @@ def decode_frame(encoded: bytes) -> Frame:
         type_ = MessageType(type_byte)
     except ValueError:
         raise FrameError("unknown_type", f"type {type_byte:#04x}", type_byte, seq) from None
-    if len(payload) != PAYLOAD_SIZES[type_]:
+    expected = payload_size(type_, payload)
+    if len(payload) != expected:
+        want = f"a sample count in 1..{MAX_BATCH}" if expected is None else f"{expected} bytes"
         raise FrameError(
-            "bad_length",
-            f"{type_.name} payload {len(payload)} bytes, expected {PAYLOAD_SIZES[type_]}",
-            type_byte,
-            seq,
+            "bad_length", f"{type_.name} payload {len(payload)} bytes, expected {want}",
+            type_byte, seq,
         )
     return Frame(seq=seq, message=unpack(type_, payload))
 

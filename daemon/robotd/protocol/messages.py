@@ -15,14 +15,14 @@ from typing import ClassVar
 PROTOCOL_VERSION: int = 1
 BAUD = 115200
 
-# Largest payload a receiver accepts; the biggest v1 payload (Telemetry) is 19 bytes, the rest is
-# headroom for later versions. Raw frame = type + seq + payload + CRC.
-MAX_PAYLOAD: int = 32
+# Largest payload a receiver accepts: a TelemetryBatch of MAX_BATCH samples is 62 bytes (every
+# fixed-size payload is at most 19). Raw frame = type + seq + payload + CRC.
+MAX_PAYLOAD: int = 64
 HEADER_SIZE = 2
 CRC_SIZE = 2
 MIN_FRAME = HEADER_SIZE + CRC_SIZE
 MAX_FRAME = HEADER_SIZE + MAX_PAYLOAD + CRC_SIZE  # 36 raw bytes
-MAX_ENCODED = MAX_FRAME + 1  # COBS adds 1 byte per started 254 bytes: 37, plus the 0x00 delimiter
+MAX_ENCODED = MAX_FRAME + 1  # COBS adds 1 byte per started 254 bytes: 69, plus the 0x00 delimiter
 
 # Valid Configure ranges (the device answers Error BAD_VALUE outside them).
 TELEMETRY_PERIOD_MS_RANGE = (5, 1000)
@@ -30,6 +30,8 @@ WATCHDOG_MS_RANGE = (50, 5000)
 DEFAULT_TELEMETRY_PERIOD_MS = 20
 DEFAULT_WATCHDOG_MS = 300
 PWM_LIMIT = 255  # |MotorCommand| above this is clamped by the firmware and flagged
+MAX_BATCH = 8  # samples in one TelemetryBatch
+BATCH_FRAME_PERIOD_MS_RANGE = (10, 1000)  # ConfigureBatch.frame_period_ms when not 0 (off)
 
 
 class MessageType(enum.IntEnum):
@@ -40,11 +42,13 @@ class MessageType(enum.IntEnum):
     CONFIGURE = 0x03
     PING = 0x04
     RESET_COUNTS = 0x05
+    CONFIGURE_BATCH = 0x06
     HELLO = 0x81
     TELEMETRY = 0x82
     ACK = 0x83
     PONG = 0x84
     ERROR = 0x85
+    TELEMETRY_BATCH = 0x86
 
 
 class TelemetryFlags(enum.IntFlag):
@@ -65,6 +69,7 @@ class Capability(enum.IntFlag):
     ENCODER_BOTH_EDGES = 1 << 1  # counts on both edges of channel A: 2 counts per A cycle
     RESET_COUNTS = 1 << 2
     CONFIGURE = 1 << 3
+    TELEMETRY_BATCH = 1 << 4  # ConfigureBatch / TelemetryBatch supported
 
 
 class ErrorCode(enum.IntEnum):
@@ -185,12 +190,104 @@ class Telemetry(_Message):
 
 
 @dataclass(frozen=True)
+class ConfigureBatch(_Message):
+    """Telemetry batches: ``frame_period_ms`` 0 = one Telemetry per sample (the default at boot),
+    else one TelemetryBatch per frame period, sent ``lead_ms`` before the host's next
+    MotorCommand is due (spec §3)."""
+
+    TYPE: ClassVar[MessageType] = MessageType.CONFIGURE_BATCH
+    LAYOUT: ClassVar[str] = "HH"
+    frame_period_ms: int
+    lead_ms: int = 0
+
+
+@dataclass(frozen=True)
 class Error(_Message):
     TYPE: ClassVar[MessageType] = MessageType.ERROR
     LAYOUT: ClassVar[str] = "BBB"
     rejected_type: int
     rejected_seq: int
     code: int
+
+
+# TelemetryBatch: the newest sample and the status, as in Telemetry, then the count n, then
+# n - 1 steps back in time, each (dt_us u16, d_left i16, d_right i16) from the next newer sample.
+BATCH_HEAD_LAYOUT = "IiiHBhhB"
+BATCH_STEP_LAYOUT = "Hhh"
+BATCH_HEAD_SIZE = struct.calcsize("<" + BATCH_HEAD_LAYOUT)  # 20
+BATCH_STEP_SIZE = struct.calcsize("<" + BATCH_STEP_LAYOUT)  # 6
+# One struct per sample count, so that a frame decodes with a single unpack call.
+_BATCH_STRUCTS = {
+    n: struct.Struct("<" + BATCH_HEAD_LAYOUT + BATCH_STEP_LAYOUT * (n - 1))
+    for n in range(1, MAX_BATCH + 1)
+}
+_U32 = 1 << 32
+
+
+def _wrap_i32(value: int) -> int:
+    return (value + 0x8000_0000) % _U32 - 0x8000_0000
+
+
+@dataclass(frozen=True)
+class TelemetryBatch:
+    """The samples of several sampling periods in one frame (sent when ConfigureBatch asked for
+    more than 1). The head is the newest sample and the device's status at that sample, laid
+    out as Telemetry; ``steps`` go back in time from it, newest first: step k is
+    (dt_us, d_left, d_right) from the sample after it (mcu_us and counts wrap like Telemetry's)."""
+
+    TYPE: ClassVar[MessageType] = MessageType.TELEMETRY_BATCH
+    mcu_us: int
+    left: int
+    right: int
+    flags: int
+    last_motor_seq: int
+    pwm_left: int
+    pwm_right: int
+    steps: tuple[tuple[int, int, int], ...] = ()
+
+    def __post_init__(self) -> None:
+        name = type(self).__name__
+        head = (self.mcu_us, self.left, self.right, self.flags, self.last_motor_seq,
+                self.pwm_left, self.pwm_right)
+        for f, value, code in zip(fields(self), head, BATCH_HEAD_LAYOUT, strict=False):
+            _check_int(f"{name}.{f.name}", value, code)
+        if not isinstance(self.steps, tuple) or len(self.steps) >= MAX_BATCH:
+            raise ValueError(f"{name}.steps must be a tuple of at most {MAX_BATCH - 1} steps")
+        for k, step in enumerate(self.steps):
+            if not isinstance(step, tuple) or len(step) != 3:
+                raise ValueError(f"{name}.steps[{k}] must be (dt_us, d_left, d_right)")
+            for label, value, code in zip(("dt_us", "d_left", "d_right"), step,
+                                          BATCH_STEP_LAYOUT, strict=True):
+                _check_int(f"{name}.steps[{k}].{label}", value, code)
+
+    def pack(self) -> bytes:
+        flat = [v for step in self.steps for v in step]
+        return _BATCH_STRUCTS[len(self.steps) + 1].pack(
+            self.mcu_us, self.left, self.right, self.flags, self.last_motor_seq,
+            self.pwm_left, self.pwm_right, len(self.steps) + 1, *flat)
+
+    def newest(self) -> Telemetry:
+        """The head as a Telemetry: what a single-sample frame would have said."""
+        return Telemetry(self.mcu_us, self.left, self.right, self.flags, self.last_motor_seq,
+                         self.pwm_left, self.pwm_right)
+
+    def samples(self) -> tuple[tuple[int, int, int], ...]:
+        """Every sample as (mcu_us, left, right), oldest first, wrapped to uint32 / int32."""
+        us, left, right = self.mcu_us, self.left, self.right
+        out = [(us, left, right)]
+        for dt, dl, dr in self.steps:
+            us, left, right = (us - dt) % _U32, _wrap_i32(left - dl), _wrap_i32(right - dr)
+            out.append((us, left, right))
+        out.reverse()
+        return tuple(out)
+
+
+def _check_int(name: str, value: object, code: str) -> None:
+    lo, hi = _RANGES[code]
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise ValueError(f"{name} must be an int, got {type(value).__name__}")
+    if not lo <= value <= hi:
+        raise ValueError(f"{name}={value} out of range {lo}..{hi}")
 
 
 Message = (
@@ -201,9 +298,11 @@ Message = (
     | Ping
     | Pong
     | ResetCounts
+    | ConfigureBatch
     | Ack
     | Telemetry
     | Error
+    | TelemetryBatch
 )
 
 MESSAGE_CLASSES: dict[MessageType, type[Message]] = {
@@ -216,20 +315,40 @@ MESSAGE_CLASSES: dict[MessageType, type[Message]] = {
         Ping,
         Pong,
         ResetCounts,
+        ConfigureBatch,
         Ack,
         Telemetry,
         Error,
+        TelemetryBatch,
     )
 }
 _STRUCTS: dict[MessageType, struct.Struct] = {
-    t: struct.Struct("<" + cls.LAYOUT) for t, cls in MESSAGE_CLASSES.items()
+    t: struct.Struct("<" + cls.LAYOUT)
+    for t, cls in MESSAGE_CLASSES.items()
+    if issubclass(cls, _Message)
 }
+# Fixed payload sizes; TelemetryBatch's size follows from its count byte (payload_size).
 PAYLOAD_SIZES: dict[MessageType, int] = {t: s.size for t, s in _STRUCTS.items()}
-assert max(PAYLOAD_SIZES.values()) <= MAX_PAYLOAD
+assert _BATCH_STRUCTS[MAX_BATCH].size <= MAX_PAYLOAD
+
+
+def payload_size(type_: MessageType, payload: bytes) -> int | None:
+    """The payload length a frame of `type_` must have, given its payload (a batch's length
+    follows from its count byte); None when no length fits (a count outside 1..MAX_BATCH)."""
+    if type_ is not MessageType.TELEMETRY_BATCH:
+        return PAYLOAD_SIZES[type_]
+    if len(payload) < BATCH_HEAD_SIZE:
+        return BATCH_HEAD_SIZE
+    n = payload[BATCH_HEAD_SIZE - 1]
+    return _BATCH_STRUCTS[n].size if 1 <= n <= MAX_BATCH else None
 
 
 def unpack(type_: MessageType, payload: bytes) -> Message:
-    """Payload bytes -> message; the caller has checked the length against PAYLOAD_SIZES."""
+    """Payload bytes -> message; the caller has checked the length with ``payload_size``."""
+    if type_ is MessageType.TELEMETRY_BATCH:
+        v = _BATCH_STRUCTS[payload[BATCH_HEAD_SIZE - 1]].unpack(payload)
+        steps = tuple(zip(v[8::3], v[9::3], v[10::3], strict=True))
+        return TelemetryBatch(*v[:7], steps=steps)
     cls = MESSAGE_CLASSES[type_]
     return cls(*_STRUCTS[type_].unpack(payload))
 
@@ -242,4 +361,14 @@ def configure_problem(cfg: Configure) -> str | None:
     lo, hi = WATCHDOG_MS_RANGE
     if not lo <= cfg.watchdog_ms <= hi:
         return "watchdog_ms"
+    return None
+
+
+def configure_batch_problem(cfg: ConfigureBatch) -> str | None:
+    """Name of the first ConfigureBatch field outside its valid range (BAD_VALUE)."""
+    lo, hi = BATCH_FRAME_PERIOD_MS_RANGE
+    if cfg.frame_period_ms != 0 and not lo <= cfg.frame_period_ms <= hi:
+        return "frame_period_ms"
+    if cfg.lead_ms >= max(cfg.frame_period_ms, 1):
+        return "lead_ms"
     return None
