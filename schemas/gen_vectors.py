@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from robotd.protocol import (
+    MAX_BATCH,
     MAX_ENCODED,
     MAX_FRAME,
     MAX_PAYLOAD,
@@ -28,6 +29,7 @@ from robotd.protocol import (
     Ack,
     Capability,
     Configure,
+    ConfigureBatch,
     Decoder,
     DecoderStats,
     Error,
@@ -42,12 +44,20 @@ from robotd.protocol import (
     Pong,
     ResetCounts,
     Telemetry,
+    TelemetryBatch,
     TelemetryFlags,
     cobs_decode,
     cobs_encode,
     crc16,
     encode,
     encode_raw,
+)
+from robotd.protocol.messages import (
+    BATCH_HEAD_LAYOUT,
+    BATCH_HEAD_SIZE,
+    BATCH_STEP_LAYOUT,
+    BATCH_STEP_SIZE,
+    MIN_FRAME,
 )
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -125,7 +135,71 @@ ENCODE_CASES: list[tuple[str, Message, int]] = [
         Error(int(MessageType.HELLO_REQUEST), 1, int(ErrorCode.VERSION_MISMATCH)),
         16,
     ),
+    ("configure_batch_robotd", ConfigureBatch(100, 10), 17),
+    ("configure_batch_off", ConfigureBatch(0, 0), 18),
+    ("configure_batch_wire_extremes_device_rejects", ConfigureBatch(0xFFFF, 0xFFFF), 19),
+    ("ack_configure_batch", Ack(int(MessageType.CONFIGURE_BATCH), 17), 20),
+    (
+        "error_bad_value_configure_batch",
+        Error(int(MessageType.CONFIGURE_BATCH), 19, int(ErrorCode.BAD_VALUE)),
+        21,
+    ),
 ]
+
+Sample = tuple[int, int, int]  # (mcu_us, left, right) as on the wire: uint32, int32, int32
+# (name, samples oldest first, (flags, last_motor_seq, pwm_left, pwm_right) at the newest, seq).
+# The samples are stated by hand; the generator derives the steps by differencing them (what a
+# device does) and checks that TelemetryBatch.samples() rebuilds them (what a host does).
+BatchCase = tuple[str, list[Sample], tuple[int, int, int, int], int]
+BATCH_CASES: list[BatchCase] = [
+    ("telemetry_batch_one_sample", [(90_000, 120, -118)], (0, 3, 150, 150), 30),
+    (
+        "telemetry_batch_two_samples_time_and_counts_wrap",
+        [(2**32 - 19_900, 7, 2**31 - 3), (100, 10, -(2**31) + 2)],
+        (int(F.PWM_CLAMPED), 9, 60, -60),
+        31,
+    ),
+    (
+        "telemetry_batch_eight_samples_step_extremes",
+        [
+            (4294839416, 2147483500, -2147483550),
+            (4294851761, -2147451029, 2147450978),  # 12345 us, +32767 / -32768 counts before
+            (4294871760, -2147451028, 2147450977),
+            (4294891760, -2147451033, 2147450982),
+            (4294891761, -2147451033, 2147450982),  # 1 us after the sample before it
+            (4294957296, 2147483495, -2147483547),  # 65535 us, -32768 / +32767 counts after
+            (10_000, 2147483522, -2147483573),
+            (30_000, 2147483548, -2147483598),
+        ],
+        (int(F.JUST_BOOTED | F.RX_ERROR), 255, -255, 255),
+        32,
+    ),
+]
+
+
+def _wrap(value: int, bits: int) -> int:
+    half = 1 << (bits - 1)
+    return (value + half) % (1 << bits) - half
+
+
+def batch_of(samples: list[Sample], status: tuple[int, int, int, int]) -> TelemetryBatch:
+    """The TelemetryBatch a device sends for these samples (oldest first)."""
+    newest = samples[-1]
+    steps = []
+    for older, newer in zip(reversed(samples[:-1]), reversed(samples[1:]), strict=True):
+        step = ((newer[0] - older[0]) % 2**32, _wrap(newer[1] - older[1], 32),
+                _wrap(newer[2] - older[2], 32))
+        steps.append(step)  # TelemetryBatch checks each fits its u16/i16 field
+    flags, last_motor_seq, pwm_left, pwm_right = status
+    batch = TelemetryBatch(*newest, flags, last_motor_seq, pwm_left, pwm_right,
+                           steps=tuple(steps))
+    if list(batch.samples()) != samples:
+        raise SystemExit(f"TelemetryBatch.samples() {batch.samples()} != {samples}")
+    return batch
+
+
+ENCODE_CASES += [(name, batch_of(samples, status), seq)
+                 for name, samples, status, seq in BATCH_CASES]
 
 
 def _w(message: Message, seq: int) -> bytes:
@@ -137,6 +211,9 @@ MC_WIRE = _w(MC, 1)
 TEL = Telemetry(5000, 10, -10, 0, 1, 100, -100)
 TEL_WIRE = _w(TEL, 7)
 PING_WIRE = _w(Ping(42), 2)
+BATCH = batch_of([(60_000, 100, 98), (80_000, 126, 123), (90_000, 139, 135)], (0, 5, 150, 150))
+BATCH_WIRE = _w(BATCH, 11)
+BATCH8 = batch_of([(k * 20_000, 26 * k, -25 * k) for k in range(MAX_BATCH)], (0, 6, 200, -200))
 
 
 def _flip(wire: bytes, index: int) -> bytes:
@@ -148,6 +225,12 @@ def _flip(wire: bytes, index: int) -> bytes:
 
 def _frames(*items: tuple[Message, int]) -> list[Frame]:
     return [Frame(seq=s, message=m) for m, s in items]
+
+
+def _batch_payload(count: int, steps: int) -> bytes:
+    """A TelemetryBatch payload whose count byte says ``count`` but which has ``steps`` steps."""
+    head = bytes(range(1, BATCH_HEAD_SIZE))  # 19 bytes of Telemetry-shaped data
+    return head + bytes((count,)) + bytes(range(0x40, 0x40 + BATCH_STEP_SIZE)) * steps
 
 
 # (name, description, chunks, expected frames, expected non-zero counters besides bytes)
@@ -254,7 +337,8 @@ DECODE_CASES: list[DecodeCase] = [
     ),
     (
         "unknown_type_max_payload",
-        f"unknown type with a {MAX_PAYLOAD}-byte payload: largest accepted frame",
+        f"unknown type with a {MAX_PAYLOAD}-byte payload: {MAX_ENCODED} encoded bytes, the "
+        "largest frame accepted",
         [encode_raw(0x60, 1, bytes(range(1, MAX_PAYLOAD + 1)))],
         [],
         {"unknown_type": 1},
@@ -281,8 +365,65 @@ DECODE_CASES: list[DecodeCase] = [
         {"bad_length": 1},
     ),
     (
+        "telemetry_batch_good",
+        "a TelemetryBatch of 3 samples",
+        [BATCH_WIRE],
+        _frames((BATCH, 11)),
+        {"frames": 1},
+    ),
+    (
+        "telemetry_batch_of_eight_then_telemetry",
+        f"the largest frame a device sends ({len(_w(BATCH8, 12))} bytes on the wire), then more",
+        [_w(BATCH8, 12) + TEL_WIRE],
+        _frames((BATCH8, 12), (TEL, 7)),
+        {"frames": 2},
+    ),
+    (
+        "telemetry_batch_count_zero",
+        "count 0: no length fits",
+        [encode_raw(MessageType.TELEMETRY_BATCH, 1, _batch_payload(0, 0))],
+        [],
+        {"bad_length": 1},
+    ),
+    (
+        "telemetry_batch_count_nine",
+        f"count {MAX_BATCH + 1} (more than {MAX_BATCH}) with as many steps as fit: no length fits",
+        [encode_raw(MessageType.TELEMETRY_BATCH, 1, _batch_payload(MAX_BATCH + 1, MAX_BATCH - 1))],
+        [],
+        {"bad_length": 1},
+    ),
+    (
+        "telemetry_batch_fewer_steps_than_count",
+        "count 3 but only 1 step",
+        [encode_raw(MessageType.TELEMETRY_BATCH, 1, _batch_payload(3, 1))],
+        [],
+        {"bad_length": 1},
+    ),
+    (
+        "telemetry_batch_more_steps_than_count",
+        "count 2 but 3 steps",
+        [encode_raw(MessageType.TELEMETRY_BATCH, 1, _batch_payload(2, 3))],
+        [],
+        {"bad_length": 1},
+    ),
+    (
+        "telemetry_batch_shorter_than_head",
+        f"a {BATCH_HEAD_SIZE - 1}-byte payload: no count byte",
+        [encode_raw(MessageType.TELEMETRY_BATCH, 1, bytes(range(1, BATCH_HEAD_SIZE)))],
+        [],
+        {"bad_length": 1},
+    ),
+    (
+        "wrong_length_configure_batch_short",
+        "ConfigureBatch with a 2-byte payload",
+        [encode_raw(MessageType.CONFIGURE_BATCH, 1, b"\x64\x00")],
+        [],
+        {"bad_length": 1},
+    ),
+    (
         "oversized_payload",
-        f"{MAX_PAYLOAD + 1}-byte payload: encoded frame longer than {MAX_ENCODED} bytes",
+        f"{MAX_PAYLOAD + 1}-byte payload: {MAX_ENCODED + 1} encoded bytes, more than "
+        f"{MAX_ENCODED}",
         [encode_raw(0x60, 1, bytes(range(1, MAX_PAYLOAD + 2)))],
         [],
         {"oversized": 1},
@@ -325,13 +466,51 @@ DECODE_CASES: list[DecodeCase] = [
 ]
 
 
-def _fields(message: Message) -> dict[str, int]:
+def _fields(message: Message) -> dict[str, Any]:
+    """The message's fields; a batch's steps as [dt_us, d_left, d_right] lists, newest first."""
+    if isinstance(message, TelemetryBatch):
+        head = {f.name: getattr(message, f.name) for f in dataclasses.fields(message)
+                if f.name != "steps"}
+        return {**head, "steps": [list(step) for step in message.steps]}
     return {f.name: int(getattr(message, f.name)) for f in dataclasses.fields(message)}
+
+
+def _samples(message: Message) -> dict[str, Any]:
+    """For a batch: every sample it carries as [mcu_us, left, right], oldest first."""
+    if isinstance(message, TelemetryBatch):
+        return {"samples": [list(s) for s in message.samples()]}
+    return {}
 
 
 def _frame_json(frame: Frame) -> dict[str, Any]:
     m = frame.message
-    return {"type": type(m).__name__, "type_code": int(m.TYPE), "seq": frame.seq, **_fields(m)}
+    return {"type": type(m).__name__, "type_code": int(m.TYPE), "seq": frame.seq, **_fields(m),
+            **_samples(m)}
+
+
+def _type_json(type_: MessageType, cls: type[Message]) -> dict[str, Any]:
+    entry: dict[str, Any] = {"name": cls.__name__, "code": int(type_)}
+    if cls is not TelemetryBatch:
+        fields = [f.name for f in dataclasses.fields(cls)]
+        return {**entry, "payload_size": PAYLOAD_SIZES[type_], "layout": "<" + cls.LAYOUT,
+                "fields": fields}
+    head = [f.name for f in dataclasses.fields(cls) if f.name != "steps"] + ["count"]
+    return {
+        **entry,
+        "payload_size": None,
+        "payload_size_rule": "head.size + steps.size * (count - 1), count in count_range",
+        "count_range": [1, MAX_BATCH],
+        "head": {"size": BATCH_HEAD_SIZE, "layout": "<" + BATCH_HEAD_LAYOUT, "fields": head},
+        "steps": {
+            "size": BATCH_STEP_SIZE,
+            "layout": "<" + BATCH_STEP_LAYOUT,
+            "fields": ["dt_us", "d_left", "d_right"],
+            "repeat": "count - 1 times, after the head",
+            "meaning": "step k (k = 0 .. count - 2): sample k + 1 back is dt_us earlier and its "
+                       "counts d_left, d_right less than sample k back (sample 0 back is the "
+                       "head's); differences modulo 2^32",
+        },
+    }
 
 
 def _expected_stats(chunks: list[bytes], nonzero: dict[str, int]) -> dict[str, int]:
@@ -348,6 +527,7 @@ def build() -> dict[str, Any]:
             {
                 "name": name,
                 "message": {"type": type(message).__name__, **_fields(message)},
+                **_samples(message),
                 "type_code": int(message.TYPE),
                 "seq": seq,
                 "payload": message.pack().hex(),
@@ -387,19 +567,13 @@ def build() -> dict[str, Any]:
         },
         "limits": {
             "max_payload": MAX_PAYLOAD,
+            "min_frame_raw": MIN_FRAME,
             "max_frame_raw": MAX_FRAME,
             "max_frame_encoded": MAX_ENCODED,
+            "max_frame_wire": MAX_ENCODED + 1,
+            "max_batch": MAX_BATCH,
         },
-        "types": [
-            {
-                "name": cls.__name__,
-                "code": int(t),
-                "payload_size": PAYLOAD_SIZES[t],
-                "layout": "<" + cls.LAYOUT,
-                "fields": [f.name for f in dataclasses.fields(cls)],
-            }
-            for t, cls in MESSAGE_CLASSES.items()
-        ],
+        "types": [_type_json(t, cls) for t, cls in MESSAGE_CLASSES.items()],
         "cobs": [
             {"data": d.hex(), "encoded": cobs_encode(d).hex()}
             for d in (b"", b"\x00", b"\x00\x00", b"\x11\x22\x00\x33", bytes(range(1, 255)))
@@ -430,20 +604,29 @@ def render_header(data: dict[str, Any]) -> str:
         "#define ROBOT_VECTORS_H",
         "#include <stdint.h>",
         "",
-        "typedef struct { uint8_t type; uint8_t seq; uint8_t nfields; int64_t fields[7]; }",
-        "  vec_frame;",
+        "/* fields: the message's fields in layout order (a TelemetryBatch's head without count);",
+        " * steps: a TelemetryBatch's (dt_us, d_left, d_right), newest first, nsteps = count - 1;",
+        " * samples: a TelemetryBatch's (mcu_us, left, right), oldest first. */",
+        "typedef struct { uint8_t type; uint8_t seq; uint8_t nfields; int64_t fields[7];",
+        f"  uint8_t nsteps; int64_t steps[{MAX_BATCH - 1}][3]; }} vec_frame;",
         "typedef struct { const char *name; vec_frame msg; uint8_t payload_len;",
-        "  const uint8_t *wire; uint16_t wire_len; } vec_encode;",
+        "  const uint8_t *wire; uint16_t wire_len;",
+        f"  uint8_t nsamples; int64_t samples[{MAX_BATCH}][3]; }} vec_encode;",
         "typedef struct { const char *name; const uint8_t *input; uint16_t input_len;",
         "  const vec_frame *frames; uint8_t nframes; uint32_t stats[8]; } vec_decode;",
         "/* stats: frames, bytes, bad_crc, bad_cobs, bad_length, unknown_type, oversized, empty */",
         "",
     ]
 
+    def triples(rows: list[list[int]]) -> str:
+        return "{" + ", ".join(_c_fields(r) for r in rows) + "}" if rows else "{{0}}"
+
     def frame_init(d: dict[str, Any]) -> str:
-        names = [k for k in d if k not in ("type", "type_code", "seq")]
+        names = [k for k in d if k not in ("type", "type_code", "seq", "steps", "samples")]
         values = _c_fields([d[k] for k in names])
-        return f"{{0x{d['type_code']:02x}, {d['seq']}, {len(names)}, {values}}}"
+        steps = d.get("steps", [])
+        return (f"{{0x{d['type_code']:02x}, {d['seq']}, {len(names)}, {values}, {len(steps)}, "
+                f"{triples(steps)}}}")
 
     for i, v in enumerate(data["encode"]):
         out.append(f"static const uint8_t enc_wire_{i}[] = {_c_bytes(bytes.fromhex(v['wire']))};")
@@ -451,9 +634,10 @@ def render_header(data: dict[str, Any]) -> str:
     for i, v in enumerate(data["encode"]):
         msg = {"type_code": v["type_code"], "seq": v["seq"], **v["message"]}
         wire_len = len(v["wire"]) // 2
+        samples = v.get("samples", [])
         out.append(
             f'  {{"{v["name"]}", {frame_init(msg)}, {len(v["payload"]) // 2}, '
-            f"enc_wire_{i}, {wire_len}}},"
+            f"enc_wire_{i}, {wire_len}, {len(samples)}, {triples(samples)}}},"
         )
     out += ["};", f"#define N_ENCODE_VECTORS {len(data['encode'])}", ""]
 
@@ -462,7 +646,7 @@ def render_header(data: dict[str, Any]) -> str:
     for i, v in enumerate(data["decode"]):
         joined = b"".join(bytes.fromhex(c) for c in v["chunks"])
         out.append(f"static const uint8_t dec_input_{i}[] = {_c_bytes(joined)};")
-        frames = ", ".join(frame_init(f) for f in v["frames"]) or "{0, 0, 0, {0}}"
+        frames = ", ".join(frame_init(f) for f in v["frames"]) or "{0, 0, 0, {0}, 0, {{0}}}"
         out.append(f"static const vec_frame dec_frames_{i}[] = {{{frames}}};")
     out.append("static const vec_decode DECODE_VECTORS[] = {")
     for i, v in enumerate(data["decode"]):

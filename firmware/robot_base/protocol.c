@@ -1,23 +1,32 @@
 /* robot_base serial protocol, see protocol.h and schemas/serial-protocol.md. */
 #include "protocol.h"
 
-int rb_payload_size(uint8_t type) {
+static int batch_size(uint8_t count) {
+  if (count < 1 || count > RB_MAX_BATCH) return -2;
+  return RB_BATCH_HEAD_SIZE + RB_BATCH_STEP_SIZE * (count - 1);
+}
+
+int rb_payload_size(uint8_t type, const uint8_t *payload, uint8_t len) {
   switch (type) {
     case RB_HELLO_REQUEST: return 1;
     case RB_MOTOR_COMMAND: return 4;
     case RB_CONFIGURE: return 4;
     case RB_PING: return 4;
     case RB_RESET_COUNTS: return 0;
+    case RB_CONFIGURE_BATCH: return 4;
     case RB_HELLO: return 10;
     case RB_TELEMETRY: return 19;
     case RB_ACK: return 2;
     case RB_PONG: return 4;
     case RB_ERROR: return 3;
+    case RB_TELEMETRY_BATCH:  /* too short to hold the count: the head's size is the one missed */
+      return len < RB_BATCH_HEAD_SIZE ? RB_BATCH_HEAD_SIZE
+                                      : batch_size(payload[RB_BATCH_HEAD_SIZE - 1]);
     default: return -1;
   }
 }
 
-/* Bitwise, not a 512-byte table: frames are <= 36 bytes, flash is worth more than the cycles. */
+/* Bitwise, not a 512-byte table: frames are <= 68 bytes, flash is worth more than the cycles. */
 uint16_t rb_crc16(const uint8_t *data, size_t len) {
   uint16_t crc = 0xFFFF;
   while (len--) {
@@ -95,8 +104,8 @@ static rb_result complete(rb_decoder *d, rb_frame *out) {
   out->seq = d->buf[1];
   out->len = (uint8_t)(n - 4);
   out->payload = d->buf + 2;
-  int expected = rb_payload_size(out->type);
-  if (expected < 0) { d->stats.unknown_type++; return RB_UNKNOWN_TYPE; }
+  int expected = rb_payload_size(out->type, out->payload, out->len);
+  if (expected == -1) { d->stats.unknown_type++; return RB_UNKNOWN_TYPE; }
   if (expected != out->len) { d->stats.bad_length++; return RB_BAD_LENGTH; }
   d->stats.frames++;
   return RB_FRAME;
@@ -182,6 +191,25 @@ uint8_t rb_pack_error(const rb_error *m, uint8_t *p) {
   p[2] = m->code;
   return 3;
 }
+uint8_t rb_pack_configure_batch(const rb_configure_batch *m, uint8_t *p) {
+  put16(p, m->frame_period_ms);
+  put16(p + 2, m->lead_ms);
+  return 4;
+}
+static void put_step(uint8_t *p, uint8_t k, const rb_batch_step *s) {
+  uint8_t *q = p + RB_BATCH_HEAD_SIZE + RB_BATCH_STEP_SIZE * k;
+  put16(q, s->dt_us);
+  put16(q + 2, (uint16_t)s->d_left);
+  put16(q + 4, (uint16_t)s->d_right);
+}
+uint8_t rb_pack_telemetry_batch(const rb_telemetry_batch *m, uint8_t *p) {
+  const int size = batch_size(m->count);
+  if (size < 0) return 0;
+  rb_pack_telemetry(&m->newest, p);
+  p[RB_BATCH_HEAD_SIZE - 1] = m->count;
+  for (uint8_t k = 0; k + 1 < m->count; k++) put_step(p, k, &m->steps[k]);
+  return (uint8_t)size;
+}
 
 int rb_unpack_hello_request(const uint8_t *p, uint8_t len, rb_hello_request *m) {
   if (len != 1) return -1;
@@ -240,6 +268,24 @@ int rb_unpack_error(const uint8_t *p, uint8_t len, rb_error *m) {
   m->code = p[2];
   return 0;
 }
+int rb_unpack_configure_batch(const uint8_t *p, uint8_t len, rb_configure_batch *m) {
+  if (len != 4) return -1;
+  m->frame_period_ms = get16(p);
+  m->lead_ms = get16(p + 2);
+  return 0;
+}
+int rb_unpack_telemetry_batch(const uint8_t *p, uint8_t len, rb_telemetry_batch *m) {
+  if (rb_payload_size(RB_TELEMETRY_BATCH, p, len) != len) return -1;
+  rb_unpack_telemetry(p, RB_BATCH_HEAD_SIZE - 1, &m->newest);
+  m->count = p[RB_BATCH_HEAD_SIZE - 1];
+  for (uint8_t k = 0; k + 1 < m->count; k++) {
+    const uint8_t *q = p + RB_BATCH_HEAD_SIZE + RB_BATCH_STEP_SIZE * k;
+    m->steps[k].dt_us = get16(q);
+    m->steps[k].d_left = (int16_t)get16(q + 2);
+    m->steps[k].d_right = (int16_t)get16(q + 4);
+  }
+  return 0;
+}
 
 int rb_configure_invalid(const rb_configure *m) {
   return m->telemetry_period_ms < RB_TELEMETRY_PERIOD_MIN ||
@@ -247,8 +293,79 @@ int rb_configure_invalid(const rb_configure *m) {
          m->watchdog_ms < RB_WATCHDOG_MIN || m->watchdog_ms > RB_WATCHDOG_MAX;
 }
 
+int rb_configure_batch_invalid(const rb_configure_batch *m) {
+  if (m->frame_period_ms == 0) return m->lead_ms != 0;
+  return m->frame_period_ms < RB_BATCH_FRAME_PERIOD_MIN ||
+         m->frame_period_ms > RB_BATCH_FRAME_PERIOD_MAX || m->lead_ms >= m->frame_period_ms;
+}
+
 int16_t rb_clamp_pwm(int16_t value, uint8_t *clamped) {
   if (value > RB_PWM_LIMIT) { *clamped = 1; return RB_PWM_LIMIT; }
   if (value < -RB_PWM_LIMIT) { *clamped = 1; return -RB_PWM_LIMIT; }
   return value;
+}
+
+void rb_batcher_init(rb_batcher *b) {
+  uint8_t *p = (uint8_t *)b;
+  for (size_t i = 0; i < sizeof *b; i++) p[i] = 0;
+}
+
+void rb_batcher_configure(rb_batcher *b, const rb_configure_batch *m, uint32_t now_us) {
+  b->frame_period_us = (uint32_t)m->frame_period_ms * 1000UL;
+  b->lead_us = (uint32_t)m->lead_ms * 1000UL;
+  b->last_frame_us = now_us; /* the first frame is due one period after the Ack at the latest */
+  b->command_since_frame = 0;
+}
+
+void rb_batcher_command(rb_batcher *b, uint32_t now_us) {
+  b->last_command_us = now_us;
+  b->command_since_frame = 1;
+}
+
+int rb_batcher_due(const rb_batcher *b, uint32_t now_us) {
+  if (!rb_batcher_on(b)) return 0;
+  /* Offsets from the previous frame, so that nothing compares absolute micros() values. */
+  uint32_t due = b->frame_period_us;
+  if (b->command_since_frame) {
+    const uint32_t by_command =
+        (b->last_command_us - b->last_frame_us) + b->frame_period_us - b->lead_us;
+    if (by_command < due) due = by_command;
+  }
+  return now_us - b->last_frame_us >= due;
+}
+
+/* A uint32 difference read as int32 fits int16 (written without a signed overflow). */
+static int fits_i16(uint32_t diff) { return diff <= 0x7FFFUL || diff >= 0xFFFF8000UL; }
+
+int rb_batcher_fits(const rb_batcher *b, const rb_telemetry *s) {
+  if (b->n == 0) return 1;
+  return s->mcu_us - b->newest.mcu_us <= 0xFFFFUL &&
+         fits_i16((uint32_t)s->left - (uint32_t)b->newest.left) &&
+         fits_i16((uint32_t)s->right - (uint32_t)b->newest.right);
+}
+
+uint8_t rb_batcher_hold(rb_batcher *b, const rb_telemetry *s) {
+  if (b->n > 0) {
+    rb_batch_step *step = &b->older[b->n - 1];
+    step->dt_us = (uint16_t)(s->mcu_us - b->newest.mcu_us);
+    step->d_left = (int16_t)(uint16_t)((uint32_t)s->left - (uint32_t)b->newest.left);
+    step->d_right = (int16_t)(uint16_t)((uint32_t)s->right - (uint32_t)b->newest.right);
+  }
+  b->newest = *s;
+  return ++b->n;
+}
+
+uint8_t rb_batcher_pack(rb_batcher *b, uint16_t flags, uint32_t now_us, uint8_t *p) {
+  const uint8_t n = b->n;
+  if (n == 0) return 0;
+  /* Straight from the held state into p: no second copy of the batch on the stack. */
+  rb_telemetry head = b->newest;
+  head.flags = flags;
+  rb_pack_telemetry(&head, p);
+  p[RB_BATCH_HEAD_SIZE - 1] = n;
+  for (uint8_t k = 0; k + 1 < n; k++) put_step(p, k, &b->older[n - 2 - k]); /* newest first */
+  b->n = 0;
+  b->last_frame_us = now_us;
+  b->command_since_frame = 0;
+  return (uint8_t)batch_size(n);
 }

@@ -14,10 +14,10 @@ extern "C" {
 #endif
 
 #define RB_PROTOCOL_VERSION 1
-#define RB_MAX_PAYLOAD 32
-#define RB_MAX_FRAME (2 + RB_MAX_PAYLOAD + 2)   /* type, seq, payload, crc: 36 */
-#define RB_MAX_ENCODED (RB_MAX_FRAME + 1)      /* COBS overhead for < 254 bytes: 37 */
-#define RB_MAX_WIRE (RB_MAX_ENCODED + 1)       /* plus the 0x00 delimiter: 38 */
+#define RB_MAX_PAYLOAD 64
+#define RB_MAX_FRAME (2 + RB_MAX_PAYLOAD + 2)   /* type, seq, payload, crc: 68 */
+#define RB_MAX_ENCODED (RB_MAX_FRAME + 1)      /* COBS overhead for < 254 bytes: 69 */
+#define RB_MAX_WIRE (RB_MAX_ENCODED + 1)       /* plus the 0x00 delimiter: 70 */
 
 enum rb_type {
   RB_HELLO_REQUEST = 0x01,
@@ -25,11 +25,13 @@ enum rb_type {
   RB_CONFIGURE = 0x03,
   RB_PING = 0x04,
   RB_RESET_COUNTS = 0x05,
+  RB_CONFIGURE_BATCH = 0x06,
   RB_HELLO = 0x81,
   RB_TELEMETRY = 0x82,
   RB_ACK = 0x83,
   RB_PONG = 0x84,
-  RB_ERROR = 0x85
+  RB_ERROR = 0x85,
+  RB_TELEMETRY_BATCH = 0x86
 };
 
 enum rb_flags {
@@ -43,7 +45,8 @@ enum rb_capability {
   RB_CAP_ENCODER_QUADRATURE = 1u << 0,
   RB_CAP_ENCODER_BOTH_EDGES = 1u << 1,
   RB_CAP_RESET_COUNTS = 1u << 2,
-  RB_CAP_CONFIGURE = 1u << 3
+  RB_CAP_CONFIGURE = 1u << 3,
+  RB_CAP_TELEMETRY_BATCH = 1u << 4
 };
 
 enum rb_error_code {
@@ -60,9 +63,16 @@ enum rb_error_code {
 #define RB_DEFAULT_TELEMETRY_PERIOD 20
 #define RB_DEFAULT_WATCHDOG 300
 #define RB_PWM_LIMIT 255
+#define RB_BATCH_FRAME_PERIOD_MIN 10 /* ConfigureBatch.frame_period_ms when not 0 (off) */
+#define RB_BATCH_FRAME_PERIOD_MAX 1000
+#define RB_MAX_BATCH 8               /* samples in one TelemetryBatch */
+#define RB_BATCH_HEAD_SIZE 20        /* a Telemetry of the newest sample, then the count */
+#define RB_BATCH_STEP_SIZE 6         /* dt_us u16, d_left i16, d_right i16 */
 
-/* Payload size of a known type, or -1 for an unknown type. */
-int rb_payload_size(uint8_t type);
+/* The payload size a frame of `type` must have, given its payload (a TelemetryBatch's follows
+ * from its count byte): -1 for an unknown type, -2 when no size fits (a count outside
+ * 1..RB_MAX_BATCH). */
+int rb_payload_size(uint8_t type, const uint8_t *payload, uint8_t len);
 
 /* CRC-16/CCITT-FALSE (poly 0x1021, init 0xFFFF, no reflection, xorout 0). */
 uint16_t rb_crc16(const uint8_t *data, size_t len);
@@ -130,6 +140,15 @@ typedef struct {
   int16_t pwm_left, pwm_right;
 } rb_telemetry;
 typedef struct { uint8_t rejected_type, rejected_seq, code; } rb_error;
+typedef struct { uint16_t frame_period_ms, lead_ms; } rb_configure_batch;
+/* One step of a TelemetryBatch, back in time: the older sample is dt_us earlier and its counts
+ * d_left, d_right less. */
+typedef struct { uint16_t dt_us; int16_t d_left, d_right; } rb_batch_step;
+typedef struct {
+  rb_telemetry newest;                    /* the head: the newest sample, laid out as Telemetry */
+  uint8_t count;                          /* samples, 1..RB_MAX_BATCH */
+  rb_batch_step steps[RB_MAX_BATCH - 1];  /* count - 1 steps, newest first */
+} rb_telemetry_batch;
 
 uint8_t rb_pack_hello_request(const rb_hello_request *m, uint8_t *p);
 uint8_t rb_pack_hello(const rb_hello *m, uint8_t *p);
@@ -139,6 +158,8 @@ uint8_t rb_pack_ping(const rb_ping *m, uint8_t *p);
 uint8_t rb_pack_ack(const rb_ack *m, uint8_t *p);
 uint8_t rb_pack_telemetry(const rb_telemetry *m, uint8_t *p);
 uint8_t rb_pack_error(const rb_error *m, uint8_t *p);
+uint8_t rb_pack_configure_batch(const rb_configure_batch *m, uint8_t *p);
+uint8_t rb_pack_telemetry_batch(const rb_telemetry_batch *m, uint8_t *p); /* 0: bad count */
 
 int rb_unpack_hello_request(const uint8_t *p, uint8_t len, rb_hello_request *m);
 int rb_unpack_hello(const uint8_t *p, uint8_t len, rb_hello *m);
@@ -148,9 +169,47 @@ int rb_unpack_ping(const uint8_t *p, uint8_t len, rb_ping *m);
 int rb_unpack_ack(const uint8_t *p, uint8_t len, rb_ack *m);
 int rb_unpack_telemetry(const uint8_t *p, uint8_t len, rb_telemetry *m);
 int rb_unpack_error(const uint8_t *p, uint8_t len, rb_error *m);
+int rb_unpack_configure_batch(const uint8_t *p, uint8_t len, rb_configure_batch *m);
+int rb_unpack_telemetry_batch(const uint8_t *p, uint8_t len, rb_telemetry_batch *m);
 
 /* Configure validity: 0 if both in range, else 1 (device answers Error BAD_VALUE). */
 int rb_configure_invalid(const rb_configure *m);
+/* ConfigureBatch validity: frame_period_ms 0 or 10..1000; lead_ms 0 when off, else below
+ * frame_period_ms. 0 if valid, else 1 (BAD_VALUE). */
+int rb_configure_batch_invalid(const rb_configure_batch *m);
+
+/* Telemetry batches on the device (spec §3 ConfigureBatch): the samples held, and when the
+ * next frame is due. All times are micros() values and every comparison is a uint32
+ * difference, so they hold across the 71.6-minute wrap. A sample is an rb_telemetry: its
+ * time and counts, and the status at it (flags are taken when the frame is sent). */
+typedef struct {
+  uint32_t frame_period_us, lead_us; /* frame_period_us 0: batches off */
+  uint32_t last_frame_us;            /* when the previous telemetry frame was sent */
+  uint32_t last_command_us;          /* arrival of the newest MotorCommand ... */
+  uint8_t command_since_frame;       /* ... if one arrived since that frame */
+  uint8_t n;                         /* samples held, 0..RB_MAX_BATCH */
+  rb_telemetry newest;               /* the newest held sample */
+  rb_batch_step older[RB_MAX_BATCH - 1]; /* older[i]: from held sample i + 1 back to i */
+} rb_batcher;
+
+void rb_batcher_init(rb_batcher *b); /* batches off, nothing held */
+/* Apply a valid ConfigureBatch at now_us (the caller sends what is held first). */
+void rb_batcher_configure(rb_batcher *b, const rb_configure_batch *m, uint32_t now_us);
+static inline int rb_batcher_on(const rb_batcher *b) { return b->frame_period_us != 0; }
+void rb_batcher_command(rb_batcher *b, uint32_t now_us); /* a MotorCommand arrived */
+/* Rule 1: 1 when a frame is due at now_us: F after the previous frame, or earlier at the newest
+ * MotorCommand's arrival + F - L if one arrived since that frame. */
+int rb_batcher_due(const rb_batcher *b, uint32_t now_us);
+/* Rule 3: 1 if `s` can be held after the newest held sample (a step of at most 65535 us and
+ * count differences within int16), or nothing is held. */
+int rb_batcher_fits(const rb_batcher *b, const rb_telemetry *s);
+/* Hold `s` as the newest sample (the caller made room: it fits and fewer than 8 are held);
+ * returns the number held (rule 2 at RB_MAX_BATCH). */
+uint8_t rb_batcher_hold(rb_batcher *b, const rb_telemetry *s);
+/* The held samples as a TelemetryBatch payload in p (status of the newest, `flags` as given),
+ * then nothing is held and a frame counts as sent at now_us. Returns the payload size, 0 if
+ * nothing was held (then nothing changes). */
+uint8_t rb_batcher_pack(rb_batcher *b, uint16_t flags, uint32_t now_us, uint8_t *p);
 
 /* PWM clamp to -255..255; sets *clamped to 1 when the value was out of range. */
 int16_t rb_clamp_pwm(int16_t value, uint8_t *clamped);

@@ -10,7 +10,15 @@ from typing import Any
 
 import pytest
 
-from robotd.protocol import MESSAGE_CLASSES, Decoder, Frame, Message, decode_frame, encode
+from robotd.protocol import (
+    MESSAGE_CLASSES,
+    Decoder,
+    Frame,
+    Message,
+    TelemetryBatch,
+    decode_frame,
+    encode,
+)
 
 ROOT = Path(__file__).resolve().parents[2]
 VECTORS = json.loads((ROOT / "schemas" / "serial-vectors.json").read_text())
@@ -36,8 +44,22 @@ def test_generator_check_mode_passes() -> None:
 
 
 def _message(d: dict[str, Any]) -> Message:
-    fields = {k: v for k, v in d.items() if k not in ("type", "type_code", "seq")}
+    fields = {k: v for k, v in d.items() if k not in ("type", "type_code", "seq", "samples")}
+    if "steps" in fields:
+        fields["steps"] = tuple(tuple(step) for step in fields["steps"])
     return CLASSES[d["type"]](**fields)
+
+
+def _layout_pack(message: dict[str, Any]) -> bytes:
+    """The payload from the vectors' own types table and struct (independent of robotd)."""
+    entry = next(t for t in VECTORS["types"] if t["name"] == message["type"])
+    if entry["payload_size"] is not None:
+        return struct.pack(entry["layout"], *(message[name] for name in entry["fields"]))
+    head, steps = entry["head"], entry["steps"]
+    count = len(message["steps"]) + 1
+    head_values = [count if name == "count" else message[name] for name in head["fields"]]
+    return struct.pack(head["layout"], *head_values) + b"".join(
+        struct.pack(steps["layout"], *step) for step in message["steps"])
 
 
 def _reference_crc(data: bytes) -> int:
@@ -60,12 +82,37 @@ def test_encode_vector(vector: dict[str, Any]) -> None:
     wire = bytes.fromhex(vector["wire"])
     assert encode(message, vector["seq"]) == wire
     # Cross-check against the spec's layout table with struct and a bitwise CRC.
-    layout = next(t for t in VECTORS["types"] if t["name"] == vector["message"]["type"])
-    values = [vector["message"][name] for name in layout["fields"]]
-    body = bytes((layout["code"], vector["seq"])) + struct.pack(layout["layout"], *values)
+    body = bytes((vector["type_code"], vector["seq"])) + _layout_pack(vector["message"])
+    assert bytes.fromhex(vector["payload"]) == body[2:]
     assert bytes.fromhex(vector["raw"]) == body + _reference_crc(body).to_bytes(2, "little")
     assert wire.count(0) == 1 and wire[-1] == 0
+    assert len(wire) == len(body) + 2 + 2, "COBS adds one byte, plus the delimiter"
+    assert len(wire) <= VECTORS["limits"]["max_frame_wire"]
     assert decode_frame(wire[:-1]) == Frame(vector["seq"], message)
+
+
+BATCH_VECTORS = [v for v in VECTORS["encode"] if v["message"]["type"] == "TelemetryBatch"]
+
+
+@pytest.mark.parametrize("vector", BATCH_VECTORS, ids=lambda v: v["name"])
+def test_batch_vector_samples(vector: dict[str, Any]) -> None:
+    decoded = decode_frame(bytes.fromhex(vector["wire"])[:-1]).message
+    assert isinstance(decoded, TelemetryBatch)
+    assert [list(s) for s in decoded.samples()] == vector["samples"]
+    # The newest sample is the head, and the head reads as a Telemetry of it.
+    assert vector["samples"][-1] == [decoded.mcu_us, decoded.left, decoded.right]
+    assert decoded.newest().mcu_us == decoded.mcu_us
+    entry = next(t for t in VECTORS["types"] if t["name"] == "TelemetryBatch")
+    n = len(vector["samples"])
+    assert entry["count_range"][0] <= n <= entry["count_range"][1]
+    assert len(vector["payload"]) // 2 == entry["head"]["size"] + entry["steps"]["size"] * (n - 1)
+
+
+def test_batch_vectors_cover_one_two_and_the_most_samples() -> None:
+    counts = {len(v["samples"]) for v in BATCH_VECTORS}
+    assert {1, 2, VECTORS["limits"]["max_batch"]} <= counts
+    decode_names = {v["name"] for v in VECTORS["decode"]}
+    assert {"telemetry_batch_count_zero", "telemetry_batch_count_nine"} <= decode_names
 
 
 @pytest.mark.parametrize("vector", VECTORS["decode"], ids=lambda v: v["name"])
@@ -73,8 +120,12 @@ def test_decode_vector(vector: dict[str, Any]) -> None:
     chunks = [bytes.fromhex(c) for c in vector["chunks"]]
     expected = [Frame(f["seq"], _message(f)) for f in vector["frames"]]
     decoder = Decoder()
-    assert [f for c in chunks for f in decoder.feed(c)] == expected
+    got = [f for c in chunks for f in decoder.feed(c)]
+    assert got == expected
     assert decoder.stats.as_dict() == vector["stats"]
+    for frame, want in zip(got, vector["frames"], strict=True):
+        if isinstance(frame.message, TelemetryBatch):
+            assert [list(s) for s in frame.message.samples()] == want["samples"]
     # The outcome does not depend on chunking: one byte at a time gives the same.
     bytewise = Decoder()
     assert [f for b in b"".join(chunks) for f in bytewise.feed(bytes([b]))] == expected
