@@ -327,9 +327,10 @@ int rb_batcher_due(const rb_batcher *b, uint32_t now_us) {
   /* Offsets from the previous frame, so that nothing compares absolute micros() values. */
   uint32_t due = b->frame_period_us;
   if (b->command_since_frame) {
-    const uint32_t by_command =
-        (b->last_command_us - b->last_frame_us) + b->frame_period_us - b->lead_us;
-    if (by_command < due) due = by_command;
+    /* Up to L later than F: a host whose period is a little longer than F in our time stays
+     * locked L ahead of its commands instead of drifting through the period. */
+    due = (b->last_command_us - b->last_frame_us) + b->frame_period_us - b->lead_us;
+    if (due > b->frame_period_us + b->lead_us) due = b->frame_period_us + b->lead_us;
   }
   return now_us - b->last_frame_us >= due;
 }

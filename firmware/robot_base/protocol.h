@@ -197,8 +197,8 @@ void rb_batcher_init(rb_batcher *b); /* batches off, nothing held */
 void rb_batcher_configure(rb_batcher *b, const rb_configure_batch *m, uint32_t now_us);
 static inline int rb_batcher_on(const rb_batcher *b) { return b->frame_period_us != 0; }
 void rb_batcher_command(rb_batcher *b, uint32_t now_us); /* a MotorCommand arrived */
-/* Rule 1: 1 when a frame is due at now_us: F after the previous frame, or earlier at the newest
- * MotorCommand's arrival + F - L if one arrived since that frame. */
+/* Rule 1: 1 when a frame is due at now_us: F after the previous frame or, if a MotorCommand
+ * arrived since that frame, at the newest one's arrival + F - L but at most F + L after it. */
 int rb_batcher_due(const rb_batcher *b, uint32_t now_us);
 /* Rule 3: 1 if `s` can be held after the newest held sample (a step of at most 65535 us and
  * count differences within int16), or nothing is held. */

@@ -20,7 +20,7 @@
 #include "protocol.h"
 
 #define FW_MAJOR 1
-#define FW_MINOR 0
+#define FW_MINOR 1
 #define FW_PATCH 0
 
 #ifndef LEFT_ENCODER_SIGN
@@ -34,7 +34,8 @@ static const uint8_t PIN_LEFT_POS = 5, PIN_LEFT_NEG = 6, PIN_LEFT_A = 2, PIN_LEF
 static const uint8_t PIN_RIGHT_POS = 10, PIN_RIGHT_NEG = 11, PIN_RIGHT_A = 3, PIN_RIGHT_B = 8;
 
 static const uint16_t CAPABILITIES = RB_CAP_ENCODER_QUADRATURE | RB_CAP_ENCODER_BOTH_EDGES |
-                                     RB_CAP_RESET_COUNTS | RB_CAP_CONFIGURE;
+                                     RB_CAP_RESET_COUNTS | RB_CAP_CONFIGURE |
+                                     RB_CAP_TELEMETRY_BATCH;
 
 // Written only by the encoder ISRs (and ResetCounts with interrupts off): volatile, and read
 // atomically because an int32 is 4 separate byte loads on an 8-bit CPU.
@@ -50,8 +51,9 @@ static uint16_t flags = RB_FLAG_JUST_BOOTED;
 static uint16_t telemetry_period_ms = RB_DEFAULT_TELEMETRY_PERIOD;
 static uint16_t watchdog_ms = RB_DEFAULT_WATCHDOG;
 static uint32_t last_command_ms = 0;  // millis() of the last MotorCommand (boot counts as one)
-static uint32_t next_telemetry_us = 0;
+static uint32_t next_telemetry_us = 0;  // the next sample, on the absolute schedule
 static int16_t pwm_left = 0, pwm_right = 0;
+static rb_batcher batcher;  // batches off at boot; the held samples and when a frame is due
 
 // Channel A changed: after the edge, A != B means one direction, A == B the other.
 // Direct port reads (PIND/PINB), not digitalRead: a few cycles instead of a few microseconds.
@@ -109,20 +111,38 @@ static void send_error(uint8_t type, uint8_t seq, uint8_t code) {
   send_frame(RB_ERROR, p, rb_pack_error(&err, p));
 }
 
-static void send_telemetry() {
-  rb_telemetry t;
+static void take_sample(rb_telemetry *t) {
   ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {  // counts and their timestamp from the same instant
-    t.mcu_us = micros();
-    t.left = (int32_t)left_count;
-    t.right = (int32_t)right_count;
+    t->mcu_us = micros();
+    t->left = (int32_t)left_count;
+    t->right = (int32_t)right_count;
   }
-  t.flags = flags;
-  t.last_motor_seq = last_motor_seq;
-  t.pwm_left = pwm_left;
-  t.pwm_right = pwm_right;
+  t->flags = flags;
+  t->last_motor_seq = last_motor_seq;
+  t->pwm_left = pwm_left;
+  t->pwm_right = pwm_right;
+}
+
+static void send_telemetry(const rb_telemetry *t) {
   uint8_t p[RB_MAX_PAYLOAD];
-  send_frame(RB_TELEMETRY, p, rb_pack_telemetry(&t, p));
+  send_frame(RB_TELEMETRY, p, rb_pack_telemetry(t, p));
   flags &= (uint16_t)~RB_FLAG_RX_ERROR;  // reported once per occurrence window
+}
+
+// The held samples, if any, as one TelemetryBatch (flags as they are now).
+static void send_batch(uint32_t now_us) {
+  uint8_t p[RB_MAX_PAYLOAD];
+  const uint8_t len = rb_batcher_pack(&batcher, flags, now_us, p);
+  if (len == 0) return;
+  send_frame(RB_TELEMETRY_BATCH, p, len);
+  flags &= (uint16_t)~RB_FLAG_RX_ERROR;
+}
+
+// The three send rules of ConfigureBatch: a step that does not fit sends the held samples
+// first; then the frame goes when this sample makes 8 held or when the frame is due.
+static void hold_sample(const rb_telemetry *s, bool frame_due) {
+  if (!rb_batcher_fits(&batcher, s)) send_batch(s->mcu_us);
+  if (rb_batcher_hold(&batcher, s) == RB_MAX_BATCH || frame_due) send_batch(s->mcu_us);
 }
 
 static void handle_frame(const rb_frame *f, uint32_t now_ms) {
@@ -147,6 +167,7 @@ static void handle_frame(const rb_frame *f, uint32_t now_ms) {
       flags &= (uint16_t)~RB_FLAG_WATCHDOG_TRIPPED;
       last_motor_seq = f->seq;
       last_command_ms = now_ms;
+      rb_batcher_command(&batcher, micros());  // batches: the next frame is due F - L after it
       break;
     }
     case RB_CONFIGURE: {
@@ -170,12 +191,26 @@ static void handle_frame(const rb_frame *f, uint32_t now_ms) {
       break;
     }
     case RB_RESET_COUNTS:
+      send_batch(micros());  // samples from before the reset go out before its Ack
       ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
         left_count = 0;
         right_count = 0;
       }
       send_ack(f);
       break;
+    case RB_CONFIGURE_BATCH: {
+      rb_configure_batch cfg;
+      rb_unpack_configure_batch(f->payload, f->len, &cfg);
+      if (rb_configure_batch_invalid(&cfg)) {
+        send_error(f->type, f->seq, RB_ERR_BAD_VALUE);
+        break;
+      }
+      const uint32_t now_us = micros();
+      send_batch(now_us);  // what is held goes out under the old setting, before the Ack
+      rb_batcher_configure(&batcher, &cfg, now_us);
+      send_ack(f);
+      break;
+    }
     default:  // a device->host type sent to us: not something we accept
       flags |= RB_FLAG_RX_ERROR;
       send_error(f->type, f->seq, RB_ERR_UNKNOWN_TYPE);
@@ -219,6 +254,7 @@ void setup() {
   attachInterrupt(digitalPinToInterrupt(PIN_LEFT_A), left_encoder_isr, CHANGE);
   attachInterrupt(digitalPinToInterrupt(PIN_RIGHT_A), right_encoder_isr, CHANGE);
   rb_decoder_init(&decoder);
+  rb_batcher_init(&batcher);
   Serial.begin(115200);  // 8N1
   const uint8_t flush = 0;
   Serial.write(&flush, 1);  // ends whatever partial frame the host may hold
@@ -237,11 +273,20 @@ void loop() {
   }
 
   const uint32_t now_us = micros();
-  if ((int32_t)(now_us - next_telemetry_us) >= 0) {
-    send_telemetry();
+  const bool sample_due = (int32_t)(now_us - next_telemetry_us) >= 0;
+  const bool frame_due = rb_batcher_due(&batcher, now_us);  // never while batches are off
+  if (!sample_due && !frame_due) return;
+  if (sample_due) {
     // Absolute schedule (no drift); after a stall, skip ahead rather than burst.
     next_telemetry_us += (uint32_t)telemetry_period_ms * 1000UL;
     if ((int32_t)(now_us - next_telemetry_us) >= 0)
       next_telemetry_us = now_us + (uint32_t)telemetry_period_ms * 1000UL;
   }
+  // A scheduled sample, or the fresh one a due frame ends with (one sample if both).
+  rb_telemetry s;
+  take_sample(&s);
+  if (rb_batcher_on(&batcher))
+    hold_sample(&s, frame_due);
+  else
+    send_telemetry(&s);
 }

@@ -347,9 +347,12 @@ static void test_batcher_due(void) {
   rb_batcher_command(&b, t0 + 5000u);
   CHECK(!rb_batcher_due(&b, t0 + 94999u) && rb_batcher_due(&b, t0 + 95000u),
         "command + F - L");
-  rb_batcher_command(&b, t0 + 20000u); /* the newest command counts */
-  CHECK(!rb_batcher_due(&b, t0 + 99999u) && rb_batcher_due(&b, t0 + 100000u),
-        "a newer command moves the frame later, but never past F after the previous frame");
+  rb_batcher_command(&b, t0 + 15000u); /* the newest command counts, also later than F */
+  CHECK(!rb_batcher_due(&b, t0 + 104999u) && rb_batcher_due(&b, t0 + 105000u),
+        "a newer command moves the frame later");
+  rb_batcher_command(&b, t0 + 30000u);
+  CHECK(!rb_batcher_due(&b, t0 + 109999u) && rb_batcher_due(&b, t0 + 110000u),
+        "but never past F + L after the previous frame");
   uint8_t p[RB_MAX_PAYLOAD];
   const rb_telemetry s = sample_at(t0 + 100000u, 1, 2);
   rb_batcher_hold(&b, &s);

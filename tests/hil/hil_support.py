@@ -133,12 +133,18 @@ class Client:
         self.decoder = Decoder()
         self.frames: list[Frame] = []
         self.seq = 0
+        self.bytes_sent = 0  # to find a frame's arrival in the trace's rx_bytes column
 
     def send(self, message: Message) -> int:
         seq = self.seq
-        self.port.write(encode(message, seq))
-        self.seq = (self.seq + 1) % 256
+        self.send_raw(encode(message, seq))
         return seq
+
+    def send_raw(self, wire: bytes) -> None:
+        """Bytes as they are (a frame from encode_raw, noise); they take the next seq."""
+        self.port.write(wire)
+        self.bytes_sent += len(wire)
+        self.seq = (self.seq + 1) % 256
 
     def poll(self) -> list[Frame]:
         new = self.decoder.feed(self.port.read(4096))
