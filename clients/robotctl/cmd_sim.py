@@ -62,6 +62,11 @@ def register(subparsers: Any) -> None:
         default=None,
         help="announce another protocol version (to test mismatch handling)",
     )
+    p.add_argument(
+        "--no-batches",
+        action="store_true",
+        help="behave as firmware 1.0.0: no telemetry batches, one Telemetry per sample",
+    )
     p.set_defaults(func=handler)
 
 
@@ -108,6 +113,7 @@ def handler(args: argparse.Namespace) -> int:
             corrupt=args.corrupt,
             drop=args.drop,
             protocol_version=version,
+            telemetry_batches=not args.no_batches,
         )
         sim.start()
     except OSError as e:

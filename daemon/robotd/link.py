@@ -21,7 +21,7 @@ from typing import Any, NoReturn
 import serial
 import serial_asyncio
 
-from robotd.protocol import BAUD, Ack, Configure, Hello, MotorCommand
+from robotd.protocol import BAUD, Ack, Configure, ConfigureBatch, Hello, MotorCommand
 from robotd.protocol.actions import (
     Action,
     Close,
@@ -86,6 +86,7 @@ class Link:
         backoff_max: float = 2.0,
         request_timeout: float = 0.5,
         configure: Configure | None = None,
+        batch: ConfigureBatch | None = None,
         on_state: StateCallback | None = None,
         on_telemetry: TelemetryCallback | None = None,
         on_event: EventCallback | None = None,
@@ -100,6 +101,7 @@ class Link:
         self.session = LinkSession(
             port,
             configure=configure,
+            batch=batch,
             handshake_timeout=handshake_timeout,
             handshake_deadline=handshake_deadline,
             loss_timeout=loss_timeout,
@@ -137,6 +139,11 @@ class Link:
     @property
     def last_error(self) -> str | None:
         return self.session.last_error
+
+    @property
+    def batching(self) -> bool:
+        """The device sends every sample of a control period in one TelemetryBatch."""
+        return self.session.batching
 
     @property
     def hello(self) -> Hello | None:

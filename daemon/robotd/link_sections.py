@@ -44,6 +44,16 @@ class SerialSettings(BaseModel):
         le=wire.WATCHDOG_MS_RANGE[1],
         description="firmware zeroes PWM after this without command",
     )
+    telemetry_batches: bool = Field(
+        default=True,
+        description="ask firmware >= 1.1 for one TelemetryBatch per control period (every "
+        "sample in one frame); older firmware sends one Telemetry per sample",
+    )
+    batch_lead_ms: int = Field(
+        default=10, ge=1, le=50,
+        description="the batch is sent this long before the next MotorCommand is due: room "
+        "for its transmission and the host's wake-up",
+    )
 
 
 class SimSettings(BaseModel):
@@ -52,6 +62,9 @@ class SimSettings(BaseModel):
     model_config = _STRICT
     encoder_noise: float = Field(default=0.0, ge=0.0, description="edge jitter std-dev, counts")
     seed: int = Field(default=0, description="seed of noise and byte faults")
+    telemetry_batches: bool = Field(
+        default=True, description="the simulated firmware offers batches (false: as 1.0.0)"
+    )
     corrupt: float = Field(default=0.0, ge=0.0, le=1.0, description="fraction of bytes corrupted")
     drop: float = Field(default=0.0, ge=0.0, le=1.0, description="fraction of bytes dropped")
     link_path: str | None = Field(

@@ -176,6 +176,9 @@ class LinkStatus(BaseModel):
     state: str = Field(description="up | down | connecting")
     port: str | None
     firmware: str | None = Field(description="firmware version from the Hello handshake")
+    batches: bool = Field(
+        default=False, description="telemetry comes as one TelemetryBatch per control period"
+    )
     reason: str | None = Field(description="why the link is in this state")
     detail: dict[str, Any] = Field(default_factory=dict, description="link counters")
     firmware_report: FirmwareReportStatus | None = Field(

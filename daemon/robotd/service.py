@@ -20,6 +20,7 @@ import logging
 import signal
 import tempfile
 import time
+from collections import deque
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -41,7 +42,7 @@ from robotd.outputs import BusOutput, LogOutput
 from robotd.protocol import Configure
 from robotd.sdnotify import Notifier
 from robotd.snapshot import OutputAdapter, build_snapshot
-from robotd.startup import banner, start_log_sink, start_sim
+from robotd.startup import banner, batch_request, start_log_sink, start_sim
 from robotd.status import status_payload
 from robotd.ticker import DeadlineTicker, Window
 from robotd.wiring_check import WiringCheck
@@ -50,6 +51,7 @@ log = logging.getLogger("robotd")
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
 SERIAL_PENDING_MAX = 1000
+SAMPLES_PENDING_MAX = 1000  # a stalled loop drops the oldest: odometry takes a longer chord
 """Telemetry frames kept for the next tick's log record at most."""
 ELECTION_SETTLE_S = 0.3
 """How long a connected daemon watches for twins' instance tokens before it takes the name."""
@@ -91,7 +93,9 @@ class Daemon:
         self.work = Window()
         self.last_output: core.TickOutput | None = None
         self.controller_rejected = 0
-        self._last_sample: TelemetrySample | None = None
+        # Every encoder sample since the previous tick, oldest first, of one device epoch.
+        self._samples: deque[core.Telemetry] = deque(maxlen=SAMPLES_PENDING_MAX)
+        self._samples_epoch = 0
         self._serial: list[dict[str, Any]] = []
         self._epoch = 0  # device reboots the link had seen at the previous tick
         self._stop_event: asyncio.Event | None = None
@@ -284,6 +288,7 @@ class Daemon:
             backoff_max=s.reconnect_interval,
             configure=Configure(telemetry_period_ms=s.telemetry_period_ms,
                                 watchdog_ms=s.watchdog_ms),
+            batch=batch_request(s, self.settings.controller.period),
             on_state=self._on_link_state,
             on_telemetry=self._on_telemetry,
             on_event=self._on_link_event,
@@ -308,6 +313,7 @@ class Daemon:
         self.zenoh.on_inbound(items)
 
     def _on_link_state(self, up: bool, reason: str) -> None:
+        self._samples.clear()  # a new connection's counts are not continuous with the old
         # The controller reports link_up/link_down too (it also watches telemetry freshness);
         # this event carries the link's own reason.
         self._event("link", reason, data={"up": up})
@@ -316,15 +322,22 @@ class Daemon:
         self._event(kind, detail, data={"source": "link"})
 
     def _on_telemetry(self, sample: TelemetrySample) -> None:
-        # Logged with the next tick's /control/input (one record, not one per frame); the
-        # bound only matters if the loop stalls while frames keep coming.
+        t = sample.telemetry
+        if sample.epoch != self._samples_epoch:  # the device restarted: its counts did too
+            self._samples.clear()
+            self._samples_epoch = sample.epoch
+        self._samples.extend(core.Telemetry(*e) for e in sample.earlier)
+        self._samples.append(core.Telemetry(t.mcu_us, t.left, t.right))
+        # Logged with the next tick's /control/input (one record, not one per frame; the
+        # samples themselves are in its telemetry/earlier); the bound only matters if the loop
+        # stalls while frames keep coming.
         if len(self._serial) < SERIAL_PENDING_MAX:
-            t = sample.telemetry
-            self._serial.append(
-                {"seq": sample.seq, "received": sample.received, "mcu_us": t.mcu_us,
-                 "left": t.left, "right": t.right, "flags": int(t.flags),
-                 "last_motor_seq": t.last_motor_seq, "pwm_left": t.pwm_left,
-                 "pwm_right": t.pwm_right})
+            frame = {"seq": sample.seq, "received": sample.received, "mcu_us": t.mcu_us,
+                     "flags": int(t.flags), "last_motor_seq": t.last_motor_seq,
+                     "pwm_left": t.pwm_left, "pwm_right": t.pwm_right}
+            if sample.earlier:
+                frame["samples"] = len(sample.earlier) + 1
+            self._serial.append(frame)
 
     # ------------------------------------------------------------------ the control loop
 
@@ -356,21 +369,19 @@ class Daemon:
         link = self.link
         if self.zenoh is not None:
             self.zenoh.before_tick()
-        sample = link.latest_telemetry()
-        telemetry = None
-        if sample is not None and sample is not self._last_sample:
-            t = sample.telemetry
-            telemetry = core.Telemetry(t.mcu_us, t.left, t.right)
-            self._last_sample = sample
-        # The newest sample's reboot epoch: a flagged sample this tick missed still shows.
-        if sample is not None:
-            self._epoch = sample.epoch
+        samples, telemetry = self._samples, None
+        if samples:
+            telemetry = samples.pop()
+            self._epoch = self._samples_epoch
+        earlier = tuple(samples)
+        samples.clear()
         params = self.commands.take_params()
         batch = self.inbox.take(now)
         for notice in batch.notices:
             self._event(notice.kind, notice.text, data={"source": notice.source})
         tick_in = core.TickInput(
-            now=now, telemetry=telemetry, link_up=link.up, commands=batch.commands,
+            now=now, telemetry=telemetry, earlier=earlier, link_up=link.up,
+            commands=batch.commands,
             params=params, firmware_applying=link.firmware_report.applying, epoch=self._epoch,
         )
         out = self.controller.tick(tick_in)

@@ -15,8 +15,10 @@ from robotd import __version__
 from robotd.bus import describe_endpoints
 from robotd.config import Settings, as_plain
 from robotd.contract import log_schemas
+from robotd.link_sections import SerialSettings
 from robotd.logs.budget import Budget
 from robotd.logs.sink import McapLogSink
+from robotd.protocol import BATCH_FRAME_PERIOD_MS_RANGE, ConfigureBatch
 
 log = logging.getLogger("robotd")
 
@@ -74,7 +76,8 @@ def start_sim(settings: Settings, link_path: Path) -> Any:
 
     s, g = settings.simulation, settings.controller.geometry
     return SimBase(sim_plant(s, g), link_path=link_path, seed=s.seed,
-                   corrupt=s.corrupt, drop=s.drop, wiring=sim_wiring(s)).start()
+                   corrupt=s.corrupt, drop=s.drop, wiring=sim_wiring(s),
+                   telemetry_batches=s.telemetry_batches).start()
 
 
 def banner(settings: Settings, port: str, simulated: bool) -> None:
@@ -96,3 +99,15 @@ def banner(settings: Settings, port: str, simulated: bool) -> None:
              mode_flag, name)
     log.info("  zenoh --mode client %s get --decoder json -s robot/%s/config",
              mode_flag, name)
+
+
+def batch_request(serial: SerialSettings, period: float) -> ConfigureBatch | None:
+    """The ConfigureBatch robotd asks for: one frame per control period, when batches are wanted
+    and the period spans at least two telemetry samples and fits the protocol's range."""
+    frame_ms = round(period * 1000)
+    lo, hi = BATCH_FRAME_PERIOD_MS_RANGE
+    if not serial.telemetry_batches or frame_ms < 2 * serial.telemetry_period_ms:
+        return None
+    if not lo <= frame_ms <= hi or serial.batch_lead_ms >= frame_ms:
+        return None
+    return ConfigureBatch(frame_period_ms=frame_ms, lead_ms=serial.batch_lead_ms)

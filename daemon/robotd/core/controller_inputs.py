@@ -116,6 +116,9 @@ class InputSteps:
         tel = inp.telemetry
         if not inp.link_up or tel is None:
             return
+        odometry = self._odometry
+        for e in inp.earlier:  # the pose follows every sample; speeds span the whole tick
+            odometry.advance(*g.wheel_counts(e.left, e.right), e.mcu_us)
         left, right = g.wheel_counts(tel.left, tel.right)
         upd = self._odometry.update(left, right, tel.mcu_us)
         s.counts = (left, right)

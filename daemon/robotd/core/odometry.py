@@ -288,6 +288,32 @@ def odometry_step(
     return new_state, update
 
 
+def odometry_advance(
+    geometry: OdometryGeometry,
+    state: OdometryState,
+    left_counts: int,
+    right_counts: int,
+    mcu_us: int,
+) -> OdometryState:
+    """Pure odometry step for a sample between control ticks: the pose integrates its count
+    deltas, the velocities and their reference stay (they are measured over the whole tick,
+    by the ``odometry_step`` of the tick's newest sample). A first sample only initialises; a
+    sample whose time went back re-anchors the reference, as in ``odometry_step``."""
+    if state.last_left is None or state.last_right is None or state.ref_us is None:
+        return odometry_step(geometry, state, left_counts, right_counts, mcu_us)[0]
+    g = geometry
+    left = _as_int("left_counts", left_counts) % _U32
+    right = _as_int("right_counts", right_counts) % _U32
+    now = _as_int("mcu_us", mcu_us) % _U32
+    d_left = wheel_travel(counts_delta(left, state.last_left), g.radius, g.counts_per_rev_left)
+    d_right = wheel_travel(counts_delta(right, state.last_right), g.radius, g.counts_per_rev_right)
+    pose = integrate(state.pose, d_left, d_right, g.track, g.method)
+    if us_delta(now, state.ref_us) < 0:
+        return replace(state, pose=pose, last_left=left, last_right=right, last_us=now,
+                       ref_left=left, ref_right=right, ref_us=now)
+    return replace(state, pose=pose, last_left=left, last_right=right, last_us=now)
+
+
 class Odometry:
     """Accumulator over ``odometry_step``: holds a geometry and one immutable state.
 
@@ -321,6 +347,10 @@ class Odometry:
             self.geometry, self.state, left_counts, right_counts, mcu_us
         )
         return result
+
+    def advance(self, left_counts: int, right_counts: int, mcu_us: int) -> None:
+        """Feed a sample between ticks: pose only (``odometry_advance``)."""
+        self.state = odometry_advance(self.geometry, self.state, left_counts, right_counts, mcu_us)
 
     def reset(self, pose: Pose | None = None) -> None:
         """Forget counters and velocities; the next sample only initialises."""

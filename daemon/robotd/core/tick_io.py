@@ -203,6 +203,8 @@ class TickInput:
     """Everything one tick depends on besides the controller's state.
 
     ``telemetry``: the newest sample received since the previous tick, None if none arrived.
+    ``earlier``: the other samples received since the previous tick, oldest first (a
+    TelemetryBatch carries several per frame): odometry integrates every one of them.
     ``commands``: every command received since the previous tick, in arrival order.
     ``params``: a parameter change to apply (bumplessly) at this tick, or None.
     ``firmware_applying``: the link's verdict from the device's own telemetry that the
@@ -214,6 +216,7 @@ class TickInput:
 
     now: float
     telemetry: Telemetry | None = None
+    earlier: tuple[Telemetry, ...] = ()
     link_up: bool = True
     commands: tuple[Command, ...] = ()
     params: ControllerParams | None = None
@@ -224,6 +227,11 @@ class TickInput:
         if not isinstance(self.now, int | float) or not math.isfinite(self.now):
             raise ValueError(f"TickInput.now must be a finite number, got {self.now!r}")
         object.__setattr__(self, "commands", tuple(self.commands))
+        object.__setattr__(self, "earlier", tuple(self.earlier))
+        if self.earlier and self.telemetry is None:
+            raise ValueError("TickInput.earlier needs the newest sample in telemetry")
+        if not all(isinstance(e, Telemetry) for e in self.earlier):
+            raise ValueError("TickInput.earlier must hold Telemetry samples")
         if isinstance(self.epoch, bool) or not isinstance(self.epoch, int) or self.epoch < 0:
             raise ValueError(f"TickInput.epoch must be an int >= 0, got {self.epoch!r}")
 
@@ -234,6 +242,7 @@ class TickInput:
             "telemetry": None
             if tel is None
             else {"mcu_us": tel.mcu_us, "left": tel.left, "right": tel.right},
+            "earlier": [[e.mcu_us, e.left, e.right] for e in self.earlier],
             "link_up": self.link_up,
             "commands": [_command_to_dict(c) for c in self.commands],
             "params": None if self.params is None else self.params.model_dump(mode="json"),
@@ -248,12 +257,19 @@ class TickInput:
         return cls(
             now=_dec(d["now"]),
             telemetry=None if tel is None else Telemetry(tel["mcu_us"], tel["left"], tel["right"]),
+            earlier=tuple(_sample_from_list(e) for e in d.get("earlier", ())),
             link_up=bool(d.get("link_up", True)),
             commands=tuple(_command_from_dict(c) for c in d.get("commands", ())),
             params=None if params is None else ControllerParams.model_validate(params),
             firmware_applying=bool(d.get("firmware_applying", True)),
             epoch=d.get("epoch", 0),
         )
+
+
+def _sample_from_list(e: Any) -> Telemetry:
+    if not isinstance(e, list) or len(e) != 3:
+        raise ValueError(f"an earlier sample must be [mcu_us, left, right], got {e!r}")
+    return Telemetry(*e)
 
 
 # --- outputs --------------------------------------------------------------------------------

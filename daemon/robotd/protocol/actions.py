@@ -45,7 +45,7 @@ class LinkCounters:
     """Cumulative over the link's life (all connections)."""
 
     frames: int = 0  # good frames received
-    telemetry: int = 0  # Telemetry frames received
+    telemetry: int = 0  # Telemetry and TelemetryBatch frames received
     bytes_rx: int = 0
     bytes_tx: int = 0  # counted by the shell (bytes really written)
     crc_errors: int = 0
@@ -75,6 +75,9 @@ class TelemetrySample:
     received: float  # host time at arrival (diagnostics only: use mcu_us for rates)
     rebooted: bool = False  # first sample after a detected device reboot: re-baseline counts
     epoch: int = 0  # device reboots detected so far; a reader that skips samples compares it
+    # The older samples of the same TelemetryBatch, oldest first, as (mcu_us, left, right);
+    # ``telemetry`` is the newest. Empty for a plain Telemetry.
+    earlier: tuple[tuple[int, int, int], ...] = ()
 
 
 # ---------------------------------------------------------------- actions

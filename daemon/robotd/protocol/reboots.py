@@ -51,9 +51,12 @@ class RebootWatch:
             return f"device clock went back (mcu_us {self._baseline} -> {t.mcu_us})"
         return None
 
-    def sample(self, seq: int, t: Telemetry, now: float) -> TelemetrySample:
-        """The sample to deliver for `t` (after ``check``)."""
-        sample = TelemetrySample(t, seq, now, rebooted=self._flag_next, epoch=self.epoch)
+    def sample(
+        self, seq: int, t: Telemetry, now: float, earlier: tuple[tuple[int, int, int], ...] = ()
+    ) -> TelemetrySample:
+        """The sample to deliver for `t` (after ``check``), with the older samples of its frame."""
+        sample = TelemetrySample(t, seq, now, rebooted=self._flag_next, epoch=self.epoch,
+                                 earlier=earlier)
         self._flag_next = False
         self._baseline, self._baseline_at = t.mcu_us, now
         return sample

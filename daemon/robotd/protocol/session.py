@@ -15,8 +15,7 @@ Transport events come in as ``opening``, ``open_failed``, ``connected``, ``recei
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
+from . import describe
 from .actions import (
     Action,
     Close,
@@ -37,7 +36,9 @@ from .messages import (
     PROTOCOL_VERSION,
     TELEMETRY_PERIOD_MS_RANGE,
     Ack,
+    Capability,
     Configure,
+    ConfigureBatch,
     Error,
     ErrorCode,
     Hello,
@@ -46,16 +47,11 @@ from .messages import (
     MessageType,
     MotorCommand,
     Telemetry,
+    TelemetryBatch,
 )
 from .reboots import RebootWatch
 from .receiver import Receiver
-
-
-@dataclass
-class _Pending:
-    request: int | None  # None: the session's own Configure (on connect, after a reboot)
-    message: Configure
-    deadline: float
+from .requests import Pending, PendingRequests, Request
 
 
 class LinkSession:
@@ -66,6 +62,7 @@ class LinkSession:
         port: str,
         *,
         configure: Configure | None = None,
+        batch: ConfigureBatch | None = None,
         handshake_timeout: float = 0.5,
         handshake_deadline: float = 5.0,
         loss_timeout: float = 0.5,
@@ -82,6 +79,7 @@ class LinkSession:
                 raise ValueError(f"Link {name} must be > 0 s, got {value!r}")
         self.port = port
         self.configure_on_connect = configure
+        self.batch_on_connect = batch  # asked for when the device has TELEMETRY_BATCH
         self.handshake_timeout = handshake_timeout
         self.handshake_deadline = handshake_deadline
         self.loss_timeout = loss_timeout
@@ -102,7 +100,7 @@ class LinkSession:
 
     def _new_connection(self) -> None:
         self._receiver.reset()
-        self._pending: dict[int, _Pending] = {}
+        self._pending = PendingRequests()
         self._may_drive = False  # up on this connection with a compatible device
         self._last_hello: Hello | None = None  # newest Hello on this connection
         self._mismatch_error = False  # the device answered Error VERSION_MISMATCH
@@ -112,6 +110,7 @@ class LinkSession:
         self._delivered = False  # a sample was delivered on this connection
         self._last_rx = 0.0
         self._adopt(DEFAULT_TELEMETRY_PERIOD_MS, DEFAULT_WATCHDOG_MS)
+        self._frame_period = 0.0  # batches off (the device's boot default)
         self._firmware.forget_commands()
         self._reboots.new_connection()
 
@@ -133,13 +132,18 @@ class LinkSession:
 
     @property
     def loss_after(self) -> float:
-        """Telemetry silence that is a loss: never shorter than 3 telemetry periods."""
-        return max(self.loss_timeout, 3 * self._telemetry_period)
+        """Telemetry silence that is a loss: never shorter than 3 telemetry (or batch) periods."""
+        return max(self.loss_timeout, 3 * self._telemetry_period, 3 * self._frame_period)
+
+    @property
+    def batching(self) -> bool:
+        """The device sends TelemetryBatch frames (it acknowledged our ConfigureBatch)."""
+        return self._frame_period > 0
 
     @property
     def next_deadline(self) -> float | None:
         """When ``on_timer`` must run next (host time), or None while nothing is due."""
-        times = [p.deadline for p in self._pending.values()]
+        times = self._pending.deadlines()
         if self.state is LinkState.HANDSHAKE:
             times += [self._retry_at, self._give_up_at]
             if self._confirm_at is not None:
@@ -197,6 +201,8 @@ class LinkSession:
         msg = frame.message
         if isinstance(msg, Telemetry):
             return self._telemetry(frame, msg, now)
+        if isinstance(msg, TelemetryBatch):
+            return self._telemetry(frame, msg.newest(), now, msg.samples()[:-1])
         if isinstance(msg, Hello):
             return self._hello(msg, boot, now)
         if isinstance(msg, Ack):
@@ -207,11 +213,9 @@ class LinkSession:
 
     def on_timer(self, now: float) -> list[Action]:
         actions: list[Action] = []
-        for seq, p in list(self._pending.items()):
-            if now >= p.deadline:
-                del self._pending[seq]
-                error = f"no answer to Configure within {self.request_timeout} s"
-                actions.append(self._failed(p, error))
+        for p in self._pending.expired(now):
+            error = f"no answer to {type(p.message).__name__} within {self.request_timeout} s"
+            actions.append(self._failed(p, error))
         if self.state is LinkState.HANDSHAKE:
             if self._confirm_at is not None and now >= self._confirm_at:
                 return actions + self._decide(now)
@@ -276,13 +280,13 @@ class LinkSession:
         self._firmware.sent(send.frame.seq, message.left, message.right, now)
         return send
 
-    def _request(self, message: Configure, request: int | None, now: float) -> Send:
+    def _request(self, message: Request, request: int | None, now: float) -> Send:
         send = self._send(message)
         assert send.frame is not None
-        self._pending[send.frame.seq] = _Pending(request, message, now + self.request_timeout)
+        self._pending.add(send.frame.seq, Pending(request, message, now + self.request_timeout))
         return send
 
-    def _failed(self, p: _Pending, error: str) -> Action:
+    def _failed(self, p: Pending, error: str) -> Action:
         if p.request is None:
             return Report("configure_rejected", error)
         return Resolve(p.request, None, error)
@@ -290,8 +294,8 @@ class LinkSession:
     def _end_connection(self) -> list[Action]:
         self._connected = False
         self._may_drive = False
-        pending, self._pending = self._pending, {}
-        return [self._failed(p, "link lost") for p in pending.values() if p.request is not None]
+        return [self._failed(p, "link lost") for p in self._pending.clear()
+                if p.request is not None]
 
     def _set(self, state: LinkState, reason: str, *, report: bool = True) -> list[Action]:
         self.state, self.reason = state, reason
@@ -345,8 +349,20 @@ class LinkSession:
             f"{hello.fw_patch}, protocol {hello.protocol_version}, telemetry every "
             f"{hello.telemetry_period_ms} ms",
         )
+        return actions + self._configure_requests(now)
+
+    def _configure_requests(self, now: float) -> list[Action]:
+        """The settings asked for on connect and after a reboot (spec §5.2, §5.4)."""
+        actions: list[Action] = []
         if self.configure_on_connect is not None:
             actions.append(self._request(self.configure_on_connect, None, now))
+        hello = self.hello
+        if (
+            self.batch_on_connect is not None
+            and hello is not None
+            and hello.capabilities & Capability.TELEMETRY_BATCH
+        ):
+            actions.append(self._request(self.batch_on_connect, None, now))
         return actions
 
     def _incompatible(self, hello: Hello | None, prefix: str = "") -> list[Action]:
@@ -358,15 +374,7 @@ class LinkSession:
         else:
             c.handshake_failures += 1
         self._may_drive = False
-        if hello is not None:
-            msg = (
-                f"version mismatch: device on {self.port} (firmware {hello.fw_major}."
-                f"{hello.fw_minor}.{hello.fw_patch}) speaks serial protocol version "
-                f"{hello.protocol_version}, this host speaks version {PROTOCOL_VERSION}: "
-                f"update robotd or reflash the firmware"
-            )
-        else:
-            msg = f"version mismatch: device on {self.port} rejected protocol {PROTOCOL_VERSION}"
+        msg = describe.version_mismatch(self.port, hello)
         reason = prefix + msg
         return [
             Report("version_mismatch", msg),
@@ -376,10 +384,7 @@ class LinkSession:
 
     def _error(self, msg: Error, now: float) -> list[Action]:
         self.counters.device_errors += 1
-        detail = (
-            f"device rejected {_name(MessageType, msg.rejected_type)} seq {msg.rejected_seq}: "
-            f"{_name(ErrorCode, msg.code)}"
-        )
+        detail = describe.rejected(msg)
         self.last_error = detail
         actions: list[Action] = [Report("device_error", detail)]
         actions += self._answer(msg.rejected_type, msg.rejected_seq, None, detail)
@@ -395,18 +400,22 @@ class LinkSession:
 
     def _answer(self, type_: int, seq: int, ack: Ack | None, error: str | None) -> list[Action]:
         """An Ack or Error for the request sent with `seq`, matched on seq and type."""
-        p = self._pending.get(seq)
-        if p is None or type_ != p.message.TYPE:
+        p = self._pending.answered(type_, seq)
+        if p is None:
             if ack is not None:
                 self.counters.acks_unmatched += 1
             return []
-        del self._pending[seq]
         if error is not None:
             return [self._failed(p, error)]
+        if isinstance(p.message, ConfigureBatch):
+            self._frame_period = p.message.frame_period_ms / 1000
+            return []
         self._adopt(p.message.telemetry_period_ms, p.message.watchdog_ms)
         return [] if p.request is None else [Resolve(p.request, ack)]
 
-    def _telemetry(self, frame: Frame, t: Telemetry, now: float) -> list[Action]:
+    def _telemetry(
+        self, frame: Frame, t: Telemetry, now: float, earlier: tuple[tuple[int, int, int], ...] = ()
+    ) -> list[Action]:
         if self.state is not LinkState.UP:
             return []  # stale or pre-handshake: not for the control loop
         self._last_rx = now
@@ -416,7 +425,7 @@ class LinkSession:
             # On a connection's first sample the handshake already said hello and configured.
             actions += self._rebooted(why, now, resend=self._delivered)
         self._delivered = True
-        actions.append(Deliver(self._reboots.sample(frame.seq, t, now)))
+        actions.append(Deliver(self._reboots.sample(frame.seq, t, now, earlier)))
         verdict = self._firmware.observe(t, now, self._watchdog)
         if verdict is not None:
             kind = "firmware_applying" if verdict.applying else "firmware_not_applying"
@@ -435,14 +444,8 @@ class LinkSession:
         ]
         if resend:
             self._adopt(DEFAULT_TELEMETRY_PERIOD_MS, DEFAULT_WATCHDOG_MS)
+            self._frame_period = 0.0
             actions.append(self._send(HelloRequest(PROTOCOL_VERSION)))
-            if self.configure_on_connect is not None:
-                actions.append(self._request(self.configure_on_connect, None, now))
+            actions += self._configure_requests(now)
         return actions
 
-
-def _name(kind: type[ErrorCode] | type[MessageType], value: int) -> str:
-    try:
-        return kind(value).name
-    except ValueError:
-        return f"{kind.__name__} {value:#04x}"

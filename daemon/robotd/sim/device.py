@@ -1,7 +1,8 @@
 """The robot base firmware's behaviour as a sans-I/O object: host bytes + time in, bytes out.
 
 It does what ``firmware/robot_base`` does on the wire (schemas/serial-protocol.md): Hello at boot
-and in reply to HelloRequest, Telemetry every ``telemetry_period_ms``, a watchdog that zeroes the
+and in reply to HelloRequest, Telemetry every ``telemetry_period_ms`` (or TelemetryBatch frames
+after ConfigureBatch, ``batch.Batcher``), a watchdog that zeroes the
 motors when MotorCommands stop, PWM clamping to +-255 with a flag, Configure/Ack, Ping/Pong,
 ResetCounts/Ack, and Error frames for requests it cannot accept. The motors and encoders are
 ``plant``. Device time is kept in integer microseconds so that deadlines (watchdog, telemetry)
@@ -23,6 +24,7 @@ from robotd.protocol import (
     Ack,
     Capability,
     Configure,
+    ConfigureBatch,
     Error,
     ErrorCode,
     FrameError,
@@ -35,8 +37,10 @@ from robotd.protocol import (
     Pong,
     ResetCounts,
     Telemetry,
+    TelemetryBatch,
     TelemetryFlags,
     cobs_decode,
+    configure_batch_problem,
     configure_problem,
     decode_frame,
     encode,
@@ -44,18 +48,21 @@ from robotd.protocol import (
 from robotd.protocol.messages import MAX_ENCODED, MIN_FRAME
 
 from . import plant
+from .batch import Batcher, Sample, steps
 from .plant import PlantInput, PlantParams, PlantState, Pose
 from .wiring import Wiring
 
-FIRMWARE_VERSION = (1, 0, 0)  # behaves as firmware/robot_base 1.0.0
+FIRMWARE_VERSION = (1, 1, 0)  # behaves as firmware/robot_base 1.1.0
+FIRMWARE_VERSION_NO_BATCH = (1, 0, 0)  # ... or, with telemetry_batches=False, as 1.0.0
 # As firmware 1.0.0 (0x000F): its counts are x2 decoded (both edges of channel A), and so are
-# the plant's `counts_per_rev` (counts as reported per wheel revolution).
-CAPABILITIES = (
+# the plant's `counts_per_rev` (counts as reported per wheel revolution). 1.1.0 adds batches.
+CAPABILITIES_NO_BATCH = (
     Capability.ENCODER_QUADRATURE
     | Capability.ENCODER_BOTH_EDGES
     | Capability.RESET_COUNTS
     | Capability.CONFIGURE
 )
+CAPABILITIES = CAPABILITIES_NO_BATCH | Capability.TELEMETRY_BATCH
 _HOST_TYPES = frozenset(
     {
         MessageType.HELLO_REQUEST,
@@ -63,6 +70,7 @@ _HOST_TYPES = frozenset(
         MessageType.CONFIGURE,
         MessageType.PING,
         MessageType.RESET_COUNTS,
+        MessageType.CONFIGURE_BATCH,
     }
 )
 PWM_HISTORY_LEN = 10_000
@@ -92,7 +100,8 @@ class DeviceCounters:
     frames_rx: int = 0
     bad_frames_rx: int = 0
     errors_sent: int = 0
-    telemetry_sent: int = 0
+    telemetry_sent: int = 0  # Telemetry and TelemetryBatch frames
+    samples_taken: int = 0  # encoder samples (one per Telemetry, several per batch)
     hellos_sent: int = 0
     motor_commands: int = 0
     watchdog_trips: int = 0
@@ -105,7 +114,8 @@ class SimDevice:
 
     params: PlantParams = field(default_factory=PlantParams)
     protocol_version: int = PROTOCOL_VERSION  # set to another value to simulate a wrong firmware
-    firmware_version: tuple[int, int, int] = FIRMWARE_VERSION
+    firmware_version: tuple[int, int, int] | None = None  # None: as the capabilities say
+    telemetry_batches: bool = True  # False: firmware 1.0.0, one Telemetry per sample
     stall_telemetry: bool = False  # fault: keep running but send no Telemetry
     load: tuple[float, float] = (0.0, 0.0)  # N*m load torque on (left, right) wheel
     wiring: Wiring = field(default_factory=Wiring)  # motors/encoders to channels (faults)
@@ -140,6 +150,7 @@ class SimDevice:
         self._rx_discarding = False
         self.count_offset = self._raw_counts()
         self.next_telemetry_us = self.sim_us + self.telemetry_period_ms * 1000
+        self.batcher = Batcher()  # batches off until a ConfigureBatch
         self._record_pwm()
         self._out += DELIMITER  # ends any partial frame the host holds (spec §2)
         self._send(self._hello())
@@ -188,6 +199,9 @@ class SimDevice:
             return
         while self.sim_us < end_us:
             next_us = min(end_us, self.next_telemetry_us)
+            batch_due = self.batcher.due_us()
+            if batch_due is not None:
+                next_us = min(next_us, max(batch_due, self.sim_us))
             if not self.watchdog_tripped:
                 next_us = min(next_us, self.last_command_us + self.watchdog_ms * 1000)
             self._step_plant(next_us)
@@ -229,7 +243,7 @@ class SimDevice:
 
     # ------------------------------------------------------------------ internals
     def _raw_counts(self) -> tuple[int, int]:
-        wheels = plant.encoder_counts(self.params, self.state, self.counters.telemetry_sent)
+        wheels = plant.encoder_counts(self.params, self.state, self.counters.samples_taken)
         return self.wiring.channel_counts(wheels)
 
     def _step_plant(self, to_us: int) -> None:
@@ -241,6 +255,7 @@ class SimDevice:
 
     def _run_timers(self) -> None:
         now = self.sim_us
+        sampled: Sample | None = None
         if not self.watchdog_tripped and now - self.last_command_us >= self.watchdog_ms * 1000:
             self.watchdog_tripped = True
             self.counters.watchdog_trips += 1
@@ -252,21 +267,33 @@ class SimDevice:
             missed = (now - self.next_telemetry_us) // period
             self.next_telemetry_us += (missed + 1) * period
             if not self.stall_telemetry:
-                self._send_telemetry()
+                sampled = self._sample()
+                if self.batcher.on:
+                    self._send_batches(self.batcher.sampled(sampled, now))
+                else:
+                    self._send_telemetry(sampled, batch=())
+        due = self.batcher.due_us()
+        if due is not None and now >= due and not self.stall_telemetry:
+            # A sample scheduled for this very moment is the fresh one the frame ends with.
+            self._send_batches(self.batcher.due(None if sampled else self._sample(), now))
 
-    def _send_telemetry(self) -> None:
+    def _sample(self) -> Sample:
         left, right = self.counts()
-        self._send(
-            Telemetry(
-                mcu_us=self.mcu_us,
-                left=left,
-                right=right,
-                flags=int(self.flags),
-                last_motor_seq=self.last_motor_seq,
-                pwm_left=self.pwm[0],
-                pwm_right=self.pwm[1],
-            )
-        )
+        self.counters.samples_taken += 1
+        return (self.mcu_us, left, right)
+
+    def _send_batches(self, frames: list[list[Sample]]) -> None:
+        for samples in frames:
+            self._send_telemetry(samples[-1], batch=samples)
+
+    def _send_telemetry(self, newest: Sample, *, batch: list[Sample] | tuple[()]) -> None:
+        """A Telemetry of `newest`, or the TelemetryBatch of `batch`, with the status now."""
+        mcu_us, left, right = newest
+        status = (int(self.flags), self.last_motor_seq, self.pwm[0], self.pwm[1])
+        if batch:
+            self._send(TelemetryBatch(mcu_us, left, right, *status, steps=steps(list(batch))))
+        else:
+            self._send(Telemetry(mcu_us, left, right, *status))
         self.counters.telemetry_sent += 1
         self.flags &= ~TelemetryFlags.RX_ERROR  # "since the previous Telemetry"
 
@@ -279,13 +306,15 @@ class SimDevice:
             self.counters.errors_sent += 1
 
     def _hello(self) -> Hello:
-        major, minor, patch = self.firmware_version
+        default = FIRMWARE_VERSION if self.telemetry_batches else FIRMWARE_VERSION_NO_BATCH
+        major, minor, patch = self.firmware_version or default
+        capabilities = CAPABILITIES if self.telemetry_batches else CAPABILITIES_NO_BATCH
         return Hello(
             protocol_version=self.protocol_version,
             fw_major=major,
             fw_minor=minor,
             fw_patch=patch,
-            capabilities=int(CAPABILITIES),
+            capabilities=int(capabilities),
             telemetry_period_ms=self.telemetry_period_ms,
             watchdog_ms=self.watchdog_ms,
         )
@@ -321,7 +350,8 @@ class SimDevice:
         self._handle(frame.seq, frame.message)
 
     def _handle(self, seq: int, message: Message) -> None:
-        if message.TYPE not in _HOST_TYPES:  # a device->host type sent to the device
+        unknown = isinstance(message, ConfigureBatch) and not self.telemetry_batches
+        if message.TYPE not in _HOST_TYPES or unknown:  # a device->host type, or 1.0.0's
             self._bad_frame()
             self._reject(message, seq, ErrorCode.UNKNOWN_TYPE)
         elif isinstance(message, MotorCommand):
@@ -339,6 +369,14 @@ class SimDevice:
             self.watchdog_ms = message.watchdog_ms
             self.next_telemetry_us = self.sim_us + self.telemetry_period_ms * 1000
             self._send(Ack(acked_type=int(MessageType.CONFIGURE), acked_seq=seq))
+        elif isinstance(message, ConfigureBatch):
+            if configure_batch_problem(message) is not None:
+                self._reject(message, seq, ErrorCode.BAD_VALUE)
+                return
+            held = self.batcher.configure(message.frame_period_ms, message.lead_ms, self.sim_us)
+            if held:  # the samples held go first, as the batch they were meant for
+                self._send_batches([held])
+            self._send(Ack(acked_type=int(MessageType.CONFIGURE_BATCH), acked_seq=seq))
         elif isinstance(message, Ping):
             self._send(Pong(token=message.token))
         elif isinstance(message, ResetCounts):
@@ -360,4 +398,5 @@ class SimDevice:
         self.watchdog_tripped = False
         self.last_command_us = self.sim_us
         self.last_motor_seq = seq
+        self.batcher.motor_command(self.sim_us)
         self._apply_pwm((left, right))

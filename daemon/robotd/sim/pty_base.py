@@ -46,6 +46,7 @@ class SimBase:
         realtime: run in real time on a thread (``start()``), else step with ``advance(dt)``.
         seed: seed of the byte fault generators.
         wiring: how motors and encoders reach the MCU's channels (default: correctly).
+        telemetry_batches: the firmware offers TelemetryBatch (1.1.0); False: as 1.0.0.
     """
 
     def __init__(
@@ -59,12 +60,14 @@ class SimBase:
         drop: float = 0.0,
         protocol_version: int = PROTOCOL_VERSION,
         wiring: Wiring | None = None,
+        telemetry_batches: bool = True,
     ) -> None:
         self.params = params or PlantParams()
         self.link_path = Path(link_path) if link_path is not None else None
         self.realtime = realtime
         self.device = SimDevice(
-            self.params, protocol_version=protocol_version, wiring=wiring or Wiring()
+            self.params, protocol_version=protocol_version, wiring=wiring or Wiring(),
+            telemetry_batches=telemetry_batches,
         )
         self.to_host = ByteFaults(corrupt=corrupt, drop=drop, seed=seed)
         self.to_device = ByteFaults(seed=seed + 1)

@@ -1,0 +1,95 @@
+"""The firmware's telemetry batches (spec §3, ConfigureBatch), over device time in µs.
+
+Sans-I/O and shared by nothing else: ``SimDevice`` asks it what to send; the firmware implements
+the same three rules in C. A sample is ``(mcu_us, left, right)``.
+"""
+
+from __future__ import annotations
+
+from robotd.protocol import MAX_BATCH
+
+Sample = tuple[int, int, int]
+
+_U32 = 1 << 32
+_STEP_US_MAX = 0xFFFF
+_STEP_COUNTS = (-0x8000, 0x7FFF)
+
+
+def _fits(older: Sample, newer: Sample) -> bool:
+    """Can `older` be written as a step back from `newer` (u16 µs, i16 counts)?"""
+    dt = (newer[0] - older[0]) % _U32
+    lo, hi = _STEP_COUNTS
+    return (
+        dt <= _STEP_US_MAX
+        and lo <= _i32(newer[1] - older[1]) <= hi
+        and lo <= _i32(newer[2] - older[2]) <= hi
+    )
+
+
+def _i32(value: int) -> int:
+    return (value + 0x8000_0000) % _U32 - 0x8000_0000
+
+
+def steps(samples: list[Sample]) -> tuple[tuple[int, int, int], ...]:
+    """TelemetryBatch steps for `samples` (oldest first), newest first, as the wire has them."""
+    out = []
+    for older, newer in zip(reversed(samples[:-1]), reversed(samples[1:]), strict=True):
+        out.append(((newer[0] - older[0]) % _U32, _i32(newer[1] - older[1]),
+                    _i32(newer[2] - older[2])))
+    return tuple(out)
+
+
+class Batcher:
+    """Holds samples while batches are on and says which frames to send, oldest samples first."""
+
+    def __init__(self) -> None:
+        self.frame_period_us = 0  # 0: off, every sample is its own Telemetry
+        self.lead_us = 0
+        self.held: list[Sample] = []
+        self._last_frame_us = 0
+        self._command_due_us: int | None = None  # the frame a MotorCommand asked for
+
+    @property
+    def on(self) -> bool:
+        return self.frame_period_us > 0
+
+    def configure(self, frame_period_ms: int, lead_ms: int, now_us: int) -> list[Sample]:
+        """Apply a valid ConfigureBatch; returns the held samples, to be sent first."""
+        held, self.held = self.held, []
+        self.frame_period_us, self.lead_us = frame_period_ms * 1000, lead_ms * 1000
+        self._last_frame_us, self._command_due_us = now_us, None
+        return held
+
+    def motor_command(self, now_us: int) -> None:
+        """The first MotorCommand after a frame sets when the next one is due."""
+        if self.on and self._command_due_us is None:
+            self._command_due_us = now_us + self.frame_period_us - self.lead_us
+
+    def due_us(self) -> int | None:
+        """Device time at which the next frame is due (rule 1), or None while off."""
+        if not self.on:
+            return None
+        if self._command_due_us is not None:
+            return self._command_due_us
+        return self._last_frame_us + self.frame_period_us
+
+    def sampled(self, sample: Sample, now_us: int) -> list[list[Sample]]:
+        """A scheduled sample: the frames to send now (rules 2 and 3)."""
+        frames = []
+        if self.held and not _fits(self.held[-1], sample):
+            frames.append(self._frame(now_us))
+        self.held.append(sample)
+        if len(self.held) == MAX_BATCH:
+            frames.append(self._frame(now_us))
+        return frames
+
+    def due(self, fresh: Sample | None, now_us: int) -> list[list[Sample]]:
+        """The frame is due: `fresh`, taken now, joins the held samples as the newest (None: the
+        newest held one was taken now)."""
+        frames = [] if fresh is None else self.sampled(fresh, now_us)
+        return frames + ([self._frame(now_us)] if self.held else [])
+
+    def _frame(self, now_us: int) -> list[Sample]:
+        frame, self.held = self.held, []
+        self._last_frame_us, self._command_due_us = now_us, None
+        return frame
