@@ -216,12 +216,12 @@ class TickInput:
 
     now: float
     telemetry: Telemetry | None = None
-    earlier: tuple[Telemetry, ...] = ()
     link_up: bool = True
     commands: tuple[Command, ...] = ()
     params: ControllerParams | None = None
     firmware_applying: bool = True
     epoch: int = 0
+    earlier: tuple[Telemetry, ...] = ()
 
     def __post_init__(self) -> None:
         if not isinstance(self.now, int | float) or not math.isfinite(self.now):
@@ -257,7 +257,7 @@ class TickInput:
         return cls(
             now=_dec(d["now"]),
             telemetry=None if tel is None else Telemetry(tel["mcu_us"], tel["left"], tel["right"]),
-            earlier=tuple(_sample_from_list(e) for e in d.get("earlier", ())),
+            earlier=_samples_from_list(d.get("earlier", [])),
             link_up=bool(d.get("link_up", True)),
             commands=tuple(_command_from_dict(c) for c in d.get("commands", ())),
             params=None if params is None else ControllerParams.model_validate(params),
@@ -266,10 +266,13 @@ class TickInput:
         )
 
 
-def _sample_from_list(e: Any) -> Telemetry:
-    if not isinstance(e, list) or len(e) != 3:
-        raise ValueError(f"an earlier sample must be [mcu_us, left, right], got {e!r}")
-    return Telemetry(*e)
+def _samples_from_list(samples: Any) -> tuple[Telemetry, ...]:
+    if not isinstance(samples, list):
+        raise ValueError(f"earlier must be a list of samples, got {samples!r}")
+    for e in samples:
+        if not isinstance(e, list) or len(e) != 3:
+            raise ValueError(f"an earlier sample must be [mcu_us, left, right], got {e!r}")
+    return tuple(Telemetry(*e) for e in samples)
 
 
 # --- outputs --------------------------------------------------------------------------------
