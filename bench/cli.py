@@ -27,7 +27,8 @@ def _groups() -> dict[str, tuple[Group, tuple[str, ...]]]:
 
     return {
         "quality": (lambda _ctx: quality.figures(), (
-            "odom_error_euler", "odom_error_exact", "step_overshoot_autotuned",
+            "odom_error_euler", "odom_error_exact", "odom_error_every_sample",
+            "step_overshoot_autotuned",
             "step_settling_autotuned", "step_sse_autotuned", "step_overshoot_zn",
             "step_settling_zn", "step_sse_zn", "step_overshoot_default", "step_settling_default",
             "goto_position_error_max", "goto_heading_error_max", "goto_time_ratio_median",

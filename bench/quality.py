@@ -30,17 +30,22 @@ PERIOD = 0.1
 
 @dataclass
 class SimRobot:
-    """Plant + controller, ticked every ``period`` seconds of simulated time."""
+    """Plant + controller, ticked every ``period`` seconds of simulated time; the encoders are
+    sampled ``samples_per_tick`` times per period (5: a 20 ms TelemetryBatch per 100 ms tick),
+    and the controller gets every sample, as the daemon does."""
 
     params: ControllerParams
     plant_params: plant.PlantParams
     period: float = PERIOD
+    samples_per_tick: int = 1
 
     def __post_init__(self) -> None:
         self.state = plant.PlantState()
         self.controller = core.Controller(self.params)
         self.k = 0
         self.pwm = (0, 0)
+        self.earlier: tuple[core.Telemetry, ...] = ()  # the samples between two ticks
+        self._t = 0.0
 
     @property
     def now(self) -> float:
@@ -51,17 +56,23 @@ class SimRobot:
 
     def telemetry(self) -> core.Telemetry:
         left, right = self.counts()
-        return core.Telemetry(round(self.now * 1e6) % (1 << 32), left, right)
+        return core.Telemetry(round(self._t * 1e6) % (1 << 32), left, right)
 
     def tick(self, commands: tuple[core.Command, ...] = ()) -> core.TickOutput:
-        out = self.controller.tick(
-            core.TickInput(now=self.now, telemetry=self.telemetry(), commands=commands)
-        )
+        out = self.controller.tick(core.TickInput(
+            now=self.now, telemetry=self.telemetry(), commands=commands, earlier=self.earlier))
         self.pwm = (out.pwm_left, out.pwm_right)
-        self.state = plant.step(
-            self.plant_params, self.state, plant.PlantInput(*self.pwm), self.period
-        )
+        n, earlier = self.samples_per_tick, []
+        for j in range(1, n + 1):
+            self.state = plant.step(
+                self.plant_params, self.state, plant.PlantInput(*self.pwm), self.period / n
+            )
+            self._t = self.now + j * self.period / n
+            if j < n:
+                earlier.append(self.telemetry())
+        self.earlier = tuple(earlier)
         self.k += 1
+        self._t = self.now
         return out
 
 
@@ -87,19 +98,23 @@ def odometry_errors(
     command: Callable[[float], tuple[float, float]] = curvy_command,
     period: float = PERIOD,
 ) -> dict[str, float]:
-    """Endpoint position error (m) of each odometry method against the plant's true pose."""
+    """Endpoint position error (m) of each odometry method against the plant's true pose, from
+    the newest sample of each tick, and (``every_sample``, exact arcs) from all five."""
     params = ControllerParams(period=period)
-    robot = SimRobot(params, default_plant(params), period)
+    robot = SimRobot(params, default_plant(params), period, samples_per_tick=5)
     g = params.geometry
     odos = {
-        m: Odometry(g.radius, g.track, g.counts_per_rev_left, g.counts_per_rev_right, m)
-        for m in ("euler", "midpoint", "exact")
+        m: Odometry(g.radius, g.track, g.counts_per_rev_left, g.counts_per_rev_right,
+                    "exact" if m == "every_sample" else m)
+        for m in ("euler", "midpoint", "exact", "every_sample")
     }
     travelled = 0.0
     last = robot.state.pose
     while travelled < path_length:
         v, w = command(robot.now)
         tel = robot.telemetry()
+        for e in robot.earlier:
+            odos["every_sample"].advance(e.left, e.right, e.mcu_us)
         for odo in odos.values():
             odo.update(tel.left, tel.right, tel.mcu_us)
         robot.tick((core.CmdVel(v, w, robot.now),))
@@ -109,6 +124,8 @@ def odometry_errors(
     tel = robot.telemetry()
     truth = robot.state.pose
     out = {"travelled": travelled}
+    for e in robot.earlier:
+        odos["every_sample"].advance(e.left, e.right, e.mcu_us)
     for m, odo in odos.items():
         p = odo.update(tel.left, tel.right, tel.mcu_us).pose
         out[m] = math.hypot(p.x - truth.x, p.y - truth.y)
@@ -288,8 +305,11 @@ def odometry_figures() -> list[Figure]:
         Figure("odom_error_euler", e["euler"], "m", "(context)",
                note=f"endpoint error after {e['travelled']:.2f} m of a curvy path at 10 Hz; "
                f"midpoint {e['midpoint']:.4g} m"),
-        Figure("odom_error_exact", e["exact"], "m", "euler/exact >= 10",
-               check=lambda v, _f: v * 10.0 <= e["euler"], note=f"euler/exact = {ratio:.1f}x"),
+        Figure("odom_error_exact", e["exact"], "m", "(context)",
+               note=f"the newest sample of each tick only; euler/exact = {ratio:.1f}x"),
+        Figure("odom_error_every_sample", e["every_sample"], "m", "<= 0.7 mm",
+               check=lambda v, _f: v <= 0.7e-3,
+               note="exact arcs over every 20 ms sample (TelemetryBatch), as robotd integrates"),
     ]
 
 

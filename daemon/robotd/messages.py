@@ -278,14 +278,15 @@ class ConfigReply(BaseModel):
 
 
 class SerialTelemetry(BaseModel):
-    """One raw Telemetry frame as received (log only: an item of ``/control/input.serial``)."""
+    """One Telemetry or TelemetryBatch frame as received (log only: an item of
+    ``/control/input.serial``); its samples' stamps and counts are the tick's ``telemetry``
+    and ``earlier``, written once."""
 
     model_config = _OUTPUT
     seq: int
     received: float = Field(description="host monotonic s at arrival")
-    mcu_us: int
-    left: int
-    right: int
+    mcu_us: int = Field(description="the frame's newest sample")
+    samples: int = Field(default=1, ge=1, description="samples in the frame (a batch: 2..8)")
     flags: int
     last_motor_seq: int
     pwm_left: int

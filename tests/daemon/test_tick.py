@@ -26,6 +26,7 @@ class FakeLink:
     hello = None
     reason = "fake"
     last_error = None
+    batching = False
 
     def __init__(self, up: bool = True) -> None:
         self.up = up

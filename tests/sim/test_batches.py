@@ -80,9 +80,10 @@ def test_commands_faster_than_the_frame_period_do_not_starve_the_frames() -> Non
     for _ in range(100):  # a MotorCommand every 10 ms
         w.send(MotorCommand(50, 50))
         frames += of(TelemetryBatch, w.messages(0.01))
+    # Each command re-arms the due time, so frames go when 8 samples are held (rule 2).
     heads = [f.mcu_us for f in frames]
-    assert max(b - a for a, b in itertools.pairwise(heads)) <= 100_000
-    assert len(frames) >= 9
+    assert max(b - a for a, b in itertools.pairwise(heads)) <= 8 * 20_000
+    assert len(frames) >= 6 and all(len(f.samples()) == 8 for f in frames)
 
 
 def test_eight_samples_fill_a_frame() -> None:
@@ -133,9 +134,10 @@ def test_batcher_steps_and_wrap() -> None:
     b = Batcher()
     assert b.due_us() is None and b.sampled((0, 0, 0), 0) == []
     assert b.configure(100, 10, 0) == [(0, 0, 0)]  # held from before: sent first
+    assert b.due_us() == 100_000  # F after the previous frame (the ConfigureBatch's moment)
     b.motor_command(5_000)
-    b.motor_command(50_000)  # only the first command after a frame sets the due time
-    assert b.due_us() == 95_000
+    b.motor_command(50_000)  # the newest command after a frame sets the due time
+    assert b.due_us() == 140_000
 
 
 def test_capability_bit() -> None:

@@ -308,10 +308,12 @@ def odometry_advance(
     d_left = wheel_travel(counts_delta(left, state.last_left), g.radius, g.counts_per_rev_left)
     d_right = wheel_travel(counts_delta(right, state.last_right), g.radius, g.counts_per_rev_right)
     pose = integrate(state.pose, d_left, d_right, g.track, g.method)
+    ref = (state.ref_left, state.ref_right, state.ref_us)
     if us_delta(now, state.ref_us) < 0:
-        return replace(state, pose=pose, last_left=left, last_right=right, last_us=now,
-                       ref_left=left, ref_right=right, ref_us=now)
-    return replace(state, pose=pose, last_left=left, last_right=right, last_us=now)
+        ref = (left, right, now)
+    # The constructor, not dataclasses.replace: this runs for every sample, 40 times a second.
+    return OdometryState(pose, left, right, now, *ref, state.v, state.w, state.w_left,
+                         state.w_right)
 
 
 class Odometry:

@@ -33,6 +33,7 @@ from .framing import DELIMITER, Frame, encode
 from .messages import (
     DEFAULT_TELEMETRY_PERIOD_MS,
     DEFAULT_WATCHDOG_MS,
+    MAX_BATCH,
     PROTOCOL_VERSION,
     TELEMETRY_PERIOD_MS_RANGE,
     Ack,
@@ -132,8 +133,11 @@ class LinkSession:
 
     @property
     def loss_after(self) -> float:
-        """Telemetry silence that is a loss: never shorter than 3 telemetry (or batch) periods."""
-        return max(self.loss_timeout, 3 * self._telemetry_period, 3 * self._frame_period)
+        """Telemetry silence that is a loss: never shorter than 3 telemetry periods, nor, with
+        batches, 1.5 times the longest gap the device may leave between two (spec §3)."""
+        batch_gap = max(2 * self._frame_period, MAX_BATCH * self._telemetry_period)
+        return max(self.loss_timeout, 3 * self._telemetry_period,
+                   1.5 * batch_gap if self.batching else 0.0)
 
     @property
     def batching(self) -> bool:

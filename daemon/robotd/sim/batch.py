@@ -61,8 +61,8 @@ class Batcher:
         return held
 
     def motor_command(self, now_us: int) -> None:
-        """The first MotorCommand after a frame sets when the next one is due."""
-        if self.on and self._command_due_us is None:
+        """The newest MotorCommand since the last frame sets when the next one is due."""
+        if self.on:
             self._command_due_us = now_us + self.frame_period_us - self.lead_us
 
     def due_us(self) -> int | None:

@@ -22,9 +22,8 @@ firmware/README.md).
 from __future__ import annotations
 
 import math
+import random
 from dataclasses import dataclass, field, replace
-
-import numpy as np
 
 TWO_PI = 2.0 * math.pi
 
@@ -228,8 +227,8 @@ def encoder_count(encoder: EncoderParams, angle: float, wheel: int = 0, sample: 
     """
     exact = angle * encoder.counts_per_rev / TWO_PI
     if encoder.noise_std > 0:
-        rng = np.random.default_rng([encoder.seed, wheel, sample])
-        exact += float(rng.normal(0.0, encoder.noise_std))
+        # A str seed is hashed the same in every process (no numpy: the simulator starts fast).
+        exact += random.Random(f"{encoder.seed}:{wheel}:{sample}").gauss(0.0, encoder.noise_std)
     return math.floor(exact + 1e-9)  # tolerance: an angle exactly on an edge counts the edge
 
 
