@@ -23,7 +23,8 @@ import zenoh
 
 from bench.report import Figure, below
 from tests.conftest import pick_free_port
-from tests.daemon.helpers import client_config, wait_for
+from tests.daemon.helpers import client_config
+from tests.daemon_harness import wait_for
 from tests.ros2 import side_env
 from tests.ros2.harness import InProcessBridge, RosNode, Router
 

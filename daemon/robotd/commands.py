@@ -73,8 +73,7 @@ class CommandPort:
             return self._refuse(source, "cmd_vel", describe(exc))
         verdict = self._submit(source, "cmd_vel",
                                core.CmdVel(msg.linear, msg.angular, self._clock()))
-        if verdict.accepted:
-            self._record("/cmd_vel", {"linear": msg.linear, "angular": msg.angular})
+        if verdict.accepted:  # logged in the tick's /control/input.commands, exactly
             self._note_limited(source, msg)
         return verdict
 

@@ -157,6 +157,11 @@ class LogSettings(BaseModel):
     profile: Literal["json", "ros2"] = Field(
         default="json", description="json: robotd's; ros2: CDR + ros2msg as rosbag2 writes"
     )
+    message_index: bool = Field(
+        default=False,
+        description="also write MCAP message indexes (16 B per record; only some older "
+        "readers need them); the ros2 profile always writes them",
+    )
 
 
 class Ros2Settings(BaseModel):

@@ -332,7 +332,8 @@ class Daemon:
         # samples themselves are in its telemetry/earlier); the bound only matters if the loop
         # stalls while frames keep coming.
         if len(self._serial) < SERIAL_PENDING_MAX:
-            frame = {"seq": sample.seq, "received": sample.received, "mcu_us": t.mcu_us,
+            frame = {"seq": sample.seq, "received": round(sample.received, 6),
+                     "mcu_us": t.mcu_us,
                      "flags": int(t.flags), "last_motor_seq": t.last_motor_seq,
                      "pwm_left": t.pwm_left, "pwm_right": t.pwm_right}
             if sample.earlier:

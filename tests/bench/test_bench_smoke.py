@@ -159,6 +159,15 @@ def test_odometry_errors_are_deterministic_and_exact_beats_euler() -> None:
     assert a == b
     assert a["travelled"] >= 2.0
     assert a["exact"] < a["euler"]
+    assert a["every_sample"] < a["exact"]  # the samples between ticks make the arcs shorter
+
+
+def test_every_group_imports_and_lists_its_figures() -> None:
+    from bench.cli import _groups
+
+    groups = _groups()  # imports each group's module: a broken import fails here, not at bench
+    assert "odom_error_every_sample" in groups["quality"][1]
+    assert {"pipeline", "startup", "ros2", "foxglove", "web"} <= set(groups)
 
 
 def test_floor_loop_runs_its_ticks_and_is_never_early() -> None:

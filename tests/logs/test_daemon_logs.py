@@ -19,7 +19,6 @@ from tests.conftest import pick_free_port
 TOPICS = {
     "/odom",
     "/wheels",
-    "/cmd_vel",
     "/status",
     "/events",
     "/tf",
@@ -28,8 +27,9 @@ TOPICS = {
     "/sim/truth",  # a --sim run
     "/control/state",
 }
-NOT_LOGGED = {"/pose", "/control/output", "/serial/telemetry"}
-"""Repeats of other topics (``/tf``; ``/odom`` + ``/wheels``; ``/control/input.serial``).
+NOT_LOGGED = {"/pose", "/control/output", "/serial/telemetry", "/cmd_vel"}
+"""Repeats of other topics (``/tf``; ``/odom`` + ``/wheels``; ``/control/input.serial``;
+``/control/input.commands``).
 ``/serial/motor`` is only the zero PWM of a stop (per tick: ``/control/input.motor_seq``)."""
 
 

@@ -467,3 +467,34 @@ def test_a_failed_retry_stays_off_and_retries_again(tmp_path: Path) -> None:
     sink.close()
     (new,) = directory.glob("*.mcap")
     assert [t for t, *_ in read_all(new)] == ["/control/state"]
+
+
+@pytest.mark.parametrize("message_index", [False, True])
+def test_message_indexes_only_when_asked_and_every_reader_path_finds_every_message(
+    tmp_path: Path, message_index: bool
+) -> None:
+    """Without message indexes the summary still indexes each chunk by time and channel: a
+    time-range query and a topic filter find the same messages as a full read."""
+    logged = list(run_messages(60))
+    sink = make_sink(tmp_path, message_index=message_index)
+    sink.start()
+    for k, (topic, payload, t) in enumerate(logged):
+        sink.log(topic, payload, t)
+        if k == len(logged) // 2:  # at least two chunks
+            wait_for(lambda: sink.status()["flushes"] >= 1 and sink.status()["written"] > k,
+                     "a first chunk")
+    sink.close()
+    (path,) = tmp_path.iterdir()
+    with path.open("rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None and len(summary.chunk_indexes) >= 2
+        has_offsets = any(ci.message_index_offsets for ci in summary.chunk_indexes)
+        assert has_offsets is message_index
+        assert sum(1 for _ in reader.iter_messages()) == len(logged)
+        middle = logged[len(logged) // 2][2]
+        later = [t for topic, _, t in logged if topic == "/odom" and t >= middle]
+        found = [m.log_time for _s, _c, m in reader.iter_messages(
+            topics=["/odom"], starting_at=middle)]
+        assert found == later
+    assert len(read_all(path)) == len(logged)

@@ -17,7 +17,7 @@ from importlib.metadata import version
 from pathlib import Path
 from typing import Any
 
-from mcap.writer import CompressionType, Writer
+from mcap.writer import CompressionType, IndexType, Writer
 
 from robotd import __version__
 from robotd.logs import ACTIVE_SUFFIX, METADATA_NAME
@@ -61,17 +61,24 @@ class OpenFile:
     """``<stem>.mcap.active`` while written, renamed to ``<stem>.mcap`` by :meth:`finish`."""
 
     def __init__(self, directory: Path, stem: str, metadata: Mapping[str, str],
-                 *, index: int, opened_ns: int, fsync: bool, profile: Any = None) -> None:
+                 *, index: int, opened_ns: int, fsync: bool, profile: Any = None,
+                 message_index: bool = False) -> None:
         """``profile``: None for JSON channels, else the encoder of another profile
-        (robotd.ros2.log_profile.Ros2LogProfile): its MCAP profile and channel specs."""
+        (robotd.ros2.log_profile.Ros2LogProfile): its MCAP profile and channel specs.
+
+        ``message_index``: write a message index after each chunk. Without, the summary still
+        indexes every chunk by time and channel (chunks are 1 s), which is what readers seek by;
+        the message index, 16 bytes per record and never compressed, was a fifth of the file."""
         self.active = directory / f"{stem}{ACTIVE_SUFFIX}"
         self.final = directory / f"{stem}.mcap"
         self._fsync = fsync
         self.profile = profile
         self.stream = self.active.open("xb")
         try:
+            indexes = IndexType.CHUNK | IndexType.ATTACHMENT | IndexType.METADATA
             self.writer = Writer(
-                self.stream, chunk_size=CHUNK_SIZE_CAP, compression=CompressionType.ZSTD
+                self.stream, chunk_size=CHUNK_SIZE_CAP, compression=CompressionType.ZSTD,
+                index_types=indexes | IndexType.MESSAGE if message_index else indexes,
             )
             self.writer.start(profile="" if profile is None else profile.mcap_profile,
                               library=f"robotd/{__version__}")

@@ -5,8 +5,9 @@ these functions, so a recomputed tick can be compared with the logged one exactl
 
 Inputs are written exactly (``/control/input``, ``/serial/motor``, the commands): they are
 what re-runs the controller bit for bit. Derived floats (``/odom``, ``/wheels``, ``/tf``) are
-rounded to :data:`DERIVED_DIGITS` decimals: 1 µm, 1 µrad, 1 µm/s, 1 µrad/s, 1e-6 PWM; the
-quaternion of ``/tf`` to :data:`QUATERNION_DIGITS` (about 0.2 µrad). Beyond that the digits are
+rounded to :data:`DERIVED_DIGITS` decimals: 1 µm, 1 µrad, 1 µm/s, 1 µrad/s; wheel speeds to
+1e-4 rad/s and the PID's terms to 1e-3 PWM; the quaternion of ``/tf`` to
+:data:`QUATERNION_DIGITS` (about 0.2 µrad). Beyond that the digits are
 noise that zstd cannot compress (a full double costs ~8 bytes, a rounded one 2-4).
 """
 
@@ -19,6 +20,8 @@ from robotd.foxglove import frame_transform
 
 DERIVED_DIGITS = 6
 QUATERNION_DIGITS = 7
+SPEED_DIGITS = 4  # wheel rad/s: one encoder count per 100 ms is ~0.17 rad/s
+PWM_DIGITS = 3  # the PID's terms, in PWM units (the PWM sent is an integer)
 
 
 def rounded(value: Any, digits: int = DERIVED_DIGITS) -> Any:
@@ -53,9 +56,16 @@ def odom_record(odom: Mapping[str, Any]) -> dict[str, Any]:
 
 
 def wheels_record(wheels: Mapping[str, Any]) -> dict[str, Any]:
-    """``/wheels`` as logged: the bus payload with its derived floats rounded."""
+    """``/wheels`` as logged: the bus payload with its derived floats rounded; per wheel the
+    speeds to :data:`SPEED_DIGITS` and the PID's terms to :data:`PWM_DIGITS`."""
     record: dict[str, Any] = rounded(dict(wheels))
     record["stamp"] = wheels["stamp"]
+    for side in ("left", "right"):
+        wheel = record[side] = dict(record[side])
+        for key in ("target", "measured"):
+            wheel[key] = rounded(wheels[side][key], SPEED_DIGITS)
+        for key in ("p", "i", "d", "ff"):
+            wheel[key] = rounded(wheels[side][key], PWM_DIGITS)
     return record
 
 

@@ -68,6 +68,7 @@ class McapLogSink(LogWriter):
         budget: Budget | None = None,
         budget_seconds: float = 10.0,
         profile: Any = None,
+        message_index: bool = False,
     ) -> None:
         if min(rotate_seconds, rotate_bytes, flush_seconds, retry_seconds, queue_size) <= 0:
             raise ValueError("rotate_seconds, rotate_bytes, flush_seconds, retry_seconds and "
@@ -84,6 +85,7 @@ class McapLogSink(LogWriter):
         self._clock_ns = clock_ns
         self._fsync = fsync
         self._profile = profile
+        self._message_index = message_index
         """None: JSON records (the default). Else an encoder with ``mcap_profile``,
         ``channel(topic)`` and ``encode(topic, payload, log_time_ns)``
         (robotd.ros2.log_profile.Ros2LogProfile)."""

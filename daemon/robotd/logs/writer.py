@@ -169,7 +169,7 @@ class LogWriter:
         stem = unique_stem(self.directory, log_file_name(self._clock_ns()))
         current = OpenFile(self.directory, stem, self._metadata, index=self._files,
                            opened_ns=self._clock_ns(), fsync=self._fsync,
-                           profile=self._profile)
+                           profile=self._profile, message_index=self._message_index)
         with self._lock:
             self._file_name = str(current.active)
             self._files += 1
