@@ -285,7 +285,6 @@ class SerialTelemetry(BaseModel):
     model_config = _OUTPUT
     seq: int
     received: float = Field(description="host monotonic s at arrival")
-    mcu_us: int = Field(description="the frame's newest sample")
     samples: int = Field(default=1, ge=1, description="samples in the frame (a batch: 2..8)")
     flags: int
     last_motor_seq: int

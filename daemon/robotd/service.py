@@ -333,7 +333,6 @@ class Daemon:
         # stalls while frames keep coming.
         if len(self._serial) < SERIAL_PENDING_MAX:
             frame = {"seq": sample.seq, "received": round(sample.received, 6),
-                     "mcu_us": t.mcu_us,
                      "flags": int(t.flags), "last_motor_seq": t.last_motor_seq,
                      "pwm_left": t.pwm_left, "pwm_right": t.pwm_right}
             if sample.earlier:

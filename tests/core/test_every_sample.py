@@ -92,12 +92,18 @@ def test_advance_on_a_fresh_state_initialises_and_reanchors_when_time_goes_back(
 def test_tick_input_earlier_round_trips_and_rejects_bad_logs() -> None:
     inp = TickInput(1.0, Telemetry(100, 3, 4), earlier=(Telemetry(60, 1, 2), Telemetry(80, 2, 3)))
     d = inp.to_dict()
-    assert d["earlier"] == [[60, 1, 2], [80, 2, 3]]
+    assert d["earlier"] == [[20, 1, 1], [20, 1, 1]]  # steps back from the newest, newest first
     assert TickInput.from_dict(d) == inp
+    wrapped = TickInput(1.0, Telemetry(10, -(2**31), 5),
+                        earlier=(Telemetry(2**32 - 10, 2**31 - 1, 4),))
+    assert wrapped.to_dict()["earlier"] == [[20, -(2**32) + 1, 1]]
+    assert TickInput.from_dict(wrapped.to_dict()) == wrapped
     old = {k: v for k, v in d.items() if k != "earlier"}  # a log from before batches
     assert TickInput.from_dict(old).earlier == ()
-    for bad in ("abc", 7, [[1, 2]], [["a", 1, 2]], [[-1, 0, 0]], [None]):
+    for bad in ("abc", 7, [[1, 2]], [["a", 1, 2]], [[1.5, 0, 0]], [[0, 2**40, 0]], [None]):
         with pytest.raises((ValueError, TypeError)):
             TickInput.from_dict({**d, "earlier": bad})
+    with pytest.raises(ValueError, match="after a telemetry"):
+        TickInput.from_dict({**d, "telemetry": None})
     with pytest.raises(ValueError, match="needs the newest sample"):
         TickInput(1.0, None, earlier=(Telemetry(60, 1, 2),))

@@ -12,6 +12,7 @@ from typing import Any
 
 import pytest
 
+from robotd.core.controller import TickInput
 from robotd.logs.reader import iter_records, open_log
 from robotd.sim import SimBase
 
@@ -58,11 +59,17 @@ def _drive(client: Client) -> None:
         client.wait_ticks(1)
     client.put("stop", b"")
     client.wait_mode("stop")
+    client.wait_ticks(10)  # the wheels come to rest: odometry and truth are then comparable
 
 
 def _stamps(inputs: list[dict]) -> list[int]:
-    return [s[0] for r in inputs if r["telemetry"] is not None
-            for s in [*r["earlier"], [r["telemetry"]["mcu_us"]]]]
+    """Every sample's mcu_us, as the controller got them (the log writes steps back)."""
+    stamps = []
+    for r in inputs:
+        tick_input = TickInput.from_dict(r)
+        if tick_input.telemetry is not None:
+            stamps += [e.mcu_us for e in tick_input.earlier] + [tick_input.telemetry.mcu_us]
+    return stamps
 
 
 def _assert_every_sample_once(inputs: list[dict]) -> None:
@@ -87,8 +94,9 @@ def test_firmware_1_1_sends_every_sample_in_one_frame_per_tick(
     # A tick reads one frame: the five 20 ms samples of the period, and the one taken when the
     # frame was sent unless a scheduled one fell on that moment. A tick late by more than the
     # lead (10 ms) leaves its frame to the next tick (timing: only counted here, loosely).
-    frames = [f for r in with_samples for f in r["serial"]]
-    assert len(frames) <= 1.3 * len(with_samples)  # firmware 1.0: five per tick
+    steady = with_samples[5:]  # after the ConfigureBatch's Ack
+    frames = [f for r in steady for f in r["serial"]]
+    assert len(frames) <= 1.3 * len(steady)  # firmware 1.0: five per tick
     assert all(f.get("samples", 1) <= 8 for f in frames)
     typical = [r for r in with_samples if len(r["serial"]) == 1 and len(r["earlier"]) in (4, 5)]
     assert len(typical) >= 0.5 * len(with_samples)

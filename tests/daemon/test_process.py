@@ -74,7 +74,7 @@ def test_signal_zeroes_motors_closes_logs_exits_0(
     inputs = [json.loads(m) for m in _messages(daemon.log_dir, "/control/input")]
     assert sum(i["motor_seq"] is not None for i in inputs) >= len(inputs) - 1
     frames = [f for i in inputs for f in i["serial"]]  # every telemetry frame, in order
-    assert len(frames) >= len(inputs) // 2 and {"seq", "mcu_us", "flags"} <= set(frames[0])
+    assert len(frames) >= len(inputs) // 2 and {"seq", "received", "flags"} <= set(frames[0])
     received = [f["received"] for f in frames]
     assert received == sorted(received)
     assert not list(daemon.log_dir.glob("*.active"))  # closed, renamed

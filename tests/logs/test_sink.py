@@ -481,8 +481,8 @@ def test_message_indexes_only_when_asked_and_every_reader_path_finds_every_messa
     for k, (topic, payload, t) in enumerate(logged):
         sink.log(topic, payload, t)
         if k == len(logged) // 2:  # at least two chunks
-            wait_for(lambda: sink.status()["flushes"] >= 1 and sink.status()["written"] > k,
-                     "a first chunk")
+            wait_for(lambda half=k: sink.status()["flushes"] >= 1
+                     and sink.status()["written"] > half, "a first chunk")
     sink.close()
     (path,) = tmp_path.iterdir()
     with path.open("rb") as f:

@@ -49,6 +49,8 @@ def all_finite(*values: object) -> bool:
 
 # --- inputs ---------------------------------------------------------------------------------
 
+_U32 = 1 << 32
+
 
 @dataclass(frozen=True, slots=True)
 class Telemetry:
@@ -242,7 +244,7 @@ class TickInput:
             "telemetry": None
             if tel is None
             else {"mcu_us": tel.mcu_us, "left": tel.left, "right": tel.right},
-            "earlier": [[e.mcu_us, e.left, e.right] for e in self.earlier],
+            "earlier": _steps_back(tel, self.earlier),
             "link_up": self.link_up,
             "commands": [_command_to_dict(c) for c in self.commands],
             "params": None if self.params is None else self.params.model_dump(mode="json"),
@@ -257,7 +259,7 @@ class TickInput:
         return cls(
             now=_dec(d["now"]),
             telemetry=None if tel is None else Telemetry(tel["mcu_us"], tel["left"], tel["right"]),
-            earlier=_samples_from_list(d.get("earlier", [])),
+            earlier=_samples_from_steps(tel, d.get("earlier", [])),
             link_up=bool(d.get("link_up", True)),
             commands=tuple(_command_from_dict(c) for c in d.get("commands", ())),
             params=None if params is None else ControllerParams.model_validate(params),
@@ -266,13 +268,30 @@ class TickInput:
         )
 
 
-def _samples_from_list(samples: Any) -> tuple[Telemetry, ...]:
-    if not isinstance(samples, list):
-        raise ValueError(f"earlier must be a list of samples, got {samples!r}")
-    for e in samples:
-        if not isinstance(e, list) or len(e) != 3:
-            raise ValueError(f"an earlier sample must be [mcu_us, left, right], got {e!r}")
-    return tuple(Telemetry(*e) for e in samples)
+def _steps_back(newest: Telemetry | None, earlier: tuple[Telemetry, ...]) -> list[list[int]]:
+    """``earlier`` as steps back in time from ``newest``, newest first: [dt_us, d_left,
+    d_right] each (the wire's TelemetryBatch layout). Exact, and small numbers compress: a
+    step is mostly [20000, a few counts, a few counts]."""
+    steps, newer = [], newest
+    for e in reversed(earlier):
+        assert newer is not None  # __post_init__: no earlier samples without the newest
+        steps.append([(newer.mcu_us - e.mcu_us) % _U32, newer.left - e.left, newer.right - e.right])
+        newer = e
+    return steps
+
+
+def _samples_from_steps(newest: Any, steps: Any) -> tuple[Telemetry, ...]:
+    if not isinstance(steps, list) or (steps and not isinstance(newest, Mapping)):
+        raise ValueError(f"earlier must be a list of steps after a telemetry, got {steps!r}")
+    samples = []
+    us, left, right = (newest["mcu_us"], newest["left"], newest["right"]) if steps else (0, 0, 0)
+    for step in steps:
+        if (not isinstance(step, list) or len(step) != 3
+                or not all(type(v) is int for v in step)):
+            raise ValueError(f"an earlier step must be [dt_us, d_left, d_right], got {step!r}")
+        us, left, right = (us - step[0]) % _U32, left - step[1], right - step[2]
+        samples.append(Telemetry(us, left, right))
+    return tuple(reversed(samples))
 
 
 # --- outputs --------------------------------------------------------------------------------
