@@ -176,6 +176,9 @@ class LinkStatus(BaseModel):
     state: str = Field(description="up | down | connecting")
     port: str | None
     firmware: str | None = Field(description="firmware version from the Hello handshake")
+    batches: bool = Field(
+        default=False, description="telemetry comes as one TelemetryBatch per control period"
+    )
     reason: str | None = Field(description="why the link is in this state")
     detail: dict[str, Any] = Field(default_factory=dict, description="link counters")
     firmware_report: FirmwareReportStatus | None = Field(
@@ -275,14 +278,14 @@ class ConfigReply(BaseModel):
 
 
 class SerialTelemetry(BaseModel):
-    """One raw Telemetry frame as received (log only: an item of ``/control/input.serial``)."""
+    """One Telemetry or TelemetryBatch frame as received (log only: an item of
+    ``/control/input.serial``); its samples' stamps and counts are the tick's ``telemetry``
+    and ``earlier``, written once."""
 
     model_config = _OUTPUT
     seq: int
     received: float = Field(description="host monotonic s at arrival")
-    mcu_us: int
-    left: int
-    right: int
+    samples: int = Field(default=1, ge=1, description="samples in the frame (a batch: 2..8)")
     flags: int
     last_motor_seq: int
     pwm_left: int

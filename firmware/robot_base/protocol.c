@@ -326,12 +326,10 @@ int rb_batcher_due(const rb_batcher *b, uint32_t now_us) {
   if (!rb_batcher_on(b)) return 0;
   /* Offsets from the previous frame, so that nothing compares absolute micros() values. */
   uint32_t due = b->frame_period_us;
-  if (b->command_since_frame) {
-    /* Up to L later than F: a host whose period is a little longer than F in our time stays
-     * locked L ahead of its commands instead of drifting through the period. */
+  /* The newest command re-arms it, earlier or later than F: frames stay L ahead of a host's
+   * commands whether its period is a little shorter or longer than F in our time. */
+  if (b->command_since_frame)
     due = (b->last_command_us - b->last_frame_us) + b->frame_period_us - b->lead_us;
-    if (due > b->frame_period_us + b->lead_us) due = b->frame_period_us + b->lead_us;
-  }
   return now_us - b->last_frame_us >= due;
 }
 

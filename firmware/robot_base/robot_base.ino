@@ -167,7 +167,7 @@ static void handle_frame(const rb_frame *f, uint32_t now_ms) {
       flags &= (uint16_t)~RB_FLAG_WATCHDOG_TRIPPED;
       last_motor_seq = f->seq;
       last_command_ms = now_ms;
-      rb_batcher_command(&batcher, micros());  // batches: the next frame is due F - L after it
+      rb_batcher_command(&batcher, micros());  // batches: the next frame F - L after it
       break;
     }
     case RB_CONFIGURE: {

@@ -350,9 +350,9 @@ static void test_batcher_due(void) {
   rb_batcher_command(&b, t0 + 15000u); /* the newest command counts, also later than F */
   CHECK(!rb_batcher_due(&b, t0 + 104999u) && rb_batcher_due(&b, t0 + 105000u),
         "a newer command moves the frame later");
-  rb_batcher_command(&b, t0 + 30000u);
-  CHECK(!rb_batcher_due(&b, t0 + 109999u) && rb_batcher_due(&b, t0 + 110000u),
-        "but never past F + L after the previous frame");
+  rb_batcher_command(&b, t0 + 99000u);
+  CHECK(!rb_batcher_due(&b, t0 + 188999u) && rb_batcher_due(&b, t0 + 189000u),
+        "as late as F - L after a command that came just before F");
   uint8_t p[RB_MAX_PAYLOAD];
   const rb_telemetry s = sample_at(t0 + 100000u, 1, 2);
   rb_batcher_hold(&b, &s);

@@ -37,7 +37,9 @@ from robotd.protocol import (
 pytestmark = pytest.mark.timeout(600)  # may be the test that builds the harness and firmware
 
 T_US = 20_000  # the default telemetry period
-JITTER_US = 100  # the main loop's latency around a scheduled instant (measured: under 10)
+# The main loop's latency around a scheduled instant: under 10 us idle, ~0.1 ms when it is busy
+# with a MotorCommand; a missed sample would leave a whole period.
+JITTER_US = 1_000
 Sample = tuple[int, int, int]
 
 
@@ -154,22 +156,21 @@ def test_batches_come_lead_before_each_command_and_every_frame_period(
     assert all(isinstance(m, Telemetry) for m in telemetry_frames(c.frames[off_ack:]))
     assert_each_sample_once(samples(c.frames))
 
-    # Rule 1 in device time, within the trace's 1 ms rows: each frame F after the previous one,
-    # or at the newest command since it + F - L, capped at F + L: while commands come every F,
-    # that is L before the next one. (The frame just before the Ack of ConfigureBatch(0, 0)
-    # sent the samples held then.)
+    # Rule 1 in device time, within the trace's 1 ms rows: each frame F after the previous one
+    # or, once a command came after that, F - L after the newest such command: while commands
+    # come every F, that is L before the next one. (The frame just before the Ack of
+    # ConfigureBatch(0, 0) sent the samples held then.)
     ruled = batched[:-1] if isinstance(c.frames[off_ack - 1].message, TelemetryBatch) else batched
     locked = 0
     for prev, frame in itertools.pairwise(ruled):
         since = [t for t in commands if prev.mcu_us < t <= frame.mcu_us]
-        due = prev.mcu_us + 100_000
-        if since:
-            due = min(since[-1] + 90_000, prev.mcu_us + 110_000)
-            locked += due < prev.mcu_us + 110_000
-        assert due - 1_100 <= frame.mcu_us <= due + JITTER_US + 1_000, (prev.mcu_us, since)
-        assert frame.mcu_us - prev.mcu_us <= 110_000 + JITTER_US
-        assert len(frame.steps) + 1 <= 7  # 110 ms of 20 ms samples plus the fresh one
-    assert locked >= n // 3, f"only {locked} of {n} frames came F - L after their command"
+        due = since[-1] + 90_000 if since else prev.mcu_us + 100_000
+        locked += bool(since)
+        if len(frame.steps) + 1 == 8 and frame.mcu_us < due:
+            continue  # rule 2 came first (only if the host stalled for a while)
+        assert due - 1_100 <= frame.mcu_us <= due + JITTER_US, (prev.mcu_us, since)
+        assert frame.mcu_us - prev.mcu_us <= 200_000
+    assert locked >= n // 2, f"only {locked} of {n} frames came F - L after their command"
     stopped = [m for m in batched if m.mcu_us > commands[-1] + 400_000]
     assert len(stopped) >= 5
     assert all(m.flags & TelemetryFlags.WATCHDOG_TRIPPED and m.pwm_left == 0 for m in stopped)

@@ -49,6 +49,8 @@ def all_finite(*values: object) -> bool:
 
 # --- inputs ---------------------------------------------------------------------------------
 
+_U32 = 1 << 32
+
 
 @dataclass(frozen=True, slots=True)
 class Telemetry:
@@ -203,6 +205,8 @@ class TickInput:
     """Everything one tick depends on besides the controller's state.
 
     ``telemetry``: the newest sample received since the previous tick, None if none arrived.
+    ``earlier``: the other samples received since the previous tick, oldest first (a
+    TelemetryBatch carries several per frame): odometry integrates every one of them.
     ``commands``: every command received since the previous tick, in arrival order.
     ``params``: a parameter change to apply (bumplessly) at this tick, or None.
     ``firmware_applying``: the link's verdict from the device's own telemetry that the
@@ -219,11 +223,17 @@ class TickInput:
     params: ControllerParams | None = None
     firmware_applying: bool = True
     epoch: int = 0
+    earlier: tuple[Telemetry, ...] = ()
 
     def __post_init__(self) -> None:
         if not isinstance(self.now, int | float) or not math.isfinite(self.now):
             raise ValueError(f"TickInput.now must be a finite number, got {self.now!r}")
         object.__setattr__(self, "commands", tuple(self.commands))
+        object.__setattr__(self, "earlier", tuple(self.earlier))
+        if self.earlier and self.telemetry is None:
+            raise ValueError("TickInput.earlier needs the newest sample in telemetry")
+        if not all(isinstance(e, Telemetry) for e in self.earlier):
+            raise ValueError("TickInput.earlier must hold Telemetry samples")
         if isinstance(self.epoch, bool) or not isinstance(self.epoch, int) or self.epoch < 0:
             raise ValueError(f"TickInput.epoch must be an int >= 0, got {self.epoch!r}")
 
@@ -234,6 +244,7 @@ class TickInput:
             "telemetry": None
             if tel is None
             else {"mcu_us": tel.mcu_us, "left": tel.left, "right": tel.right},
+            "earlier": _steps_back(tel, self.earlier),
             "link_up": self.link_up,
             "commands": [_command_to_dict(c) for c in self.commands],
             "params": None if self.params is None else self.params.model_dump(mode="json"),
@@ -248,12 +259,39 @@ class TickInput:
         return cls(
             now=_dec(d["now"]),
             telemetry=None if tel is None else Telemetry(tel["mcu_us"], tel["left"], tel["right"]),
+            earlier=_samples_from_steps(tel, d.get("earlier", [])),
             link_up=bool(d.get("link_up", True)),
             commands=tuple(_command_from_dict(c) for c in d.get("commands", ())),
             params=None if params is None else ControllerParams.model_validate(params),
             firmware_applying=bool(d.get("firmware_applying", True)),
             epoch=d.get("epoch", 0),
         )
+
+
+def _steps_back(newest: Telemetry | None, earlier: tuple[Telemetry, ...]) -> list[list[int]]:
+    """``earlier`` as steps back in time from ``newest``, newest first: [dt_us, d_left,
+    d_right] each (the wire's TelemetryBatch layout). Exact, and small numbers compress: a
+    step is mostly [20000, a few counts, a few counts]."""
+    steps, newer = [], newest
+    for e in reversed(earlier):
+        assert newer is not None  # __post_init__: no earlier samples without the newest
+        steps.append([(newer.mcu_us - e.mcu_us) % _U32, newer.left - e.left, newer.right - e.right])
+        newer = e
+    return steps
+
+
+def _samples_from_steps(newest: Any, steps: Any) -> tuple[Telemetry, ...]:
+    if not isinstance(steps, list) or (steps and not isinstance(newest, Mapping)):
+        raise ValueError(f"earlier must be a list of steps after a telemetry, got {steps!r}")
+    samples = []
+    us, left, right = (newest["mcu_us"], newest["left"], newest["right"]) if steps else (0, 0, 0)
+    for step in steps:
+        if (not isinstance(step, list) or len(step) != 3
+                or not all(type(v) is int for v in step)):
+            raise ValueError(f"an earlier step must be [dt_us, d_left, d_right], got {step!r}")
+        us, left, right = (us - step[0]) % _U32, left - step[1], right - step[2]
+        samples.append(Telemetry(us, left, right))
+    return tuple(reversed(samples))
 
 
 # --- outputs --------------------------------------------------------------------------------
