@@ -113,8 +113,7 @@ def odometry_errors(
     while travelled < path_length:
         v, w = command(robot.now)
         tel = robot.telemetry()
-        for e in robot.earlier:
-            odos["every_sample"].advance(e.left, e.right, e.mcu_us)
+        odos["every_sample"].advance([(e.left, e.right, e.mcu_us) for e in robot.earlier])
         for odo in odos.values():
             odo.update(tel.left, tel.right, tel.mcu_us)
         robot.tick((core.CmdVel(v, w, robot.now),))
@@ -124,8 +123,7 @@ def odometry_errors(
     tel = robot.telemetry()
     truth = robot.state.pose
     out = {"travelled": travelled}
-    for e in robot.earlier:
-        odos["every_sample"].advance(e.left, e.right, e.mcu_us)
+    odos["every_sample"].advance([(e.left, e.right, e.mcu_us) for e in robot.earlier])
     for m, odo in odos.items():
         p = odo.update(tel.left, tel.right, tel.mcu_us).pose
         out[m] = math.hypot(p.x - truth.x, p.y - truth.y)

@@ -57,14 +57,17 @@ class LogOutput:
         self._status_logged = -math.inf
 
     def on_tick(self, snap: Snapshot) -> None:
-        sink, t, out = self.sink, snap.stamp_ns, snap.output
-        sink.log("/control/input", records.control_input(
-            snap.tick, snap.tick_input.to_dict(), snap.serial, snap.motor_seq), t)
-        sink.log("/odom", records.odom_record(snap.odom), t)
-        sink.log("/wheels", records.wheels_record(snap.wheels), t)
-        sink.log("/tf", records.tf_record(t, out.x, out.y, out.theta), t)
+        t, out = snap.stamp_ns, snap.output
+        tick = [
+            ("/control/input", records.control_input(
+                snap.tick, snap.tick_input.to_dict(), snap.serial, snap.motor_seq), t),
+            ("/odom", records.odom_record(snap.odom), t),
+            ("/wheels", records.wheels_record(snap.wheels), t),
+            ("/tf", records.tf_record(t, out.x, out.y, out.theta), t),
+        ]
         if snap.truth_payload is not None:
-            sink.log("/sim/truth", snap.truth_payload, t)
+            tick.append(("/sim/truth", snap.truth_payload, t))
+        self.sink.log_many(tick)
 
     def on_status(self, status: dict[str, Any]) -> None:
         stamp = status["stamp"]

@@ -69,9 +69,8 @@ def test_advance_integrates_like_a_step_and_keeps_the_speed_reference() -> None:
     for us, left, right in samples:
         stepped, _ = odometry_step(GEOMETRY, stepped, left, right, us)
     first = odometry_step(GEOMETRY, OdometryState(pose=Pose()), 0, 0, 0)[0]
-    advanced = first
-    for us, left, right in samples[1:-1]:
-        advanced = odometry_advance(GEOMETRY, advanced, left, right, us)
+    advanced = odometry_advance(GEOMETRY, first, [(lc, rc, us) for us, lc, rc in samples[1:-1]])
+    assert odometry_advance(GEOMETRY, first, []) is first
     assert (advanced.v, advanced.w, advanced.ref_us) == (first.v, first.w, 0)
     final, upd = odometry_step(GEOMETRY, advanced, *samples[-1][1:], samples[-1][0])
     assert final.pose == stepped.pose  # bit for bit: the same chords
@@ -83,10 +82,31 @@ def test_advance_integrates_like_a_step_and_keeps_the_speed_reference() -> None:
 
 
 def test_advance_on_a_fresh_state_initialises_and_reanchors_when_time_goes_back() -> None:
-    state = odometry_advance(GEOMETRY, OdometryState(pose=Pose()), 5, 5, 1000)
+    state = odometry_advance(GEOMETRY, OdometryState(pose=Pose()), [(5, 5, 1000)])
     assert (state.last_us, state.ref_us, state.pose) == (1000, 1000, Pose())
-    state = odometry_advance(GEOMETRY, state, 6, 6, 500)  # clock went back
+    state = odometry_advance(GEOMETRY, state, [(6, 6, 500)])  # clock went back
     assert state.ref_us == 500 and state.ref_left == 6
+
+
+@pytest.mark.parametrize("method", ["euler", "midpoint", "exact"])
+def test_advance_is_step_by_step_integration_bit_for_bit(method: str) -> None:
+    """Through the uint32 clock wrap, the int32 count wrap, fast turns and reversals."""
+    geometry = OdometryGeometry(0.033, 0.16, 374.0, 360.0, method)
+    samples, us, left, right = [], 2**32 - 50_000, 2**31 - 40, -(2**31) + 30
+    for k in range(60):
+        us, left, right = us + 20_000, left + (k % 7) - 2, right - (k % 5) * 3 + 4
+        samples.append((((left + 2**31) % 2**32) - 2**31, ((right + 2**31) % 2**32) - 2**31,
+                        us % 2**32))
+    state = odometry_step(geometry, OdometryState(pose=Pose(1.0, -2.0, 3.1)), 0, 0, 0)[0]
+    one_by_one = state
+    for sample in samples:
+        one_by_one = odometry_advance(geometry, one_by_one, [sample])
+    stepped = state
+    for left_c, right_c, mcu_us in samples:
+        stepped, _ = odometry_step(geometry, stepped, left_c, right_c, mcu_us)
+    together = odometry_advance(geometry, state, samples)
+    assert together.pose == stepped.pose == one_by_one.pose
+    assert together.pose != state.pose
 
 
 def test_tick_input_earlier_round_trips_and_rejects_bad_logs() -> None:

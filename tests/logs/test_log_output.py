@@ -15,6 +15,9 @@ class Recorder:
     def log(self, topic: str, payload: Any, log_time_ns: int) -> None:
         self.records.append((topic, payload, log_time_ns))
 
+    def log_many(self, records: list[tuple[str, Any, int]]) -> None:
+        self.records += records
+
 
 def status(stamp: float, **changes: Any) -> dict[str, Any]:
     return {"stamp": stamp, "uptime": stamp - 100.0, "mode": "idle",

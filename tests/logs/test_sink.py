@@ -498,3 +498,18 @@ def test_message_indexes_only_when_asked_and_every_reader_path_finds_every_messa
             topics=["/odom"], starting_at=middle)]
         assert found == later
     assert len(read_all(path)) == len(logged)
+
+
+def test_log_many_writes_a_ticks_records_in_order_or_drops_them_all(tmp_path: Path) -> None:
+    logged = list(run_messages(40))
+    sink = make_sink(tmp_path / "a")
+    sink.log_many(logged[:3])  # not started: not accepting
+    assert sink.status()["dropped"] == 3
+    sink.start()
+    for k in range(0, len(logged), 4):
+        sink.log_many(logged[k:k + 4])
+    sink.close()
+    (path,) = (tmp_path / "a").iterdir()
+    messages = read_all(path)
+    assert [(t, p) for t, _, _, _, p in messages] == [(t, p) for t, p, _ in logged]
+    assert sink.status()["written"] == len(logged)

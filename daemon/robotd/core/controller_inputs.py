@@ -116,9 +116,9 @@ class InputSteps:
         tel = inp.telemetry
         if not inp.link_up or tel is None:
             return
-        odometry = self._odometry
-        for e in inp.earlier:  # the pose follows every sample; speeds span the whole tick
-            odometry.advance(*g.wheel_counts(e.left, e.right), e.mcu_us)
+        if inp.earlier:  # the pose follows every sample; speeds span the whole tick
+            self._odometry.advance(
+                [(*g.wheel_counts(e.left, e.right), e.mcu_us) for e in inp.earlier])
         left, right = g.wheel_counts(tel.left, tel.right)
         upd = self._odometry.update(left, right, tel.mcu_us)
         s.counts = (left, right)

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 import operator
+from collections.abc import Iterable
 from dataclasses import dataclass, field, replace
 from typing import Literal, get_args
 
@@ -39,6 +40,8 @@ __all__ = [
     "us_delta",
     "wrap_angle",
 ]
+
+_TWO_PI = 2.0 * math.pi
 
 Method = Literal["euler", "midpoint", "exact"]
 METHODS: tuple[str, ...] = get_args(Method)
@@ -93,21 +96,28 @@ def integrate(
     b = require_finite("track", track)
     if b <= 0.0:
         raise ValueError(f"track must be > 0, got {track!r}")
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    return Pose(*_step_pose(pose.x, pose.y, pose.theta, dl, dr, b, method))
+
+
+def _step_pose(
+    x: float, y: float, theta: float, dl: float, dr: float, b: float, method: str
+) -> tuple[float, float, float]:
+    """The arithmetic of ``integrate`` on checked floats; theta comes back unwrapped (a Pose
+    wraps it). Shared with ``odometry_advance``, which runs it for every sample."""
     d = (dl + dr) / 2.0
     dtheta = (dr - dl) / b
-    theta = pose.theta
     if method == "euler":
         new_theta = theta + dtheta
-        return Pose(pose.x + d * math.cos(new_theta), pose.y + d * math.sin(new_theta), new_theta)
+        return x + d * math.cos(new_theta), y + d * math.sin(new_theta), new_theta
     if method == "midpoint":
         mid = theta + dtheta / 2.0
-        return Pose(pose.x + d * math.cos(mid), pose.y + d * math.sin(mid), theta + dtheta)
-    if method == "exact":
-        half = dtheta / 2.0
-        chord = d * _sinc(half)
-        mid = theta + half
-        return Pose(pose.x + chord * math.cos(mid), pose.y + chord * math.sin(mid), theta + dtheta)
-    raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+        return x + d * math.cos(mid), y + d * math.sin(mid), theta + dtheta
+    half = dtheta / 2.0
+    chord = d * _sinc(half)
+    mid = theta + half
+    return x + chord * math.cos(mid), y + chord * math.sin(mid), theta + dtheta
 
 
 def calculate_pose_2(pose: Pose, v: float, w: float, dt: float) -> Pose:
@@ -291,29 +301,41 @@ def odometry_step(
 def odometry_advance(
     geometry: OdometryGeometry,
     state: OdometryState,
-    left_counts: int,
-    right_counts: int,
-    mcu_us: int,
+    samples: Iterable[tuple[int, int, int]],
 ) -> OdometryState:
-    """Pure odometry step for a sample between control ticks: the pose integrates its count
-    deltas, the velocities and their reference stay (they are measured over the whole tick,
-    by the ``odometry_step`` of the tick's newest sample). A first sample only initialises; a
-    sample whose time went back re-anchors the reference, as in ``odometry_step``."""
-    if state.last_left is None or state.last_right is None or state.ref_us is None:
-        return odometry_step(geometry, state, left_counts, right_counts, mcu_us)[0]
+    """Pure odometry for the samples between control ticks, (left_counts, right_counts,
+    mcu_us) each, oldest first: the pose integrates their count deltas, the velocities and
+    their reference stay (they are measured over the whole tick, by the ``odometry_step`` of
+    the tick's newest sample). On a fresh state the first sample only initialises; a sample
+    whose time went back re-anchors the reference, as in ``odometry_step``. The pose is the one
+    ``odometry_step`` would give sample by sample, bit for bit, without a Pose per sample."""
     g = geometry
-    left = _as_int("left_counts", left_counts) % _U32
-    right = _as_int("right_counts", right_counts) % _U32
-    now = _as_int("mcu_us", mcu_us) % _U32
-    d_left = wheel_travel(counts_delta(left, state.last_left), g.radius, g.counts_per_rev_left)
-    d_right = wheel_travel(counts_delta(right, state.last_right), g.radius, g.counts_per_rev_right)
-    pose = integrate(state.pose, d_left, d_right, g.track, g.method)
+    k_left = _TWO_PI * g.radius / g.counts_per_rev_left  # wheel_travel's factors, in its order
+    k_right = _TWO_PI * g.radius / g.counts_per_rev_right
+    pose, last_left, last_right = state.pose, state.last_left, state.last_right
+    last_us = state.last_us
     ref = (state.ref_left, state.ref_right, state.ref_us)
-    if us_delta(now, state.ref_us) < 0:
-        ref = (left, right, now)
-    # The constructor, not dataclasses.replace: this runs for every sample, 40 times a second.
-    return OdometryState(pose, left, right, now, *ref, state.v, state.w, state.w_left,
-                         state.w_right)
+    x, y, theta = pose.x, pose.y, pose.theta
+    fed = False
+    for left_counts, right_counts, mcu_us in samples:
+        fed = True
+        left = _as_int("left_counts", left_counts) % _U32
+        right = _as_int("right_counts", right_counts) % _U32
+        now = _as_int("mcu_us", mcu_us) % _U32
+        if last_left is None or last_right is None or ref[2] is None:
+            ref = (left, right, now)
+        else:
+            d_left = k_left * float(counts_delta(left, last_left))
+            d_right = k_right * float(counts_delta(right, last_right))
+            x, y, theta = _step_pose(x, y, theta, d_left, d_right, g.track, g.method)
+            theta = wrap_angle(theta)
+            if us_delta(now, ref[2]) < 0:
+                ref = (left, right, now)
+        last_left, last_right, last_us = left, right, now
+    if not fed:
+        return state
+    return OdometryState(Pose(x, y, theta), last_left, last_right, last_us, *ref, state.v,
+                         state.w, state.w_left, state.w_right)
 
 
 class Odometry:
@@ -350,9 +372,10 @@ class Odometry:
         )
         return result
 
-    def advance(self, left_counts: int, right_counts: int, mcu_us: int) -> None:
-        """Feed a sample between ticks: pose only (``odometry_advance``)."""
-        self.state = odometry_advance(self.geometry, self.state, left_counts, right_counts, mcu_us)
+    def advance(self, samples: Iterable[tuple[int, int, int]]) -> None:
+        """Feed the samples between ticks, (left, right, mcu_us) each: pose only
+        (``odometry_advance``)."""
+        self.state = odometry_advance(self.geometry, self.state, samples)
 
     def reset(self, pose: Pose | None = None) -> None:
         """Forget counters and velocities; the next sample only initialises."""

@@ -20,6 +20,9 @@ class LogSink(Protocol):
     def log(self, topic: str, payload: Mapping[str, Any], log_time_ns: int) -> None:
         """Queue one JSON-able record. ``log_time_ns``: Unix ns, never 0."""
 
+    def log_many(self, records: Sequence[tuple[str, Mapping[str, Any], int]]) -> None:
+        """Queue (topic, payload, log_time_ns) records together (a tick's)."""
+
     def rotation_due(self) -> bool:
         """A new file should start at the next tick boundary (see :meth:`rotate`)."""
 
@@ -42,6 +45,9 @@ class NullLogSink:
 
     def log(self, topic: str, payload: Mapping[str, Any], log_time_ns: int) -> None:
         self.offered += 1
+
+    def log_many(self, records: Sequence[tuple[str, Mapping[str, Any], int]]) -> None:
+        self.offered += len(records)
 
     def rotation_due(self) -> bool:
         return False

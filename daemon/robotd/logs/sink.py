@@ -31,7 +31,7 @@ import itertools
 import queue
 import threading
 import time
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -80,7 +80,8 @@ class McapLogSink(LogWriter):
         self._rotate_bytes = rotate_bytes
         self._flush_seconds = flush_seconds
         self._retry_seconds = retry_seconds
-        self._queue: queue.Queue[_Record | _Rotate | object] = queue.Queue(maxsize=queue_size)
+        self._queue: queue.Queue[_Record | list[_Record] | _Rotate | object] = queue.Queue(
+            maxsize=queue_size)
         self._on_event = on_event
         self._clock_ns = clock_ns
         self._fsync = fsync
@@ -143,6 +144,18 @@ class McapLogSink(LogWriter):
             self._queue.put_nowait(record)
         except queue.Full:
             self._drop()
+
+    def log_many(self, records: Sequence[tuple[str, Mapping[str, Any], int]]) -> None:
+        """Queue several records as one entry: one hand-over to the writer thread (one
+        wake-up of it), not one per record."""
+        batch = [self._record(topic, payload, t) for topic, payload, t in records]
+        if not self._accepting:
+            self._drop(len(batch))
+            return
+        try:
+            self._queue.put_nowait(batch)
+        except queue.Full:
+            self._drop(len(batch))
 
     def rotation_due(self) -> bool:
         return self._due is not None and self._asked == self._done

@@ -69,6 +69,8 @@ class LogWriter:
             if current is None:  # logging is off: count what comes, retry in a while
                 if isinstance(item, _Record):
                     self._drop()
+                elif isinstance(item, list):
+                    self._drop(len(item))
                 if now >= retry_at and self._due is None:
                     self._due = "retry"
                 next_flush = now + self._flush_seconds  # nothing to flush: only wake up
@@ -76,6 +78,9 @@ class LogWriter:
             try:
                 if isinstance(item, _Record):
                     self._write(current, item)
+                elif isinstance(item, list):  # a tick's records, handed over at once
+                    for record in item:
+                        self._write(current, record)
                 if now >= next_flush:
                     self._flush(current)
                     next_flush = now + self._flush_seconds

@@ -10,7 +10,7 @@ from __future__ import annotations
 import enum
 import struct
 from dataclasses import dataclass, fields
-from typing import ClassVar
+from typing import Any, ClassVar
 
 PROTOCOL_VERSION: int = 1
 BAUD = 115200
@@ -268,8 +268,8 @@ class TelemetryBatch:
 
     def newest(self) -> Telemetry:
         """The head as a Telemetry: what a single-sample frame would have said."""
-        return Telemetry(self.mcu_us, self.left, self.right, self.flags, self.last_motor_seq,
-                         self.pwm_left, self.pwm_right)
+        return _trusted(Telemetry, (self.mcu_us, self.left, self.right, self.flags,
+                                    self.last_motor_seq, self.pwm_left, self.pwm_right))
 
     def samples(self) -> tuple[tuple[int, int, int], ...]:
         """Every sample as (mcu_us, left, right), oldest first, wrapped to uint32 / int32."""
@@ -332,6 +332,17 @@ PAYLOAD_SIZES: dict[MessageType, int] = {t: s.size for t, s in _STRUCTS.items()}
 assert _BATCH_STRUCTS[MAX_BATCH].size <= MAX_PAYLOAD
 
 
+_FIELD_NAMES = {cls: tuple(f.name for f in fields(cls)) for cls in MESSAGE_CLASSES.values()}
+
+
+def _trusted(cls: type[Any], values: tuple[Any, ...]) -> Any:
+    """A message of values its wire layout already bounds: a struct code's range is exactly
+    what ``__post_init__`` checks, so decoding skips it (telemetry arrives at 10-50 Hz)."""
+    message = object.__new__(cls)
+    message.__dict__.update(zip(_FIELD_NAMES[cls], values, strict=True))
+    return message
+
+
 def payload_size(type_: MessageType, payload: bytes) -> int | None:
     """The payload length a frame of `type_` must have, given its payload (a batch's length
     follows from its count byte); None when no length fits (a count outside 1..MAX_BATCH)."""
@@ -348,9 +359,8 @@ def unpack(type_: MessageType, payload: bytes) -> Message:
     if type_ is MessageType.TELEMETRY_BATCH:
         v = _BATCH_STRUCTS[payload[BATCH_HEAD_SIZE - 1]].unpack(payload)
         steps = tuple(zip(v[8::3], v[9::3], v[10::3], strict=True))
-        return TelemetryBatch(*v[:7], steps=steps)
-    cls = MESSAGE_CLASSES[type_]
-    return cls(*_STRUCTS[type_].unpack(payload))
+        return _trusted(TelemetryBatch, (*v[:7], steps))
+    return _trusted(MESSAGE_CLASSES[type_], _STRUCTS[type_].unpack(payload))
 
 
 def configure_problem(cfg: Configure) -> str | None:

@@ -18,20 +18,21 @@ class Receiver:
     def reset(self) -> None:
         """A new connection: partial frames and the sequence expectation are forgotten."""
         self.decoder = Decoder()
-        self._seen = self.decoder.stats.as_dict()
+        self._errors_seen = (0, 0, 0)  # bad CRC, bad COBS, other decode errors
         self._last_seq: int | None = None
 
     def feed(self, data: bytes) -> list[Frame]:
         """Good frames in `data` (any chunking); never raises."""
         frames = self.decoder.feed(data)
-        stats = self.decoder.stats.as_dict()
-        delta = {k: stats[k] - self._seen[k] for k in stats}
-        self._seen = stats
+        st = self.decoder.stats
+        errors = (st.bad_crc, st.bad_cobs, st.bad_length + st.unknown_type + st.oversized)
+        crc, cobs, other = self._errors_seen
+        self._errors_seen = errors
         c = self.counters
         c.bytes_rx += len(data)
-        c.crc_errors += delta["bad_crc"]
-        c.cobs_errors += delta["bad_cobs"]
-        c.decode_errors += delta["bad_length"] + delta["unknown_type"] + delta["oversized"]
+        c.crc_errors += errors[0] - crc
+        c.cobs_errors += errors[1] - cobs
+        c.decode_errors += errors[2] - other
         return frames
 
     def track(self, frame: Frame) -> bool:
