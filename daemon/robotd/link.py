@@ -301,9 +301,11 @@ class Link:
         return seq
 
     def _apply(self, actions: Iterable[Action]) -> None:
+        sent = False
         for action in actions:
             if isinstance(action, Send):
                 self._write(action)
+                sent = True
             elif isinstance(action, Deliver):
                 self._latest = action.sample
                 if self.on_telemetry is not None:
@@ -323,9 +325,11 @@ class Link:
             elif isinstance(action, Close):
                 self._close = action
         # Wake the timer wait when the session's next deadline moved earlier (a request was
-        # sent) or it closed the connection; later deadlines are picked up on waking.
+        # sent) or it closed the connection; later deadlines are picked up on waking. Only a
+        # sent frame can move it earlier (telemetry moves the loss deadline later): the check
+        # is skipped for the telemetry that comes every tick.
         wake = self._wake
-        if wake is not None and not wake.done():
+        if wake is not None and not wake.done() and (sent or self._close is not None):
             deadline = self.session.next_deadline
             earlier = deadline is not None and (
                 self._waiting_until is None or deadline < self._waiting_until
