@@ -439,8 +439,8 @@ def startup(ctx: Context) -> list[Figure]:
     floor = statistics.median(zenoh_floor)
     others = ", ".join(f"{x:.2f}" for x in ctx.ready_times)
     return [
-        Figure("robotd_start_to_ready", statistics.median(ready), "s", "< 1.5 s", floor,
-               below(1.5), f"median of {runs} (READY over NOTIFY_SOCKET, logging on); "
+        Figure("robotd_start_to_ready", statistics.median(ready), "s", "<= 0.3 s quiet", floor,
+               at_most(0.3), f"median of {runs} (READY over NOTIFY_SOCKET, logging on); "
                f"runs {', '.join(f'{x:.2f}' for x in ready)}"
                + (f"; other starts this run {others}" if others else "")),
         Figure("robotctl_status_wall", statistics.median(status_times), "s", "< 0.5 s", floor,
