@@ -50,9 +50,9 @@ class SerialSettings(BaseModel):
         "sample in one frame); older firmware sends one Telemetry per sample",
     )
     batch_lead_ms: int = Field(
-        default=10, ge=1, le=50,
-        description="the batch is sent this long before the next MotorCommand is due: room "
-        "for its transmission and the host's wake-up",
+        default=25, ge=1, le=50,
+        description="the batch is started this long before the next MotorCommand is due: "
+        "room for the command's latency, the frame's 5 ms on the wire and a late tick",
     )
 
 

@@ -14,6 +14,7 @@ from robotd.protocol import (
     Hello,
     MessageType,
     MotorCommand,
+    ResetCounts,
     Telemetry,
     TelemetryBatch,
     TelemetryFlags,
@@ -113,6 +114,27 @@ def test_configure_batch_sends_the_held_samples_before_its_ack() -> None:
     assert isinstance(held, TelemetryBatch) and len(held.samples()) == 2
     assert ack == Ack(int(MessageType.CONFIGURE_BATCH), seq)
     assert all(isinstance(m, Telemetry) for m in w.messages(0.1))
+
+
+def test_reset_counts_sends_the_held_samples_before_its_ack() -> None:
+    w = batching_wire()
+    w.send(MotorCommand(120, 120))
+    w.messages(0.05)
+    seq = w.send(ResetCounts())
+    held, ack = w.messages()
+    assert isinstance(held, TelemetryBatch) and held.left > 0
+    assert ack == Ack(int(MessageType.RESET_COUNTS), seq)
+    (after,) = of(TelemetryBatch, w.messages(0.1))
+    assert after.samples()[0][1] < held.left  # counts restarted from 0 after the Ack
+
+
+def test_a_flushed_frame_carries_the_status_of_its_newest_sample() -> None:
+    w = batching_wire(frame_ms=1000, lead_ms=0)
+    w.messages(0.05)  # samples held, taken before any command
+    w.send(MotorCommand(80, -80))
+    w.send(ConfigureBatch(0, 0))
+    held = of(TelemetryBatch, w.messages())[0]
+    assert (held.last_motor_seq, held.pwm_left, held.pwm_right) == (0, 0, 0)
 
 
 def test_rx_error_and_reboot_in_batches() -> None:

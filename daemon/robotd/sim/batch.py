@@ -1,14 +1,18 @@
 """The firmware's telemetry batches (spec §3, ConfigureBatch), over device time in µs.
 
 Sans-I/O and shared by nothing else: ``SimDevice`` asks it what to send; the firmware implements
-the same three rules in C. A sample is ``(mcu_us, left, right)``.
+the same three rules in C (``rb_batcher`` in firmware/robot_base/protocol.c). A sample is
+``(mcu_us, left, right, ...)``: what follows the counts (the device's status at the sample)
+rides along.
 """
 
 from __future__ import annotations
 
+from typing import Any
+
 from robotd.protocol import MAX_BATCH
 
-Sample = tuple[int, int, int]
+Sample = tuple[Any, ...]
 
 _U32 = 1 << 32
 _STEP_US_MAX = 0xFFFF
@@ -88,6 +92,10 @@ class Batcher:
         newest held one was taken now)."""
         frames = [] if fresh is None else self.sampled(fresh, now_us)
         return frames + ([self._frame(now_us)] if self.held else [])
+
+    def flush(self, now_us: int) -> list[list[Sample]]:
+        """The held samples as a frame of their own, now (before a ResetCounts' Ack)."""
+        return [self._frame(now_us)] if self.held else []
 
     def _frame(self, now_us: int) -> list[Sample]:
         frame, self.held = self.held, []

@@ -278,18 +278,20 @@ class SimDevice:
             self._send_batches(self.batcher.due(None if sampled else self._sample(), now))
 
     def _sample(self) -> Sample:
+        """(mcu_us, left, right, the status at this sample) (flags are taken when sent)."""
         left, right = self.counts()
         self.counters.samples_taken += 1
-        return (self.mcu_us, left, right)
+        return (self.mcu_us, left, right, (self.last_motor_seq, self.pwm[0], self.pwm[1]))
 
     def _send_batches(self, frames: list[list[Sample]]) -> None:
         for samples in frames:
             self._send_telemetry(samples[-1], batch=samples)
 
     def _send_telemetry(self, newest: Sample, *, batch: list[Sample] | tuple[()]) -> None:
-        """A Telemetry of `newest`, or the TelemetryBatch of `batch`, with the status now."""
-        mcu_us, left, right = newest
-        status = (int(self.flags), self.last_motor_seq, self.pwm[0], self.pwm[1])
+        """A Telemetry of `newest`, or the TelemetryBatch of `batch`: the status at the newest
+        sample, the flags now."""
+        mcu_us, left, right, (last_motor_seq, pwm_left, pwm_right) = newest
+        status = (int(self.flags), last_motor_seq, pwm_left, pwm_right)
         if batch:
             self._send(TelemetryBatch(mcu_us, left, right, *status, steps=steps(list(batch))))
         else:
@@ -380,6 +382,8 @@ class SimDevice:
         elif isinstance(message, Ping):
             self._send(Pong(token=message.token))
         elif isinstance(message, ResetCounts):
+            # Samples with the old counts go before the Ack, those after it have the new ones.
+            self._send_batches(self.batcher.flush(self.sim_us))
             self.count_offset = self._raw_counts()
             self._send(Ack(acked_type=int(MessageType.RESET_COUNTS), acked_seq=seq))
 
