@@ -62,7 +62,7 @@ def start_log_sink(
         on_event=on_event,
         budget=Budget(cfg.max_total_bytes, cfg.min_free_bytes),
         profile=log_profile(settings),
-        message_index=cfg.message_index or cfg.profile == "ros2",
+        message_index=cfg.message_index,
     )
     # a killed file's salvage must not hold up control
     sink.start(first=first, salvage_in_background=True)

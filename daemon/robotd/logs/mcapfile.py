@@ -78,7 +78,9 @@ class OpenFile:
             indexes = IndexType.CHUNK | IndexType.ATTACHMENT | IndexType.METADATA
             self.writer = Writer(
                 self.stream, chunk_size=CHUNK_SIZE_CAP, compression=CompressionType.ZSTD,
-                index_types=indexes | IndexType.MESSAGE if message_index else indexes,
+                # rosbag2's readers (and rosbags) want message indexes: another profile has them.
+                index_types=indexes | IndexType.MESSAGE
+                if message_index or profile is not None else indexes,
             )
             self.writer.start(profile="" if profile is None else profile.mcap_profile,
                               library=f"robotd/{__version__}")
