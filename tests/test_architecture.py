@@ -23,7 +23,7 @@ REPO = Path(__file__).resolve().parents[1]
 ROBOTD = REPO / "daemon" / "robotd"
 PACKAGES = {"robotd": ROBOTD, "robotctl": REPO / "clients" / "robotctl"}
 # Libraries of the imperative shell: none of them may load with a pure module.
-SHELL_ONLY = ("asyncio", "zenoh", "serial", "serial_asyncio", "mcap", "foxglove", "websockets",
+SHELL_ONLY = ("asyncio", "zenoh", "serial", "mcap", "foxglove", "websockets",
               "rclpy", "rosbags")
 
 

@@ -1,4 +1,4 @@
-"""The asyncio serial link to the robot base (pyserial-asyncio): transport, timers, futures.
+"""The asyncio serial link to the robot base: the port (``serial_port``), timers, futures.
 
 ``Link.run()`` is one task of the daemon's TaskGroup: it opens the port, feeds every byte and
 every timer expiry to the sans-I/O ``LinkSession`` (``robotd.protocol.session``, which decides
@@ -19,7 +19,6 @@ from collections.abc import Callable, Iterable
 from typing import Any, NoReturn
 
 import serial
-import serial_asyncio
 
 from robotd.protocol import BAUD, Ack, Configure, ConfigureBatch, Hello, MotorCommand
 from robotd.protocol.actions import (
@@ -37,6 +36,7 @@ from robotd.protocol.actions import (
 )
 from robotd.protocol.firmware import FirmwareReport
 from robotd.protocol.session import LinkSession
+from robotd.serial_port import SerialPort
 
 __all__ = ["Link", "LinkCounters", "LinkError", "LinkState", "TelemetrySample"]
 
@@ -50,19 +50,6 @@ class LinkError(Exception):
 StateCallback = Callable[[bool, str], None]
 TelemetryCallback = Callable[[TelemetrySample], None]
 EventCallback = Callable[[str, str], None]
-
-
-class _SerialProtocol(asyncio.Protocol):
-    def __init__(self, link: Link) -> None:
-        self.link = link
-        self.lost: asyncio.Future[Exception | None] = asyncio.get_running_loop().create_future()
-
-    def data_received(self, data: bytes) -> None:
-        self.link._on_data(data)
-
-    def connection_lost(self, exc: Exception | None) -> None:
-        if not self.lost.done():
-            self.lost.set_result(exc)
 
 
 class Link:
@@ -116,7 +103,7 @@ class Link:
         self.on_telemetry = on_telemetry
         self.on_event = on_event
         self._latest: TelemetrySample | None = None
-        self._transport: asyncio.Transport | None = None
+        self._transport: SerialPort | None = None
         self._futures: dict[int, asyncio.Future[Ack]] = {}
         self._close: Close | None = None  # the session ended this connection
         self._wake: asyncio.Future[None] | None = None  # cut the current timer wait short
@@ -224,28 +211,21 @@ class Link:
     async def _connection(self) -> tuple[bool, bool]:
         """One connection's life: (was it up, was the device incompatible)."""
         self._apply(self.session.opening(time.monotonic()))
-        loop = asyncio.get_running_loop()
         try:
-            transport, protocol = await serial_asyncio.create_serial_connection(
-                loop,
-                lambda: _SerialProtocol(self),
-                self.port,
-                baudrate=self.baudrate,
-                exclusive=True,
-            )
+            port = SerialPort(self.port, self.baudrate, self._on_data)
         except (OSError, serial.SerialException, ValueError) as e:
             reason = f"cannot open {self.port}: {_short(e)}"
             self._apply(self.session.open_failed(reason, time.monotonic()))
             return False, False
-        self._transport = transport  # type: ignore[assignment]
+        self._transport = port
         self._latest = None
         self._close = None
         with contextlib.suppress(serial.SerialException, OSError, termios.error):
-            transport.serial.reset_input_buffer()  # type: ignore[attr-defined]
+            port.serial.reset_input_buffer()
         connects = self.counters.connects
         try:
             self._apply(self.session.connected(time.monotonic()))
-            reason = await self._serve(protocol.lost)  # type: ignore[attr-defined]
+            reason = await self._serve(port.lost)
         except BaseException:
             self._shutdown("link stopped")  # cancelled: zero while the port is still open
             raise

@@ -25,8 +25,8 @@ MAX_GOAL_DISTANCE = 1000.0
 MAX_PAYLOAD_BYTES = 64 * 1024
 """Inputs larger than this are rejected unread (a bus is not a way to exhaust the daemon)."""
 
-_INPUT = ConfigDict(extra="forbid", allow_inf_nan=False, strict=True, frozen=True)
-_OUTPUT = ConfigDict(extra="forbid", allow_inf_nan=False)
+_INPUT = ConfigDict(extra="forbid", allow_inf_nan=False, strict=True, frozen=True, defer_build=True)
+_OUTPUT = ConfigDict(extra="forbid", allow_inf_nan=False, defer_build=True)
 
 Finite = float  # with allow_inf_nan=False on every model, a float field is finite
 
