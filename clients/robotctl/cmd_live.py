@@ -84,14 +84,17 @@ def _fmt_pose(odom: dict[str, Any] | None) -> str:
 def format_status(name: str, status: dict[str, Any], odom: dict[str, Any] | None) -> list[str]:
     """Human-readable lines of one status message (and the latest odom)."""
     link = status.get("link")
+    telemetry = ""
     if isinstance(link, dict):
         link_text = f"{link.get('state', '?')} {link.get('port', '')} ({link.get('reason', '')})"
+        telemetry = ("  telemetry one batch per tick" if link.get("batches")
+                     else "  telemetry one frame per sample")
     else:
         link_text = str(link)
     lines = [
         f"robot     {name}  mode {status.get('mode', '?')}  sim {status.get('sim', '?')}",
         f"link      {link_text}",
-        f"firmware  {status.get('firmware', '?')}",
+        f"firmware  {status.get('firmware', '?')}{telemetry}",
         f"pose      {_fmt_pose(odom)}",
     ]
     loop = status.get("loop")

@@ -106,3 +106,14 @@ def test_unreachable_daemon_exits_1_and_says_where(free_port: int, argv: list[st
     assert proc.returncode == 1, proc.stderr
     assert f"127.0.0.1:{free_port}" in proc.stderr
     assert "Traceback" not in proc.stderr
+
+
+@pytest.mark.parametrize(("batches", "text"), [(True, "telemetry one batch per tick"),
+                                                (False, "telemetry one frame per sample")])
+def test_status_says_how_telemetry_comes(batches: bool, text: str) -> None:
+    from robotctl.cmd_live import format_status
+
+    status = {"mode": "idle", "firmware": "1.1.0",
+              "link": {"state": "up", "port": "/dev/x", "reason": "ok", "batches": batches}}
+    assert any(line.startswith("firmware  1.1.0") and text in line
+               for line in format_status("bot", status, None))
