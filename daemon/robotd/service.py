@@ -51,8 +51,10 @@ log = logging.getLogger("robotd")
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
 SERIAL_PENDING_MAX = 1000
-SAMPLES_PENDING_MAX = 1000  # a stalled loop drops the oldest: odometry takes a longer chord
 """Telemetry frames kept for the next tick's log record at most."""
+SAMPLES_PENDING_MAX = 1000
+"""Encoder samples kept for the next tick at most: a stalled loop drops the oldest (the pose
+then takes one longer chord over the gap)."""
 ELECTION_SETTLE_S = 0.3
 """How long a connected daemon watches for twins' instance tokens before it takes the name."""
 
