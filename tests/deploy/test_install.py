@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import hashlib
 import os
+import shutil
 import subprocess
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -165,10 +167,21 @@ def test_bad_arguments_are_refused(tmp_path: Path, spy: Path, args: list[str], c
 
 
 def test_the_real_root_needs_root() -> None:
-    # Root (as in CI) runs it as nobody: what an ordinary user would see.
-    nobody = ("setpriv", "--reuid=65534", "--regid=65534", "--clear-groups", "--")
-    done = run("--no-venv", as_user=nobody if os.geteuid() == 0 else ())
-    assert done.returncode == 1
+    if os.geteuid() != 0:
+        done = run("--no-venv")
+    else:
+        # Root (as in CI) runs it as nobody: what an ordinary user would see. Nobody may not
+        # reach the checkout (a clone in a 0700 directory): a readable copy of the script.
+        nobody = ("setpriv", "--reuid=65534", "--regid=65534", "--clear-groups", "--")
+        with tempfile.TemporaryDirectory() as tmp:
+            copy = Path(tmp) / "deploy" / "install.sh"
+            copy.parent.mkdir()
+            shutil.copy(INSTALL, copy)
+            for path in (Path(tmp), copy.parent, copy):
+                path.chmod(0o755)
+            done = subprocess.run([*nobody, "bash", str(copy), "--no-venv"],
+                                  capture_output=True, text=True, timeout=60, check=False)
+    assert done.returncode == 1, done.stderr
     assert "needs root" in done.stderr
 
 
