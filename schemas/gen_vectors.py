@@ -149,7 +149,8 @@ ENCODE_CASES: list[tuple[str, Message, int]] = [
 Sample = tuple[int, int, int]  # (mcu_us, left, right) as on the wire: uint32, int32, int32
 # (name, samples oldest first, (flags, last_motor_seq, pwm_left, pwm_right) at the newest, seq).
 # The samples are stated by hand; the generator derives the steps by differencing them (what a
-# device does) and checks that TelemetryBatch.samples() rebuilds them (what a host does).
+# device does: TelemetryBatch.from_samples) and checks that TelemetryBatch.samples() rebuilds
+# them (what a host does).
 BatchCase = tuple[str, list[Sample], tuple[int, int, int, int], int]
 BATCH_CASES: list[BatchCase] = [
     ("telemetry_batch_one_sample", [(90_000, 120, -118)], (0, 3, 150, 150), 30),
@@ -177,22 +178,9 @@ BATCH_CASES: list[BatchCase] = [
 ]
 
 
-def _wrap(value: int, bits: int) -> int:
-    half = 1 << (bits - 1)
-    return (value + half) % (1 << bits) - half
-
-
 def batch_of(samples: list[Sample], status: tuple[int, int, int, int]) -> TelemetryBatch:
     """The TelemetryBatch a device sends for these samples (oldest first)."""
-    newest = samples[-1]
-    steps = []
-    for older, newer in zip(reversed(samples[:-1]), reversed(samples[1:]), strict=True):
-        step = ((newer[0] - older[0]) % 2**32, _wrap(newer[1] - older[1], 32),
-                _wrap(newer[2] - older[2], 32))
-        steps.append(step)  # TelemetryBatch checks each fits its u16/i16 field
-    flags, last_motor_seq, pwm_left, pwm_right = status
-    batch = TelemetryBatch(*newest, flags, last_motor_seq, pwm_left, pwm_right,
-                           steps=tuple(steps))
+    batch = TelemetryBatch.from_samples(samples, *status)  # each step checked for its u16/i16
     if list(batch.samples()) != samples:
         raise SystemExit(f"TelemetryBatch.samples() {batch.samples()} != {samples}")
     return batch

@@ -20,7 +20,7 @@ from robotd.protocol import (
     TelemetryFlags,
 )
 from robotd.sim import SimDevice
-from robotd.sim.batch import Batcher, steps
+from robotd.sim.batch import Batcher
 from tests.sim.test_device import Wire, of
 
 
@@ -152,10 +152,13 @@ def test_rx_error_and_reboot_in_batches() -> None:
 
 def test_batcher_steps_and_wrap() -> None:
     samples = [(0xFFFF_FFF0, 0x7FFF_FFFF, -5), (10, -0x8000_0000, 5)]
-    assert steps(samples) == ((26, 1, 10),)
+    batch = TelemetryBatch.from_samples(samples, 0, 0, 0, 0)
+    assert batch.steps == ((26, 1, 10),)
+    assert batch.samples() == tuple(samples)
     b = Batcher()
     assert b.due_us() is None and b.sampled((0, 0, 0), 0) == []
-    assert b.configure(100, 10, 0) == [(0, 0, 0)]  # held from before: sent first
+    assert b.flush(0) == [[(0, 0, 0)]]  # held from before: sent first
+    b.configure(100, 10, 0)
     assert b.due_us() == 100_000  # F after the previous frame (the ConfigureBatch's moment)
     b.motor_command(5_000)
     b.motor_command(50_000)  # the newest command after a frame sets the due time

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import enum
 import struct
+from collections.abc import Sequence
 from dataclasses import dataclass, fields
 from typing import Any, ClassVar
 
@@ -21,7 +22,7 @@ MAX_PAYLOAD: int = 64
 HEADER_SIZE = 2
 CRC_SIZE = 2
 MIN_FRAME = HEADER_SIZE + CRC_SIZE
-MAX_FRAME = HEADER_SIZE + MAX_PAYLOAD + CRC_SIZE  # 36 raw bytes
+MAX_FRAME = HEADER_SIZE + MAX_PAYLOAD + CRC_SIZE  # 68 raw bytes
 MAX_ENCODED = MAX_FRAME + 1  # COBS adds 1 byte per started 254 bytes: 69, plus the 0x00 delimiter
 
 # Valid Configure ranges (the device answers Error BAD_VALUE outside them).
@@ -228,10 +229,17 @@ def _wrap_i32(value: int) -> int:
     return (value + 0x8000_0000) % _U32 - 0x8000_0000
 
 
+def batch_step(older: Sequence[int], newer: Sequence[int]) -> tuple[int, int, int]:
+    """The step back from sample `newer` to `older`, each (mcu_us, left, right, ...): what a
+    TelemetryBatch carries (a device batches `older` only if it fits the step's u16/i16)."""
+    return ((newer[0] - older[0]) % _U32, _wrap_i32(newer[1] - older[1]),
+            _wrap_i32(newer[2] - older[2]))
+
+
 @dataclass(frozen=True)
 class TelemetryBatch:
-    """The samples of several sampling periods in one frame (sent when ConfigureBatch asked for
-    more than 1). The head is the newest sample and the device's status at that sample, laid
+    """The samples of several sampling periods in one frame (sent while a ConfigureBatch has
+    batches on). The head is the newest sample and the device's status at that sample, laid
     out as Telemetry; ``steps`` go back in time from it, newest first: step k is
     (dt_us, d_left, d_right) from the sample after it (mcu_us and counts wrap like Telemetry's)."""
 
@@ -259,6 +267,18 @@ class TelemetryBatch:
             for label, value, code in zip(("dt_us", "d_left", "d_right"), step,
                                           BATCH_STEP_LAYOUT, strict=True):
                 _check_int(f"{name}.steps[{k}].{label}", value, code)
+
+    @classmethod
+    def from_samples(cls, samples: Sequence[Sequence[int]], flags: int, last_motor_seq: int,
+                     pwm_left: int, pwm_right: int) -> TelemetryBatch:
+        """The batch of `samples`, (mcu_us, left, right, ...) each, oldest first, with the
+        status of the newest: the inverse of :meth:`samples`."""
+        newest = samples[-1]
+        steps = tuple(batch_step(older, newer)
+                      for older, newer in zip(reversed(samples[:-1]), reversed(samples[1:]),
+                                              strict=True))
+        return cls(newest[0], newest[1], newest[2], flags, last_motor_seq, pwm_left, pwm_right,
+                   steps=steps)
 
     def pack(self) -> bytes:
         flat = [v for step in self.steps for v in step]

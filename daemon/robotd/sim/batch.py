@@ -10,37 +10,19 @@ from __future__ import annotations
 
 from typing import Any
 
-from robotd.protocol import MAX_BATCH
+from robotd.protocol import MAX_BATCH, batch_step
 
 Sample = tuple[Any, ...]
 
-_U32 = 1 << 32
 _STEP_US_MAX = 0xFFFF
 _STEP_COUNTS = (-0x8000, 0x7FFF)
 
 
 def _fits(older: Sample, newer: Sample) -> bool:
     """Can `older` be written as a step back from `newer` (u16 µs, i16 counts)?"""
-    dt = (newer[0] - older[0]) % _U32
+    dt, d_left, d_right = batch_step(older, newer)
     lo, hi = _STEP_COUNTS
-    return (
-        dt <= _STEP_US_MAX
-        and lo <= _i32(newer[1] - older[1]) <= hi
-        and lo <= _i32(newer[2] - older[2]) <= hi
-    )
-
-
-def _i32(value: int) -> int:
-    return (value + 0x8000_0000) % _U32 - 0x8000_0000
-
-
-def steps(samples: list[Sample]) -> tuple[tuple[int, int, int], ...]:
-    """TelemetryBatch steps for `samples` (oldest first), newest first, as the wire has them."""
-    out = []
-    for older, newer in zip(reversed(samples[:-1]), reversed(samples[1:]), strict=True):
-        out.append(((newer[0] - older[0]) % _U32, _i32(newer[1] - older[1]),
-                    _i32(newer[2] - older[2])))
-    return tuple(out)
+    return dt <= _STEP_US_MAX and lo <= d_left <= hi and lo <= d_right <= hi
 
 
 class Batcher:
@@ -57,12 +39,10 @@ class Batcher:
     def on(self) -> bool:
         return self.frame_period_us > 0
 
-    def configure(self, frame_period_ms: int, lead_ms: int, now_us: int) -> list[Sample]:
-        """Apply a valid ConfigureBatch; returns the held samples, to be sent first."""
-        held, self.held = self.held, []
+    def configure(self, frame_period_ms: int, lead_ms: int, now_us: int) -> None:
+        """Apply a valid ConfigureBatch (after :meth:`flush`: what is held goes first)."""
         self.frame_period_us, self.lead_us = frame_period_ms * 1000, lead_ms * 1000
         self._last_frame_us, self._command_due_us = now_us, None
-        return held
 
     def motor_command(self, now_us: int) -> None:
         """The newest MotorCommand since the last frame sets when the next one is due."""
@@ -94,7 +74,8 @@ class Batcher:
         return frames + ([self._frame(now_us)] if self.held else [])
 
     def flush(self, now_us: int) -> list[list[Sample]]:
-        """The held samples as a frame of their own, now (before a ResetCounts' Ack)."""
+        """The held samples as a frame of their own, now (before a ConfigureBatch or a
+        ResetCounts is answered)."""
         return [self._frame(now_us)] if self.held else []
 
     def _frame(self, now_us: int) -> list[Sample]:

@@ -48,7 +48,7 @@ from robotd.protocol import (
 from robotd.protocol.messages import MAX_ENCODED, MIN_FRAME
 
 from . import plant
-from .batch import Batcher, Sample, steps
+from .batch import Batcher, Sample
 from .plant import PlantInput, PlantParams, PlantState, Pose
 from .wiring import Wiring
 
@@ -271,7 +271,7 @@ class SimDevice:
                 if self.batcher.on:
                     self._send_batches(self.batcher.sampled(sampled, now))
                 else:
-                    self._send_telemetry(sampled, batch=())
+                    self._send_telemetry(sampled)
         due = self.batcher.due_us()
         if due is not None and now >= due and not self.stall_telemetry:
             # A sample scheduled for this very moment is the fresh one the frame ends with.
@@ -284,18 +284,16 @@ class SimDevice:
         return (self.mcu_us, left, right, (self.last_motor_seq, self.pwm[0], self.pwm[1]))
 
     def _send_batches(self, frames: list[list[Sample]]) -> None:
+        """A TelemetryBatch per frame: the status at its newest sample, the flags now."""
         for samples in frames:
-            self._send_telemetry(samples[-1], batch=samples)
+            self._sent_frame(TelemetryBatch.from_samples(samples, int(self.flags), *samples[-1][3]))
 
-    def _send_telemetry(self, newest: Sample, *, batch: list[Sample] | tuple[()]) -> None:
-        """A Telemetry of `newest`, or the TelemetryBatch of `batch`: the status at the newest
-        sample, the flags now."""
-        mcu_us, left, right, (last_motor_seq, pwm_left, pwm_right) = newest
-        status = (int(self.flags), last_motor_seq, pwm_left, pwm_right)
-        if batch:
-            self._send(TelemetryBatch(mcu_us, left, right, *status, steps=steps(list(batch))))
-        else:
-            self._send(Telemetry(mcu_us, left, right, *status))
+    def _send_telemetry(self, sample: Sample) -> None:
+        mcu_us, left, right, status = sample
+        self._sent_frame(Telemetry(mcu_us, left, right, int(self.flags), *status))
+
+    def _sent_frame(self, message: Telemetry | TelemetryBatch) -> None:
+        self._send(message)
         self.counters.telemetry_sent += 1
         self.flags &= ~TelemetryFlags.RX_ERROR  # "since the previous Telemetry"
 
@@ -375,9 +373,9 @@ class SimDevice:
             if configure_batch_problem(message) is not None:
                 self._reject(message, seq, ErrorCode.BAD_VALUE)
                 return
-            held = self.batcher.configure(message.frame_period_ms, message.lead_ms, self.sim_us)
-            if held:  # the samples held go first, as the batch they were meant for
-                self._send_batches([held])
+            # The samples held go first, as the batch they were meant for.
+            self._send_batches(self.batcher.flush(self.sim_us))
+            self.batcher.configure(message.frame_period_ms, message.lead_ms, self.sim_us)
             self._send(Ack(acked_type=int(MessageType.CONFIGURE_BATCH), acked_seq=seq))
         elif isinstance(message, Ping):
             self._send(Pong(token=message.token))
