@@ -28,15 +28,6 @@ from .harness import Client, running_daemon
 
 
 @pytest.fixture(scope="module")
-def sim(tmp_path_factory: pytest.TempPathFactory) -> Iterator[SimBase]:
-    base = SimBase(link_path=tmp_path_factory.mktemp("sim") / "robot-base").start()
-    try:
-        yield base
-    finally:
-        base.close()
-
-
-@pytest.fixture(scope="module")
 def robot(
     sim: SimBase, tmp_path_factory: pytest.TempPathFactory
 ) -> Iterator[tuple[Robotd, Client]]:

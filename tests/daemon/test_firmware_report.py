@@ -30,15 +30,6 @@ DETECT_TICKS = 5
 
 
 @pytest.fixture(scope="module")
-def sim(tmp_path_factory: pytest.TempPathFactory) -> Iterator[SimBase]:
-    base = SimBase(link_path=tmp_path_factory.mktemp("sim") / "robot-base").start()
-    try:
-        yield base
-    finally:
-        base.close()
-
-
-@pytest.fixture(scope="module")
 def robot(
     sim: SimBase, tmp_path_factory: pytest.TempPathFactory
 ) -> Iterator[tuple[Robotd, Client]]:
