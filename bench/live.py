@@ -6,6 +6,7 @@ the same run, stops everything, and returns :class:`~bench.report.Figure` s.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import random
@@ -13,7 +14,7 @@ import statistics
 import subprocess
 import tempfile
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -79,6 +80,17 @@ class Context:
 
 def key(leaf: str) -> str:
     return f"robot/{NAME}/{leaf}"
+
+
+@contextlib.contextmanager
+def _worker(*args: str) -> Iterator[Worker]:
+    """A bench worker, ready, killed on leaving."""
+    w = Worker(*args)
+    try:
+        w.wait_ready()
+        yield w
+    finally:
+        w.kill()
 
 
 def _status_after(
@@ -159,60 +171,65 @@ def lateness(ctx: Context) -> list[Figure]:
 def pipeline(ctx: Context) -> list[Figure]:
     duration = 120.0 if ctx.long else 20.0
     warmup = 2.0
+    lifetime = str(duration + warmup + 20)
     d, sim = ctx.sim_daemon("pipeline", duration + 60)
-    idle: Worker | None = None
-    skeleton: Worker | None = None
-    zport = free_port()
-    try:
+    zport, sport = free_port(), free_port()
+    with contextlib.ExitStack() as stack:
+        stack.callback(sim.kill)
+        stack.callback(lambda: ctx.logs.extend(d.logs()))
+        stack.callback(d.stop)
         ctx.ready_times.append(d.start())
-        idle = Worker("idle", "--listen", endpoint(free_port()), "--duration",
-                      str(duration + warmup + 20))
-        idle.wait_ready()
-        skeleton = Worker("skeleton", "--listen", endpoint(free_port()), "--duration",
-                          str(duration + warmup + 20))
-        skeleton.wait_ready()
-        with bus_client(d.endpoint) as session:
-            status, odom = Recorder(), Recorder()
-            session.declare_subscriber(key("status"), status)
-            session.declare_subscriber(key("odom"), odom)
-            teleop = Worker("flood", "--connect", d.endpoint, "--key", key("cmd_vel"),
-                            "--rate", "10", "--duration", str(duration + warmup + 3),
-                            "--linear", "0.2", "--wave", "0.8")
-            teleop.wait_ready()
-            if not wait_until(lambda: bool(odom.samples), 5):
-                raise RuntimeError("no odom from the daemon")
-            size = len(odom.samples[-1][2])
-            zpub = Worker("zpub", "--listen", endpoint(zport), "--key", "bench/raw",
-                          "--rate", "10", "--duration", str(duration), "--size", str(size),
-                          "--settle", "1.0")
-            zpub.wait_ready()
-            with bus_client(endpoint(zport)) as raw_session:
-                raw = Recorder()
-                raw_session.declare_subscriber("bench/raw", raw)
-                time.sleep(warmup)
-                m0, s0 = _status_after(status, time.monotonic())
-                c0 = (cpu_sched_seconds(d.pid), cpu_sched_seconds(idle.pid),
-                      cpu_stat_seconds(d.pid), cpu_stat_seconds(idle.pid),
-                      cpu_main_thread_seconds(d.pid), cpu_sched_seconds(skeleton.pid))
-                n_odom0 = len(odom.samples)
-                time.sleep(duration - 1.0)
-                m1, s1 = _status_after(status, time.monotonic())
-                c1 = (cpu_sched_seconds(d.pid), cpu_sched_seconds(idle.pid),
-                      cpu_stat_seconds(d.pid), cpu_stat_seconds(idle.pid),
-                      cpu_main_thread_seconds(d.pid), cpu_sched_seconds(skeleton.pid))
-                rss_d, rss_s = rss_bytes(d.pid), rss_bytes(skeleton.pid)
-                odom_samples = odom.samples[n_odom0:]
-                zpub.result(duration + 30)
-                raw_samples = list(raw.samples)
-            teleop.kill()
-    finally:
-        if idle is not None:
-            idle.kill()
-        if skeleton is not None:
-            skeleton.kill()
-        d.stop()
-        sim.kill()
-        ctx.logs += d.logs()
+        idle = stack.enter_context(_worker("idle", "--listen", endpoint(free_port()),
+                                           "--duration", lifetime))
+        bare = stack.enter_context(_worker("skeleton", "--listen", endpoint(free_port()),
+                                           "--duration", lifetime))
+        # The floor: the skeleton with the daemon's wake-ups (its own simulated base, its own
+        # teleop, a subscriber on its odom), so both sides do the same I/O per tick.
+        skel_link = ctx.dir("pipeline-skeleton") / "robot-base"
+        stack.enter_context(_worker("sim", "--link", str(skel_link), "--duration", lifetime))
+        skeleton = stack.enter_context(_worker(
+            "skeleton", "--listen", endpoint(sport), "--duration", lifetime,
+            "--link", str(skel_link), "--cmd-key", "bench/skeleton/cmd_vel"))
+        session = stack.enter_context(bus_client(d.endpoint))
+        status, odom, skel_odom = Recorder(), Recorder(), Recorder()
+        session.declare_subscriber(key("status"), status)
+        session.declare_subscriber(key("odom"), odom)
+        skel_session = stack.enter_context(bus_client(endpoint(sport)))
+        skel_session.declare_subscriber("bench/skeleton/odom", skel_odom)
+        teleop_args = ("--rate", "10", "--duration", str(duration + warmup + 3),
+                       "--linear", "0.2", "--wave", "0.8")
+        stack.enter_context(_worker("flood", "--connect", d.endpoint, "--key", key("cmd_vel"),
+                                    *teleop_args))
+        stack.enter_context(_worker("flood", "--connect", endpoint(sport), "--key",
+                                    "bench/skeleton/cmd_vel", *teleop_args))
+        if not wait_until(lambda: bool(odom.samples) and bool(skel_odom.samples), 5):
+            raise RuntimeError("no odom from the daemon or the skeleton")
+        size = len(odom.samples[-1][2])
+        zpub = Worker("zpub", "--listen", endpoint(zport), "--key", "bench/raw",
+                      "--rate", "10", "--duration", str(duration), "--size", str(size),
+                      "--settle", "1.0")
+        zpub.wait_ready()
+        raw_session = stack.enter_context(bus_client(endpoint(zport)))
+        raw = Recorder()
+        raw_session.declare_subscriber("bench/raw", raw)
+        time.sleep(warmup)
+
+        def cpu() -> tuple[float, ...]:
+            return (cpu_sched_seconds(d.pid), cpu_sched_seconds(idle.pid),
+                    cpu_stat_seconds(d.pid), cpu_stat_seconds(idle.pid),
+                    cpu_main_thread_seconds(d.pid), cpu_sched_seconds(skeleton.pid),
+                    cpu_sched_seconds(bare.pid))
+
+        m0, s0 = _status_after(status, time.monotonic())
+        c0 = cpu()
+        n_odom0 = len(odom.samples)
+        time.sleep(duration - 1.0)
+        m1, s1 = _status_after(status, time.monotonic())
+        c1 = cpu()
+        rss_d, rss_s = rss_bytes(d.pid), rss_bytes(skeleton.pid)
+        odom_samples = odom.samples[n_odom0:]
+        zpub.result(duration + 30)
+        raw_samples = list(raw.samples)
     _link_up(s0, s1)
     ticks = s1["loop"]["ticks"] - s0["loop"]["ticks"]
     wall = m1 - m0
@@ -220,6 +237,7 @@ def pipeline(ctx: Context) -> list[Figure]:
     d_stat, i_stat = c1[2] - c0[2], c1[3] - c0[3]
     per_tick = (d_cpu - i_cpu) / ticks * 1e6
     skeleton_tick = (c1[5] - c0[5] - i_cpu) / (wall * 10.0) * 1e6  # its own 10 Hz, minus idle
+    bare_tick = (c1[6] - c0[6] - i_cpu) / (wall * 10.0) * 1e6
     odom_lat = [(w - json.loads(p)["stamp"]) * 1e3 for w, _m, p in odom_samples]
     raw_lat = [(w - json.loads(p)["stamp"]) * 1e3 for w, _m, p in raw_samples]
     o, r = summary(odom_lat), summary(raw_lat)
@@ -232,7 +250,9 @@ def pipeline(ctx: Context) -> list[Figure]:
                 f"{_fmt_ms(s1['loop']['work'])} ms; utime+stime "
                 f"{(d_stat - i_stat) / ticks * 1e6:.0f} us/tick (10 ms resolution); idle "
                 f"{i_cpu / wall * 100:.2f}% of a core (subtracted from both); floor: "
-                "`bench.worker skeleton`; teleop cmd_vel 10 Hz, sim in its own process")
+                "`bench.worker skeleton` with the same wake-ups (its own simulated base and "
+                f"teleop; {bare_tick:.0f} us/tick without them); teleop cmd_vel 10 Hz, sim in "
+                "its own process")
     return [
         Figure("cpu_per_tick", per_tick, "us", "<= 2000 us and <= 1.5x skeleton",
                skeleton_tick, within_floor_factor(1.5, 2000.0), cpu_note),

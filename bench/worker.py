@@ -13,7 +13,10 @@ Each prints ``ready`` once it is set up, then, when done, one JSON line with its
              RSS floor): the daemon's libraries imported, a 10 Hz asyncio loop on absolute
              deadlines, per tick one telemetry-sized ``struct`` decode, two Zenoh puts of
              odom/wheels-sized JSON and five JSON records handed to a writer thread that
-             writes them into an MCAP file (zstd chunks closed every second).
+             writes them into an MCAP file (zstd chunks closed every second). With ``--link``
+             and ``--cmd-key`` it also has the daemon's wake-ups: a simulated base's telemetry
+             batch read and a MotorCommand written per tick, and a teleop's cmd_vel samples
+             handed over from Zenoh's threads and parsed.
 """
 
 from __future__ import annotations
@@ -152,17 +155,21 @@ def cmd_sim(args: argparse.Namespace) -> None:
 
 
 def cmd_skeleton(args: argparse.Namespace) -> None:
+    import os
     import queue
     import struct
     import tempfile
     import threading
+    from collections import deque
     from pathlib import Path
 
     import pydantic  # noqa: F401  (the daemon's libraries: the same interpreter footprint)
+    import serial
     import zenoh
     from mcap.writer import CompressionType, Writer
 
     from bench.procs import peer_config
+    from robotd.protocol import ConfigureBatch, MotorCommand, encode
 
     records: queue.Queue[tuple[int, str, dict[str, Any]] | None] = queue.Queue()
 
@@ -184,7 +191,21 @@ def cmd_skeleton(args: argparse.Namespace) -> None:
                     next_flush += 1.0
             w.finish()
 
-    frame = struct.pack("<BBIiiBBhh", 1, 7, 123456, 1000, -1000, 0, 3, 50, -50)
+    # The serial side has the daemon's wake-ups and none of its logic: the device is asked for
+    # one batch per period once, then each tick writes one prepared MotorCommand frame (which
+    # keeps the batches locked onto the ticks, as the daemon's do) and decodes the newest
+    # frame's head with one struct call. Without --link, a prepared frame stands in.
+    head = struct.Struct("<BBIiiHBhhB")
+    frame = struct.pack("<BBIiiHBhhB", 0x86, 7, 123456, 1000, -1000, 0, 3, 50, -50, 1)
+    port = None
+    if args.link:
+        port = serial.Serial(args.link, baudrate=115200, timeout=0)
+        os.set_blocking(port.fd, False)
+        os.write(port.fd, encode(ConfigureBatch(round(1000 / args.rate), 25), 1))
+    motor = encode(MotorCommand(50, -50), 2)
+    received: bytearray = bytearray()
+    commands: deque[bytes] = deque()
+    wake_pending = [False]
     session = zenoh.open(peer_config(args.listen))
     with tempfile.TemporaryDirectory(prefix="bench-skeleton-") as tmp:
         thread = threading.Thread(target=writer, args=(Path(tmp) / "s.mcap",))
@@ -193,15 +214,42 @@ def cmd_skeleton(args: argparse.Namespace) -> None:
             pubs = [session.declare_publisher(f"bench/skeleton/{k}") for k in ("odom", "wheels")]
 
             async def run() -> int:
+                nonlocal frame
                 loop = asyncio.get_running_loop()
+                last_cmd: dict[str, Any] = {}
+
+                def drain() -> None:  # the daemon's batched hand-over from Zenoh's threads
+                    wake_pending[0] = False
+                    while commands:
+                        last_cmd.update(json.loads(commands.popleft()))
+
+                def on_cmd(sample: zenoh.Sample) -> None:
+                    commands.append(sample.payload.to_bytes())
+                    if not wake_pending[0]:
+                        wake_pending[0] = True
+                        loop.call_soon_threadsafe(drain)
+
+                if args.cmd_key:
+                    session.declare_subscriber(args.cmd_key, on_cmd)
+                if port is not None:
+                    loop.add_reader(port.fd, lambda: received.extend(os.read(port.fd, 4096)))
                 period, n = 1.0 / args.rate, round(args.duration * args.rate)
                 t0 = loop.time() + period
                 for k in range(n):
                     await asyncio.sleep(max(0.0, t0 + k * period - loop.time()))
-                    _typ, seq, mcu_us, left, right, *_ = struct.unpack_from("<BBIiiBBhh", frame)
+                    if received:
+                        end = received.rfind(0, 0, len(received) - 1) + 1
+                        newest = bytes(received[end:-1])
+                        received.clear()
+                        if len(newest) >= head.size:
+                            frame = newest
+                    if port is not None:
+                        os.write(port.fd, motor)
+                    _typ, seq, mcu_us, left, right, *_ = head.unpack_from(frame)
                     t = time.time_ns()
                     odom = {"stamp": t / 1e9, "tick": k, "x": left * 1e-4, "y": right * 1e-4,
-                            "theta": mcu_us * 1e-9, "v": 0.2, "w": 0.8, "mode": "velocity"}
+                            "theta": mcu_us * 1e-9, "v": last_cmd.get("linear", 0.0),
+                            "w": last_cmd.get("angular", 0.0), "mode": "velocity"}
                     wheel = {"counts": left, "target": 1.5, "measured": 1.4, "p": 0.1, "i": 2.0,
                              "d": 0.0, "ff": 30.0, "pwm": 50}
                     wheels = {"stamp": t / 1e9, "tick": k, "left": wheel, "right": wheel}
@@ -220,6 +268,8 @@ def cmd_skeleton(args: argparse.Namespace) -> None:
             records.put(None)
             thread.join()
             session.close()
+            if port is not None:
+                port.close()
     _done({"ticks": ticks})
 
 
@@ -259,6 +309,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--listen", required=True)
     p.add_argument("--rate", type=float, default=10.0)
     p.add_argument("--duration", type=float, required=True)
+    p.add_argument("--link", help="a simulated base's pty: its telemetry read, a MotorCommand "
+                   "written per tick")
+    p.add_argument("--cmd-key", help="a key to subscribe to (the teleop's cmd_vel)")
     p.set_defaults(func=cmd_skeleton)
     args = parser.parse_args(argv)
     args.func(args)

@@ -291,9 +291,13 @@ class Bus:
     # ------------------------------------------------------------ outbound (loop)
 
     def publish(self, short: str, payload: Mapping[str, Any]) -> None:
-        """Publish one JSON payload on an output key; never raises (counted instead)."""
+        """Publish one JSON payload on an output key; never raises (counted instead).
+
+        Nothing is encoded or put while no subscriber matches the key (Zenoh tracks its
+        publishers' matching subscribers, across routers too): a key nobody watches costs
+        one lookup, not a JSON encoding and a put, per tick."""
         pub = self._publishers.get(short)
-        if pub is None:
+        if pub is None or not pub.matching_status.matching:
             return
         try:
             pub.put(json.dumps(payload, separators=(",", ":"), allow_nan=False))

@@ -321,6 +321,8 @@ def test_inverted_left_side_drives_the_same() -> None:
         Goal(1.0, 0.0, -math.inf, 0.5),
         Stop(math.nan),
         CmdVel("fast", 0.0, 0.5),  # type: ignore[arg-type]
+        # a gain beyond MAX_GAIN: no P-only PID can be built (found by the property test below)
+        Tune("left", "ultimate", 1.0, 1.0, 1.0, 0.5, 10001.0),
     ],
 )
 def test_non_finite_command_rejected_motors_unchanged(bad: Command) -> None:

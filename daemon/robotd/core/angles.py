@@ -11,6 +11,8 @@ _TWO_PI = 2.0 * math.pi
 
 def require_finite(name: str, value: float) -> float:
     """``value`` as a float; ValueError naming ``name`` if NaN, inf or not a number."""
+    if type(value) is float and value - value == 0.0:  # a finite float, the usual case: fast
+        return value
     if isinstance(value, str | bytes | bool):  # float("1") and float(True) would pass silently
         raise ValueError(f"{name} must be a real number, got {value!r}")
     try:

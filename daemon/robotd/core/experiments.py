@@ -25,7 +25,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 from robotd.core.params import ControllerParams
-from robotd.core.pid import Pid, PidParams, PidState
+from robotd.core.pid import MAX_GAIN, Pid, PidParams, PidState
 from robotd.core.relay import relay_feedback
 from robotd.core.tick_io import (
     ULTIMATE_SETTLE,
@@ -97,6 +97,8 @@ def tune_problem(params: ControllerParams, c: Tune) -> str | None:
         )
     if c.experiment == "ultimate" and (c.kp is None or c.kp <= 0.0):
         return f"kp must be > 0 for the ultimate experiment, got {c.kp!r}"
+    if c.experiment == "ultimate" and c.kp > MAX_GAIN:  # its P-only PID could not be built
+        return f"kp must be <= {MAX_GAIN:g} for the ultimate experiment, got {c.kp!r}"
     if c.experiment == "relay":
         wheel = p.pid_left if c.wheel == "left" else p.pid_right
         bias = feedforward(wheel, c.target) if c.bias is None else c.bias

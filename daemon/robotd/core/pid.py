@@ -275,7 +275,8 @@ class Pid:
             output = pr.clamp(unsat)
             saturated = output != unsat
         i_term = integral  # the I contribution to this step's output
-        if not all(math.isfinite(v) for v in (p, d, integral, unsat)):
+        isfinite = math.isfinite
+        if not (isfinite(p) and isfinite(d) and isfinite(integral) and isfinite(unsat)):
             # Finite inputs can still overflow (1e308 - -1e308): refuse the step, keep the
             # state, so nothing non-finite is ever remembered.
             raise ValueError(

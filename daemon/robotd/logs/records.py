@@ -30,10 +30,12 @@ def rounded(value: Any, digits: int = DERIVED_DIGITS) -> Any:
     kind = type(value)
     if kind is float:
         return round(value, digits)
+    # floats rounded in place, not through a call each: a tick's records hold ~40 of them
     if kind is dict:
-        return {k: rounded(v, digits) for k, v in value.items()}
+        return {k: round(v, digits) if type(v) is float else rounded(v, digits)
+                for k, v in value.items()}
     if kind is list or kind is tuple:
-        return [rounded(v, digits) for v in value]
+        return [round(v, digits) if type(v) is float else rounded(v, digits) for v in value]
     return value
 
 
@@ -50,22 +52,27 @@ def control_input(tick: int, tick_input: Mapping[str, Any],
 def odom_record(odom: Mapping[str, Any]) -> dict[str, Any]:
     """``/odom`` as logged: the bus payload with its derived floats rounded. ``stamp`` is the
     tick's log time in seconds and stays exact."""
-    record: dict[str, Any] = rounded(dict(odom))
+    record: dict[str, Any] = rounded(odom if type(odom) is dict else dict(odom))
     record["stamp"] = odom["stamp"]
     return record
+
+
+_WHEEL_DIGITS = {"target": SPEED_DIGITS, "measured": SPEED_DIGITS, "p": PWM_DIGITS,
+                 "i": PWM_DIGITS, "d": PWM_DIGITS, "ff": PWM_DIGITS}
 
 
 def wheels_record(wheels: Mapping[str, Any]) -> dict[str, Any]:
     """``/wheels`` as logged: the bus payload with its derived floats rounded; per wheel the
     speeds to :data:`SPEED_DIGITS` and the PID's terms to :data:`PWM_DIGITS`."""
-    record: dict[str, Any] = rounded(dict(wheels))
-    record["stamp"] = wheels["stamp"]
-    for side in ("left", "right"):
-        wheel = record[side] = dict(record[side])
-        for key in ("target", "measured"):
-            wheel[key] = rounded(wheels[side][key], SPEED_DIGITS)
-        for key in ("p", "i", "d", "ff"):
-            wheel[key] = rounded(wheels[side][key], PWM_DIGITS)
+    record: dict[str, Any] = {}
+    for key, value in wheels.items():
+        if key == "stamp":
+            record[key] = value
+        elif key == "left" or key == "right":
+            record[key] = {k: rounded(v, _WHEEL_DIGITS.get(k, DERIVED_DIGITS))
+                           for k, v in value.items()}
+        else:
+            record[key] = rounded(value)
     return record
 
 

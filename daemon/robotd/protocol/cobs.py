@@ -14,20 +14,16 @@ class CobsError(ValueError):
 def cobs_encode(data: bytes) -> bytes:
     """Encode ``data`` so the result contains no 0x00; the 0x00 delimiter is NOT appended."""
     out = bytearray()
-    block = bytearray()
-    for byte in data:
-        if byte == 0:
-            out.append(len(block) + 1)
-            out += block
-            block.clear()
-        else:
-            block.append(byte)
-            if len(block) == 254:  # a full block: code 0xFF means "254 bytes, no zero follows"
-                out.append(0xFF)
-                out += block
-                block.clear()
-    out.append(len(block) + 1)
-    out += block
+    # Block by block (the runs between zeros), not byte by byte: a block of n bytes is
+    # code n+1 and its bytes; a run of 254 non-zero bytes is a full block, code 0xFF, with no
+    # zero after it.
+    for run in bytes(data).split(b"\x00"):
+        while len(run) >= 254:
+            out.append(0xFF)
+            out += run[:254]
+            run = run[254:]
+        out.append(len(run) + 1)
+        out += run
     return bytes(out)
 
 

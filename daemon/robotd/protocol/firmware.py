@@ -28,6 +28,10 @@ from .messages import PWM_LIMIT, Telemetry, TelemetryFlags
 # 256 sequence numbers, so a seq in here names one command.
 SENT_MEMORY = 64
 
+# Plain ints: arithmetic on an IntFlag member costs ~1 µs, and this runs per sample.
+_RX_ERROR = int(TelemetryFlags.RX_ERROR)
+_WATCHDOG_TRIPPED = int(TelemetryFlags.WATCHDOG_TRIPPED)
+
 
 @dataclass(frozen=True)
 class FirmwareReport:
@@ -96,7 +100,7 @@ class FirmwareWatch:
 
     def observe(self, t: Telemetry, now: float, watchdog_s: float) -> Verdict | None:
         """One Telemetry received at `now`, the device's watchdog being `watchdog_s`."""
-        if t.flags & TelemetryFlags.RX_ERROR:
+        if t.flags & _RX_ERROR:
             self.host_frames_dropped += 1
         problem = self._judge(t, now, watchdog_s)
         if problem is None:
@@ -120,7 +124,7 @@ class FirmwareWatch:
 
     def _judge(self, t: Telemetry, now: float, watchdog_s: float) -> str | None:
         """'' if the sample shows our command applied, a problem sentence, or None (no proof)."""
-        tripped = bool(t.flags & TelemetryFlags.WATCHDOG_TRIPPED)
+        tripped = bool(t.flags & _WATCHDOG_TRIPPED)
         newest_first = range(len(self._sent) - 1, -1, -1)
         index = next((i for i in newest_first if self._sent[i].seq == t.last_motor_seq), None)
         if index is None:

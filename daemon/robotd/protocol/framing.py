@@ -41,6 +41,18 @@ class Frame:
         _check_seq(self.seq)
 
 
+def trusted_frame(seq: int, message: Message) -> Frame:
+    """A Frame whose seq is a byte by construction (decoded, or counted modulo 256): built
+    without the check, as telemetry and motor frames come every tick."""
+    frame = object.__new__(Frame)
+    frame.__dict__.update(seq=seq, message=message)
+    return frame
+
+
+_CLASSES = frozenset(MESSAGE_CLASSES.values())
+_TYPES = {int(t): t for t in MessageType}
+
+
 def encode_raw(type_: int, seq: int, payload: bytes) -> bytes:
     """Wire bytes for any type byte and payload (no checks on meaning: for tests and tools)."""
     body = bytes((type_, seq)) + payload
@@ -50,7 +62,7 @@ def encode_raw(type_: int, seq: int, payload: bytes) -> bytes:
 def encode(message: Message, seq: int) -> bytes:
     """Full wire bytes of one frame: COBS(type, seq, payload, crc16 LE) + b"\\x00"."""
     _check_seq(seq)
-    if type(message) not in MESSAGE_CLASSES.values():
+    if type(message) not in _CLASSES:
         raise ValueError(f"message of type {type(message).__name__} is not a protocol message")
     return encode_raw(message.TYPE, seq, message.pack())
 
@@ -87,10 +99,9 @@ def decode_frame(encoded: bytes) -> Frame:
     if crc16(body) != crc:
         raise FrameError("bad_crc", f"crc {crc:#06x} != computed {crc16(body):#06x}")
     type_byte, seq, payload = body[0], body[1], body[HEADER_SIZE:]
-    try:
-        type_ = MessageType(type_byte)
-    except ValueError:
-        raise FrameError("unknown_type", f"type {type_byte:#04x}", type_byte, seq) from None
+    type_ = _TYPES.get(type_byte)
+    if type_ is None:
+        raise FrameError("unknown_type", f"type {type_byte:#04x}", type_byte, seq)
     expected = payload_size(type_, payload)
     if len(payload) != expected:
         want = f"a sample count in 1..{MAX_BATCH}" if expected is None else f"{expected} bytes"
@@ -98,7 +109,7 @@ def decode_frame(encoded: bytes) -> Frame:
             "bad_length", f"{type_.name} payload {len(payload)} bytes, expected {want}",
             type_byte, seq,
         )
-    return Frame(seq=seq, message=unpack(type_, payload))
+    return trusted_frame(seq, unpack(type_, payload))
 
 
 @dataclass

@@ -8,6 +8,7 @@ value fails where it is made (ValueError naming the field), never halfway throug
 from __future__ import annotations
 
 import enum
+import functools
 import struct
 from collections.abc import Sequence
 from dataclasses import dataclass, fields
@@ -98,19 +99,27 @@ class _Message:
     LAYOUT: ClassVar[str]  # struct format without the "<"
 
     def __post_init__(self) -> None:
-        for f, code in zip(fields(self), self.LAYOUT, strict=True):  # type: ignore[arg-type]
-            value = getattr(self, f.name)
-            lo, hi = _RANGES[code]
-            if isinstance(value, bool) or not isinstance(value, int):
+        for name, lo, hi in _checks(type(self)):
+            value = getattr(self, name)
+            if type(value) is not int and (isinstance(value, bool) or not isinstance(value, int)):
                 raise ValueError(
-                    f"{type(self).__name__}.{f.name} must be an int, got {type(value).__name__}"
+                    f"{type(self).__name__}.{name} must be an int, got {type(value).__name__}"
                 )
             if not lo <= value <= hi:
-                raise ValueError(f"{type(self).__name__}.{f.name}={value} out of range {lo}..{hi}")
+                raise ValueError(f"{type(self).__name__}.{name}={value} out of range {lo}..{hi}")
 
     def pack(self) -> bytes:
         """The payload bytes."""
-        return _STRUCTS[self.TYPE].pack(*(getattr(self, f.name) for f in fields(self)))  # type: ignore[arg-type]
+        values = [getattr(self, name) for name, _, _ in _checks(type(self))]
+        return _STRUCTS[self.TYPE].pack(*values)
+
+
+@functools.cache
+def _checks(cls: type[_Message]) -> tuple[tuple[str, int, int], ...]:
+    """(field name, lowest, highest) of each field of a message class, in wire order (built
+    once per class: a MotorCommand is made and packed every tick)."""
+    return tuple((f.name, *_RANGES[code])
+                 for f, code in zip(fields(cls), cls.LAYOUT, strict=True))
 
 
 @dataclass(frozen=True)

@@ -14,6 +14,9 @@ from .messages import Telemetry, TelemetryFlags
 # clock's 2^32 us wrap (35.8 min) lies between them; after a longer outage it cannot tell.
 CLOCK_COMPARABLE = 0x8000_0000 / 1e6 - 60.0
 
+# Plain ints: arithmetic on an IntFlag member costs ~1 µs, and this runs per sample.
+_JUST_BOOTED = int(TelemetryFlags.JUST_BOOTED)
+
 
 def _int32(value: int) -> int:
     return (value + 0x8000_0000) % 0x1_0000_0000 - 0x8000_0000
@@ -39,7 +42,7 @@ class RebootWatch:
 
     def check(self, t: Telemetry, now: float) -> str | None:
         """Why `t` shows a reboot since the previous sample, or None."""
-        if not t.flags & TelemetryFlags.JUST_BOOTED:
+        if not t.flags & _JUST_BOOTED:
             self._booted_cleared = True
         elif self._booted_cleared:  # cleared by our HelloRequest, now set again
             return "Telemetry with JUST_BOOTED"

@@ -39,7 +39,7 @@ class Receiver:
         """Count one good frame and the device frames lost before it; True for a boot Hello."""
         c = self.counters
         c.frames += 1
-        if isinstance(frame.message, Telemetry | TelemetryBatch):
+        if isinstance(frame.message, (Telemetry, TelemetryBatch)):
             c.telemetry += 1
         # The boot Hello has seq 0 (spec §3); a reply numbered 0 follows a 255.
         boot = isinstance(frame.message, Hello) and frame.seq == 0 and self._last_seq != 255

@@ -29,7 +29,7 @@ from .actions import (
     StateChanged,
 )
 from .firmware import FirmwareReport, FirmwareWatch
-from .framing import DELIMITER, Frame, encode
+from .framing import DELIMITER, Frame, encode, trusted_frame
 from .messages import (
     DEFAULT_TELEMETRY_PERIOD_MS,
     DEFAULT_WATCHDOG_MS,
@@ -276,7 +276,7 @@ class LinkSession:
     def _send(self, message: Message) -> Send:
         seq = self._tx_seq
         self._tx_seq = (seq + 1) % 256
-        return Send(encode(message, seq), Frame(seq, message))
+        return Send(encode(message, seq), trusted_frame(seq, message))
 
     def _motor(self, message: MotorCommand, now: float) -> Send:
         send = self._send(message)
