@@ -42,6 +42,8 @@ QUEUE_LIMIT = 4096
 or an e-stop is never dropped: each also raises a flag the loop checks every tick)."""
 
 JSON = zenoh.Encoding.APPLICATION_JSON
+# One encoder for every publication: json.dumps with options builds a new JSONEncoder per call.
+_encode_json = json.JSONEncoder(separators=(",", ":"), allow_nan=False).encode
 
 
 @dataclass(slots=True)
@@ -300,7 +302,7 @@ class Bus:
         if pub is None or not pub.matching_status.matching:
             return
         try:
-            pub.put(json.dumps(payload, separators=(",", ":"), allow_nan=False))
+            pub.put(_encode_json(payload))
         except (zenoh.ZError, ValueError, TypeError) as exc:
             self.stats.publish_errors += 1
             log.debug("publish %s failed: %s", short, exc)

@@ -13,6 +13,8 @@ def require_finite(name: str, value: float) -> float:
     """``value`` as a float; ValueError naming ``name`` if NaN, inf or not a number."""
     if type(value) is float and value - value == 0.0:  # a finite float, the usual case: fast
         return value
+    if type(value) is int:  # encoder counts: float() is all the checking an int needs
+        return float(value)
     if isinstance(value, str | bytes | bool):  # float("1") and float(True) would pass silently
         raise ValueError(f"{name} must be a real number, got {value!r}")
     try:

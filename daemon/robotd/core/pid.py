@@ -167,6 +167,8 @@ def _sign(x: float) -> float:
 
 
 def _check_finite(name: str, value: float) -> float:
+    if type(value) is float and value - value == 0.0:  # finite: the usual case, three a step
+        return value
     value = float(value)
     if not math.isfinite(value):
         raise ValueError(f"{name} must be finite, got {value!r}")

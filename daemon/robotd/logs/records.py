@@ -69,8 +69,8 @@ def wheels_record(wheels: Mapping[str, Any]) -> dict[str, Any]:
         if key == "stamp":
             record[key] = value
         elif key == "left" or key == "right":
-            record[key] = {k: rounded(v, _WHEEL_DIGITS.get(k, DERIVED_DIGITS))
-                           for k, v in value.items()}
+            record[key] = {k: round(v, _WHEEL_DIGITS.get(k, DERIVED_DIGITS))
+                           if type(v) is float else rounded(v) for k, v in value.items()}
         else:
             record[key] = rounded(value)
     return record

@@ -24,6 +24,10 @@ from robotd.logs.mcapfile import PERMISSIVE_SCHEMA, OpenFile, log_file_name, uni
 _log = logging.getLogger("robotd.logs.sink")  # one logger for the whole sink
 
 
+# One encoder for every record: json.dumps with options builds a new JSONEncoder per call.
+_encode_json = json.JSONEncoder(separators=(",", ":"), allow_nan=False).encode
+
+
 def _why(exc: Exception) -> str:
     if isinstance(exc, OSError) and exc.strerror:
         return exc.strerror
@@ -186,7 +190,7 @@ class LogWriter:
             if self._profile is not None:
                 data = self._profile.encode(record.topic, record.payload, record.log_time_ns)
             else:
-                data = json.dumps(record.payload, separators=(",", ":"), allow_nan=False).encode()
+                data = _encode_json(record.payload).encode()
         except (TypeError, ValueError, KeyError) as exc:
             with self._lock:
                 self._invalid += 1
