@@ -29,20 +29,18 @@ def cobs_encode(data: bytes) -> bytes:
 
 def cobs_decode(encoded: bytes) -> bytes:
     """Decode one COBS block sequence (without its 0x00 delimiter); raise CobsError if invalid."""
+    zero = encoded.find(0)  # one scan for the whole frame, not one per block
+    if zero >= 0:
+        raise CobsError(f"zero byte at offset {zero} inside an encoded frame")
     out = bytearray()
     i = 0
     n = len(encoded)
     while i < n:
         code = encoded[i]
-        if code == 0:
-            raise CobsError(f"zero byte at offset {i} inside an encoded frame")
         end = i + code
         if end > n:
             raise CobsError(f"code byte {code} at offset {i} runs past the end ({n} bytes)")
-        block = encoded[i + 1 : end]
-        if 0 in block:
-            raise CobsError(f"zero byte inside block starting at offset {i}")
-        out += block
+        out += encoded[i + 1 : end]
         i = end
         # A code < 0xFF stands for its data plus one zero, except after the last block.
         if code != 0xFF and i < n:

@@ -29,7 +29,7 @@ from .actions import (
     StateChanged,
 )
 from .firmware import FirmwareReport, FirmwareWatch
-from .framing import DELIMITER, Frame, encode, trusted_frame
+from .framing import DELIMITER, Frame, encode_raw, trusted_frame
 from .messages import (
     DEFAULT_TELEMETRY_PERIOD_MS,
     DEFAULT_WATCHDOG_MS,
@@ -276,7 +276,8 @@ class LinkSession:
     def _send(self, message: Message) -> Send:
         seq = self._tx_seq
         self._tx_seq = (seq + 1) % 256
-        return Send(encode(message, seq), trusted_frame(seq, message))
+        # encode()'s checks hold by construction here: a message of ours, a seq modulo 256
+        return Send(encode_raw(message.TYPE, seq, message.pack()), trusted_frame(seq, message))
 
     def _motor(self, message: MotorCommand, now: float) -> Send:
         send = self._send(message)
