@@ -187,3 +187,28 @@ def test_worker_cli_rejects_unknown_kind() -> None:
     with pytest.raises(SystemExit) as exc:
         main(["nope"])
     assert exc.value.code == 2
+
+
+def test_skeleton_floor_does_the_daemons_serial_io(tmp_path: Path, free_port: int) -> None:
+    """The CPU floor must do the I/O the daemon does: ask the device for batches, write a
+    MotorCommand per tick (the device applies it), and run its ticks."""
+    import subprocess
+
+    from robotd.sim import SimBase
+
+    sim = SimBase(link_path=tmp_path / "robot-base").start()
+    try:
+        out = subprocess.run(
+            [sys.executable, "-m", "bench.worker", "skeleton", "--listen",
+             f"tcp/127.0.0.1:{free_port}", "--duration", "1", "--link",
+             str(tmp_path / "robot-base"), "--cmd-key", "bench/skeleton/cmd_vel"],
+            capture_output=True, text=True, timeout=60, cwd=Path(__file__).parents[2],
+        )
+        assert out.returncode == 0, out.stderr
+        assert out.stdout.splitlines()[0] == "ready"
+        assert json.loads(out.stdout.splitlines()[-1]) == {"ticks": 10}
+        # its MotorCommands arrived and were applied (the watchdog zeroes them after its exit)
+        assert (50, -50) in [(left, right) for _t, left, right in sim.pwm_history()]
+        assert sim.counters().frames_rx == 11  # one ConfigureBatch, then a MotorCommand a tick
+    finally:
+        sim.close()

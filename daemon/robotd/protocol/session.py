@@ -276,7 +276,7 @@ class LinkSession:
     def _send(self, message: Message) -> Send:
         seq = self._tx_seq
         self._tx_seq = (seq + 1) % 256
-        # encode()'s checks hold by construction here: a message of ours, a seq modulo 256
+        # encode() without its checks: the message is ours, the seq counted modulo 256
         return Send(encode_raw(message.TYPE, seq, message.pack()), trusted_frame(seq, message))
 
     def _motor(self, message: MotorCommand, now: float) -> Send:
