@@ -18,6 +18,7 @@ import time
 from collections.abc import Iterator
 
 import pytest
+import zenoh
 
 from robotd.messages import Event, Odom, Status, Wheels
 from robotd.sim import SimBase
@@ -267,7 +268,10 @@ def test_every_bad_payload_is_answered_and_changes_nothing(
     pwm_changes = len(sim.pwm_history())
     t = time.monotonic()
     for key, payload, _ in BAD_INPUTS:
-        client.put(key, payload)
+        # A burst with a 70 kB sample in it: with both cores busy Zenoh's default (drop when
+        # the queue is full) may drop one here, in the test's client, before the daemon sees it.
+        client.session.put(client.prefix + key, payload,
+                           congestion_control=zenoh.CongestionControl.BLOCK)
     wait_for(lambda: len(client.events_since(t, "rejected")) >= len(BAD_INPUTS), timeout=5.0)
     rejected = client.events_since(t, "rejected")
     for key, _, reason in BAD_INPUTS:
