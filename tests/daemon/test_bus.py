@@ -114,21 +114,23 @@ def test_publish_never_raises_after_close() -> None:
     async def main() -> None:
         bus = Bus(_settings(), "unit2", asyncio.get_running_loop(), lambda items: None)
         bus.open()
-        bus.declare()  # the master: subscribers, queryables, publishers
-        # Nobody subscribes yet: the payload is not even encoded (no error for the NaN).
-        bus.publish("odom", {"x": float("nan")})
-        assert bus.stats.publish_errors == 0
-        assert bus._session is not None
-        got: list[bytes] = []
-        sub = bus._session.declare_subscriber(bus.key("odom"), lambda s: got.append(
-            s.payload.to_bytes()))
-        bus.publish("odom", {"x": 1.0})
-        bus.publish("odom", {"x": float("nan")})  # not JSON: counted, not raised
-        assert bus.stats.publish_errors == 1
-        _until(lambda: got, "the odom sample")
-        assert [json.loads(g) for g in got] == [{"x": 1.0}]
-        sub.undeclare()
-        bus.close()
+        try:
+            bus.declare()  # the master: subscribers, queryables, publishers
+            # Nobody subscribes yet: the payload is not even encoded (no error for the NaN).
+            bus.publish("odom", {"x": float("nan")})
+            assert bus.stats.publish_errors == 0
+            assert bus._session is not None
+            got: list[bytes] = []
+            sub = bus._session.declare_subscriber(bus.key("odom"), lambda s: got.append(
+                s.payload.to_bytes()))
+            bus.publish("odom", {"x": 1.0})
+            bus.publish("odom", {"x": float("nan")})  # not JSON: counted, not raised
+            assert bus.stats.publish_errors == 1
+            _until(lambda: got, "the odom sample")
+            assert [json.loads(g) for g in got] == [{"x": 1.0}]
+            sub.undeclare()
+        finally:  # a failed assertion must not leave the session (and its threads) open
+            bus.close()
         bus.close()  # idempotent
         bus.publish("odom", {"x": 1.0})
 

@@ -29,7 +29,7 @@ def main(port: str, left: int, right: int) -> None:
     hello = announced = False
     next_send = time.monotonic()
     while True:
-        for frame in decoder.feed(link.read(512)):
+        for frame in decoder.feed(_read(link)):
             if isinstance(frame.message, Hello) and not hello:
                 hello = True
                 link.write(encode(HelloRequest(PROTOCOL_VERSION), seq))
@@ -42,6 +42,16 @@ def main(port: str, left: int, right: int) -> None:
             link.write(encode(MotorCommand(left, right), seq))
             seq = (seq + 1) % 256
             next_send += 0.020
+
+
+def _read(link: serial.Serial) -> bytes:
+    try:
+        return link.read(512)
+    except serial.SerialException:
+        # "readiness to read but returned no data": the pty reported a hang-up for a moment
+        # (seen on a loaded machine right after the open that resets the chip); read again.
+        time.sleep(0.005)
+        return b""
 
 
 if __name__ == "__main__":
