@@ -285,10 +285,7 @@ class Link:
         for action in actions:
             if isinstance(action, Send):
                 self._write(action)
-                # A MotorCommand (every tick) waits for no answer: it cannot bring the
-                # session's next deadline forward, so it does not ask for the check below.
-                frame = action.frame
-                sent = sent or frame is None or type(frame.message) is not MotorCommand
+                sent = True
             elif isinstance(action, Deliver):
                 self._latest = action.sample
                 if self.on_telemetry is not None:

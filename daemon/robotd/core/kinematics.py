@@ -28,8 +28,6 @@ _TWO_PI = 2.0 * math.pi
 
 
 def _positive(name: str, value: float) -> float:
-    if type(value) is float and 0.0 < value < math.inf:  # a geometry's radius or track: fast
-        return value
     f = require_finite(name, value)
     if f <= 0.0:
         raise ValueError(f"{name} must be > 0, got {value!r}")

@@ -316,26 +316,20 @@ def odometry_advance(
     last_us = state.last_us
     ref = (state.ref_left, state.ref_right, state.ref_us)
     x, y, theta = pose.x, pose.y, pose.theta
-    track, method = g.track, g.method
     fed = False
-    # counts_delta and us_delta inline, and the integer check only for what is not an int:
-    # this loop runs for every sample of every tick.
     for left_counts, right_counts, mcu_us in samples:
         fed = True
-        if type(left_counts) is not int or type(right_counts) is not int or (
-                type(mcu_us) is not int):
-            left_counts = _as_int("left_counts", left_counts)
-            right_counts = _as_int("right_counts", right_counts)
-            mcu_us = _as_int("mcu_us", mcu_us)
-        left, right, now = left_counts % _U32, right_counts % _U32, mcu_us % _U32
+        left = _as_int("left_counts", left_counts) % _U32
+        right = _as_int("right_counts", right_counts) % _U32
+        now = _as_int("mcu_us", mcu_us) % _U32
         if last_left is None or last_right is None or ref[2] is None:
             ref = (left, right, now)
         else:
-            d_left = k_left * float((left - last_left + _I32_HALF) % _U32 - _I32_HALF)
-            d_right = k_right * float((right - last_right + _I32_HALF) % _U32 - _I32_HALF)
-            x, y, theta = _step_pose(x, y, theta, d_left, d_right, track, method)
+            d_left = k_left * float(counts_delta(left, last_left))
+            d_right = k_right * float(counts_delta(right, last_right))
+            x, y, theta = _step_pose(x, y, theta, d_left, d_right, g.track, g.method)
             theta = wrap_angle(theta)
-            if (now - ref[2] + _I32_HALF) % _U32 - _I32_HALF < 0:
+            if us_delta(now, ref[2]) < 0:
                 ref = (left, right, now)
         last_left, last_right, last_us = left, right, now
     if not fed:

@@ -61,10 +61,6 @@ class Telemetry:
     right: int
 
     def __post_init__(self) -> None:
-        us, left, right = self.mcu_us, self.left, self.right
-        if (type(us) is int and type(left) is int and type(right) is int and 0 <= us < 1 << 32
-                and -(1 << 31) <= left < 1 << 31 and -(1 << 31) <= right < 1 << 31):
-            return  # the usual case, in one test: every tick makes a few of these
         for name in ("mcu_us", "left", "right"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int):
