@@ -30,7 +30,7 @@ from typing import TYPE_CHECKING, Any
 import zenoh
 
 from robotd.contract import INPUTS, OUTPUTS, QUERYABLES
-from robotd.messages import MAX_PAYLOAD_BYTES
+from robotd.messages import MAX_PAYLOAD_BYTES, encode_json
 
 if TYPE_CHECKING:
     from robotd.link_sections import ZenohSettings
@@ -42,8 +42,6 @@ QUEUE_LIMIT = 4096
 or an e-stop is never dropped: each also raises a flag the loop checks every tick)."""
 
 JSON = zenoh.Encoding.APPLICATION_JSON
-# One encoder for every publication: json.dumps with options builds a new JSONEncoder per call.
-_encode_json = json.JSONEncoder(separators=(",", ":"), allow_nan=False).encode
 
 
 @dataclass(slots=True)
@@ -302,7 +300,7 @@ class Bus:
         if pub is None or not pub.matching_status.matching:
             return
         try:
-            pub.put(_encode_json(payload))
+            pub.put(encode_json(payload))
         except (zenoh.ZError, ValueError, TypeError) as exc:
             self.stats.publish_errors += 1
             log.debug("publish %s failed: %s", short, exc)

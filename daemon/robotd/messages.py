@@ -11,6 +11,7 @@ their shape and give the JSON Schemas (:func:`json_schemas`).
 
 from __future__ import annotations
 
+import json
 from typing import Any, Literal, Self, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
@@ -29,6 +30,11 @@ _INPUT = ConfigDict(extra="forbid", allow_inf_nan=False, strict=True, frozen=Tru
 _OUTPUT = ConfigDict(extra="forbid", allow_inf_nan=False, defer_build=True)
 
 Finite = float  # with allow_inf_nan=False on every model, a float field is finite
+
+encode_json = json.JSONEncoder(separators=(",", ":"), allow_nan=False).encode
+"""A payload as compact JSON, NaN and infinities refused (ValueError): what the bus, the log,
+the web page and the ROS 2 log profile write. One encoder for all of them: ``json.dumps`` with
+options builds a new encoder per call, and payloads go out every tick."""
 
 
 # ---------------------------------------------------------------- inputs

@@ -9,7 +9,6 @@ the open file's settings) is set up by ``McapLogSink.__init__``. See the module 
 from __future__ import annotations
 
 import errno
-import json
 import logging
 import queue
 import time
@@ -20,12 +19,9 @@ from typing import Any
 
 from robotd.logs.budget import enforce
 from robotd.logs.mcapfile import PERMISSIVE_SCHEMA, OpenFile, log_file_name, unique_stem
+from robotd.messages import encode_json
 
 _log = logging.getLogger("robotd.logs.sink")  # one logger for the whole sink
-
-
-# One encoder for every record: json.dumps with options builds a new JSONEncoder per call.
-_encode_json = json.JSONEncoder(separators=(",", ":"), allow_nan=False).encode
 
 
 def _why(exc: Exception) -> str:
@@ -190,7 +186,7 @@ class LogWriter:
             if self._profile is not None:
                 data = self._profile.encode(record.topic, record.payload, record.log_time_ns)
             else:
-                data = _encode_json(record.payload).encode()
+                data = encode_json(record.payload).encode()
         except (TypeError, ValueError, KeyError) as exc:
             with self._lock:
                 self._invalid += 1

@@ -12,11 +12,11 @@ tools read it).
 
 from __future__ import annotations
 
-import json
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
+from robotd.messages import encode_json
 from robotd.ros2 import convert
 from robotd.ros2 import types as rt
 
@@ -91,7 +91,7 @@ class Ros2LogProfile:
         topic's shape (the sink counts it as invalid, as it does for unencodable JSON)."""
         converter = self._converters.get(topic)
         if converter is None:
-            text = json.dumps(payload, separators=(",", ":"), allow_nan=False)
+            text = encode_json(payload)
             return rt.encode(rt.T[STRING](data=text), STRING)
         type_name, convert_fn = converter
         return rt.encode(convert_fn(payload, log_time_ns), type_name)

@@ -21,6 +21,8 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
 
+from robotd.messages import encode_json
+
 MAX_MESSAGE_BYTES = 4096
 """Larger frames close the socket (code 1009): no message of the page comes near this."""
 FLOOD_MESSAGES_PER_SECOND = 100
@@ -137,7 +139,7 @@ class FloodGate:
 
 
 def encode(message: Mapping[str, Any]) -> str:
-    return json.dumps(message, separators=(",", ":"), allow_nan=False)
+    return encode_json(message)
 
 
 def tick_message(odom: Mapping[str, Any], wheels: Mapping[str, Any], estop: Any) -> str:
