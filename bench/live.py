@@ -14,7 +14,7 @@ import statistics
 import subprocess
 import tempfile
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -80,17 +80,6 @@ class Context:
 
 def key(leaf: str) -> str:
     return f"robot/{NAME}/{leaf}"
-
-
-@contextlib.contextmanager
-def _worker(*args: str) -> Iterator[Worker]:
-    """A bench worker, ready, killed on leaving."""
-    w = Worker(*args)
-    try:
-        w.wait_ready()
-        yield w
-    finally:
-        w.kill()
 
 
 def _status_after(
@@ -179,15 +168,15 @@ def pipeline(ctx: Context) -> list[Figure]:
         stack.callback(lambda: ctx.logs.extend(d.logs()))
         stack.callback(d.stop)
         ctx.ready_times.append(d.start())
-        idle = stack.enter_context(_worker("idle", "--listen", endpoint(free_port()),
+        idle = stack.enter_context(Worker("idle", "--listen", endpoint(free_port()),
                                            "--duration", lifetime))
-        bare = stack.enter_context(_worker("skeleton", "--listen", endpoint(free_port()),
+        bare = stack.enter_context(Worker("skeleton", "--listen", endpoint(free_port()),
                                            "--duration", lifetime))
         # The floor: the skeleton with the daemon's wake-ups (its own simulated base, its own
         # teleop, a subscriber on its odom), so both sides do the same I/O per tick.
         skel_link = ctx.dir("pipeline-skeleton") / "robot-base"
-        stack.enter_context(_worker("sim", "--link", str(skel_link), "--duration", lifetime))
-        skeleton = stack.enter_context(_worker(
+        stack.enter_context(Worker("sim", "--link", str(skel_link), "--duration", lifetime))
+        skeleton = stack.enter_context(Worker(
             "skeleton", "--listen", endpoint(sport), "--duration", lifetime,
             "--link", str(skel_link), "--cmd-key", "bench/skeleton/cmd_vel"))
         session = stack.enter_context(bus_client(d.endpoint))
@@ -198,17 +187,16 @@ def pipeline(ctx: Context) -> list[Figure]:
         skel_session.declare_subscriber("bench/skeleton/odom", skel_odom)
         teleop_args = ("--rate", "10", "--duration", str(duration + warmup + 3),
                        "--linear", "0.2", "--wave", "0.8")
-        stack.enter_context(_worker("flood", "--connect", d.endpoint, "--key", key("cmd_vel"),
+        stack.enter_context(Worker("flood", "--connect", d.endpoint, "--key", key("cmd_vel"),
                                     *teleop_args))
-        stack.enter_context(_worker("flood", "--connect", endpoint(sport), "--key",
+        stack.enter_context(Worker("flood", "--connect", endpoint(sport), "--key",
                                     "bench/skeleton/cmd_vel", *teleop_args))
         if not wait_until(lambda: bool(odom.samples) and bool(skel_odom.samples), 5):
             raise RuntimeError("no odom from the daemon or the skeleton")
         size = len(odom.samples[-1][2])
-        zpub = Worker("zpub", "--listen", endpoint(zport), "--key", "bench/raw",
-                      "--rate", "10", "--duration", str(duration), "--size", str(size),
-                      "--settle", "1.0")
-        zpub.wait_ready()
+        zpub = stack.enter_context(Worker(
+            "zpub", "--listen", endpoint(zport), "--key", "bench/raw", "--rate", "10",
+            "--duration", str(duration), "--size", str(size), "--settle", "1.0"))
         raw_session = stack.enter_context(bus_client(endpoint(zport)))
         raw = Recorder()
         raw_session.declare_subscriber("bench/raw", raw)

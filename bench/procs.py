@@ -247,6 +247,14 @@ class Worker:
         with contextlib.suppress(ValueError):
             Worker.live.remove(self)
 
+    def __enter__(self) -> Worker:
+        """``with Worker(...) as w``: ready on entering, killed on leaving."""
+        self.wait_ready()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.kill()
+
 
 def kill_workers() -> None:
     """End the workers a failed group left behind (each by its own pid)."""

@@ -193,8 +193,9 @@ def cmd_skeleton(args: argparse.Namespace) -> None:
 
     # The serial side has the daemon's wake-ups and none of its logic: the device is asked for
     # one batch per period once, then each tick writes one prepared MotorCommand frame (which
-    # keeps the batches locked onto the ticks, as the daemon's do) and decodes the newest
-    # frame's head with one struct call. Without --link, a prepared frame stands in.
+    # keeps the batches locked onto the ticks, as the daemon's do) and unpacks the head of the
+    # newest frame's bytes with one struct call: the cost of a decode, not its meaning (the
+    # bytes are still COBS-encoded). Without --link, a prepared head stands in.
     head = struct.Struct("<BBIiiHBhhB")
     frame = struct.pack("<BBIiiHBhhB", 0x86, 7, 123456, 1000, -1000, 0, 3, 50, -50, 1)
     port = None
