@@ -513,3 +513,37 @@ def test_log_many_writes_a_ticks_records_in_order_or_drops_them_all(tmp_path: Pa
     messages = read_all(path)
     assert [(t, p) for t, _, _, _, p in messages] == [(t, p) for t, p, _ in logged]
     assert sink.status()["written"] == len(logged)
+
+
+def test_records_wait_for_the_flush_and_a_rotation_or_close_wakes_the_writer(
+    tmp_path: Path,
+) -> None:
+    # A flush period longer than the test: the writer takes records only when woken.
+    sink = make_sink(tmp_path, flush_seconds=3600.0)
+    sink.start()
+    wait_for(lambda: sink.status()["queued"] == 0, "the writer to wait")
+    for k in range(5):
+        sink.log_many([("/odom", {"k": k}, T0_NS + k), ("/wheels", {"k": k}, T0_NS + k)])
+    time.sleep(0.2)  # a chance for a wrong wake-up to show (not a timing assertion)
+    assert sink.status()["queued"] == 5 and sink.status()["written"] == 0
+    sink.rotate([("/control/state", {"k": "state"}, T0_NS + 10)])  # urgent: at once
+    wait_for(lambda: sink.status()["files"] == 2, "the rotation")
+    assert sink.status()["queued"] == 0 and sink.status()["written"] == 11
+    sink.log("/odom", {"k": 9}, T0_NS + 20)
+    sink.close()  # writes what is queued, then finishes the file
+    first, second = sorted(tmp_path.glob("*.mcap"), key=lambda f: read_all(f)[0][1])
+    assert [(t, p["k"]) for t, *_, p in read_all(first)] == [
+        (topic, k) for k in range(5) for topic in ("/odom", "/wheels")]
+    assert [p["k"] for *_, p in read_all(second)] == ["state", 9]
+
+
+def test_handover_refuses_only_what_exceeds_its_bound_and_keeps_order() -> None:
+    from robotd.logs.writer import Handover
+
+    queue = Handover(2)
+    assert queue.put("a") and queue.put("b")
+    assert not queue.put("c")  # full: the caller counts a drop
+    assert queue.put("stop", urgent=True)  # a rotation or the stop mark is never refused
+    assert len(queue) == 3
+    assert queue.take(10.0) == ["a", "b", "stop"]  # returns at once: an urgent entry waits
+    assert queue.take(0.0) == [] and len(queue) == 0

@@ -1,10 +1,11 @@
 """The daemon's log: a non-blocking sink, a writer thread, rotation at tick boundaries, flush.
 
 The control loop calls :meth:`McapLogSink.log`, which only stamps a per-topic sequence number
-and does ``put_nowait`` on a bounded queue: when the queue is full the record is dropped and
-counted (a gap in that topic's ``sequence`` shows where). A writer thread JSON-encodes records
-and writes them with ``mcap.writer.Writer`` (zstd chunks). It closes the open chunk every
-``flush_seconds`` (``Writer.flush``) and fsyncs, so a crash loses at most about that much;
+and appends to a bounded queue (:class:`robotd.logs.writer.Handover`): when the queue is full
+the record is dropped and counted (a gap in that topic's ``sequence`` shows where). A writer
+thread wakes every ``flush_seconds``, JSON-encodes what is queued, writes it with
+``mcap.writer.Writer`` (zstd chunks), closes the open chunk (``Writer.flush``) and fsyncs, so a
+crash loses at most about that much;
 :func:`robotd.logs.salvage.salvage` turns a leftover ``*.mcap.active`` into a readable file.
 
 Rotation is the owner's decision, taken between two ticks: the writer only says that a new file
@@ -28,7 +29,6 @@ from __future__ import annotations
 
 import contextlib
 import itertools
-import queue
 import threading
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
@@ -40,7 +40,7 @@ from robotd.logs import ACTIVE_SUFFIX
 from robotd.logs.api import FirstRecords
 from robotd.logs.budget import Budget
 from robotd.logs.mcapfile import JsonSchema, OpenFile, metadata_strings
-from robotd.logs.writer import _STOP, LogWriter, _Record, _Rotate
+from robotd.logs.writer import _STOP, Handover, LogWriter, _Record, _Rotate
 
 SchemaMap = Mapping[str, tuple[str, JsonSchema]]
 
@@ -80,8 +80,7 @@ class McapLogSink(LogWriter):
         self._rotate_bytes = rotate_bytes
         self._flush_seconds = flush_seconds
         self._retry_seconds = retry_seconds
-        self._queue: queue.Queue[_Record | list[_Record] | _Rotate | object] = queue.Queue(
-            maxsize=queue_size)
+        self._queue = Handover(queue_size)
         self._on_event = on_event
         self._clock_ns = clock_ns
         self._fsync = fsync
@@ -140,21 +139,16 @@ class McapLogSink(LogWriter):
         if not self._accepting:
             self._drop()
             return
-        try:
-            self._queue.put_nowait(record)
-        except queue.Full:
+        if not self._queue.put(record):
             self._drop()
 
     def log_many(self, records: Sequence[tuple[str, Mapping[str, Any], int]]) -> None:
-        """Queue several records as one entry: one hand-over to the writer thread (one
-        wake-up of it), not one per record."""
+        """Queue several records as one entry (one lock, one slot of the queue)."""
         batch = [self._record(topic, payload, t) for topic, payload, t in records]
         if not self._accepting:
             self._drop(len(batch))
             return
-        try:
-            self._queue.put_nowait(batch)
-        except queue.Full:
+        if not self._queue.put(batch):
             self._drop(len(batch))
 
     def rotation_due(self) -> bool:
@@ -162,16 +156,12 @@ class McapLogSink(LogWriter):
 
     def rotate(self, first: FirstRecords) -> None:
         """End the current file (or, logging off, try a new one); the next file begins with
-        `first`. If the queue is full the rotation stays due, for the next tick."""
+        `first`. The writer does it at once, before anything logged after this call."""
         records = [self._record(topic, payload, t) for topic, payload, t in first]
         if self._thread is None or self._closed:
             self._drop(len(records))
             return
-        try:
-            self._queue.put_nowait(_Rotate(records))
-        except queue.Full:
-            self._drop(len(records))
-            return
+        self._queue.put(_Rotate(records), urgent=True)
         self._asked += 1
         self._accepting = True  # this tick's records follow the state into the new file
 
@@ -189,7 +179,7 @@ class McapLogSink(LogWriter):
                 "flushes": self._flushes,
                 "flushed": self._flushed,
                 "files": self._files,  # a count: status goes on the bus every second
-                "queued": self._queue.qsize(),
+                "queued": len(self._queue),
                 "deleted": self._deleted,
                 "deleted_bytes": self._deleted_bytes,
                 "free_bytes": self._free,
@@ -226,7 +216,7 @@ class McapLogSink(LogWriter):
         if current is not None:
             self._state, self._accepting = "ok", True
             for topic, payload, t in first:  # the queue is empty: these go first
-                self._queue.put_nowait(self._record(topic, payload, t))
+                self._queue.put(self._record(topic, payload, t))
         self._thread = threading.Thread(
             target=self._run, args=(current,), name="mcap-writer", daemon=True
         )
@@ -266,9 +256,8 @@ class McapLogSink(LogWriter):
         thread = self._thread
         if thread is None:
             return
-        # The writer drains the queue before it sees the stop mark.
-        with contextlib.suppress(queue.Full):
-            self._queue.put(_STOP, timeout=timeout)
+        # The writer writes what is queued before it sees the stop mark.
+        self._queue.put(_STOP, urgent=True)
         thread.join(timeout)
         self._accepting = False
         if self._state == "ok":

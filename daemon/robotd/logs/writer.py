@@ -10,8 +10,9 @@ from __future__ import annotations
 
 import errno
 import logging
-import queue
+import threading
 import time
+from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -45,42 +46,81 @@ class _Rotate:
 
 _STOP = object()
 
+Item = _Record | list[_Record] | _Rotate | object
+"""One entry of the hand-over: a record, a tick's records, a rotation, or the stop mark."""
+
+
+class Handover:
+    """The queue from the loop to the writer thread, which it does not wake for each entry.
+
+    Records wait here until the writer's next flush (``take`` with the time left until it),
+    where they would have waited in the open chunk anyway: a crash loses no more than before,
+    and the writer wakes once per flush period instead of once per tick (at 10 Hz a wake-up
+    of a cold thread is most of its cost). A rotation or the stop mark wakes it at once.
+    """
+
+    def __init__(self, maxsize: int) -> None:
+        self._items: deque[Item] = deque()
+        self._maxsize = maxsize
+        self._ready = threading.Condition(threading.Lock())
+        self._urgent = False
+
+    def put(self, item: Item, *, urgent: bool = False) -> bool:
+        """Queue `item`; False (not queued) when ``maxsize`` entries wait. An urgent entry
+        (a rotation, the stop mark: one at a time) is never refused and wakes the writer."""
+        with self._ready:
+            if not urgent and len(self._items) >= self._maxsize:
+                return False
+            self._items.append(item)
+            if urgent:
+                self._urgent = True
+                self._ready.notify()
+        return True
+
+    def take(self, timeout: float) -> list[Item]:
+        """Every entry queued, in order, once an urgent one is there or `timeout` s passed."""
+        with self._ready:
+            if not self._urgent:
+                self._ready.wait(timeout)
+            self._urgent = False
+            items = list(self._items)
+            self._items.clear()
+        return items
+
+    def __len__(self) -> int:
+        return len(self._items)
+
 
 class LogWriter:
     """The writer thread's methods of :class:`robotd.logs.sink.McapLogSink`."""
 
     def _run(self, current: OpenFile | None) -> None:
-        next_flush = time.monotonic() + self._flush_seconds
-        retry_at = time.monotonic() + self._retry_seconds
-        next_budget = time.monotonic() + self._budget_seconds
-        while True:
-            timeout = max(0.0, next_flush - time.monotonic())
-            try:
-                item = self._queue.get(timeout=timeout)
-            except queue.Empty:
-                item = None
-            if item is _STOP:
-                break
-            if isinstance(item, _Rotate):
-                current = self._rotate(current, item)
-                retry_at = time.monotonic() + self._retry_seconds
-                continue
+        now = time.monotonic()
+        next_flush = now + self._flush_seconds
+        retry_at = now + self._retry_seconds
+        next_budget = now + self._budget_seconds
+        stopping = False
+        while not stopping:
+            items = self._queue.take(max(0.0, next_flush - time.monotonic()))
+            for item in items:
+                if item is _STOP:  # the last entry: close() stops logging before it
+                    stopping = True
+                elif isinstance(item, _Rotate):
+                    current = self._rotate(current, item)
+                    retry_at = time.monotonic() + self._retry_seconds
+                elif current is None:  # logging is off: count what comes
+                    self._drop(len(item) if isinstance(item, list) else 1)
+                else:
+                    current = self._write_entry(current, item)
+                    if current is None:
+                        retry_at = time.monotonic() + self._retry_seconds
             now = time.monotonic()
-            if current is None:  # logging is off: count what comes, retry in a while
-                if isinstance(item, _Record):
-                    self._drop()
-                elif isinstance(item, list):
-                    self._drop(len(item))
+            if current is None:  # logging is off: retry in a while
                 if now >= retry_at and self._due is None:
                     self._due = "retry"
                 next_flush = now + self._flush_seconds  # nothing to flush: only wake up
                 continue
             try:
-                if isinstance(item, _Record):
-                    self._write(current, item)
-                elif isinstance(item, list):  # a tick's records, handed over at once
-                    for record in item:
-                        self._write(current, record)
                 if now >= next_flush:
                     self._flush(current)
                     next_flush = now + self._flush_seconds
@@ -97,6 +137,18 @@ class LogWriter:
                 self._finish(current)
             except OSError as exc:
                 self._fail(current, f"finishing {current.active.name}: {exc.strerror or exc}")
+
+    def _write_entry(self, current: OpenFile, item: Item) -> OpenFile | None:
+        """Write a record or a tick's records; an error turns logging off (-> None)."""
+        try:
+            if isinstance(item, list):  # a tick's records, handed over at once
+                for record in item:
+                    self._write(current, record)
+            elif isinstance(item, _Record):
+                self._write(current, item)
+        except Exception as exc:  # OSError: disk full, dir gone; anything else: a bug
+            return self._fail(current, f"writing {current.active.name}: {_why(exc)}")
+        return current
 
     def _rotate(self, current: OpenFile | None, rotate: _Rotate) -> OpenFile | None:
         self._due = None  # before _done: rotation_due() must not see the old reason again
