@@ -113,6 +113,9 @@ class Bus:
         self.stats = BusStats()
         self._session: zenoh.Session | None = None
         self._publishers: dict[str, zenoh.Publisher] = {}
+        self._watched: dict[str, bool] = {}
+        """Per output key: does any subscriber match it? Kept by Zenoh's matching listeners
+        (on their threads), so a tick reads a bool instead of asking Zenoh."""
         self._entities: list[Any] = []
         self._closed = False
         self.zid = ""
@@ -176,9 +179,14 @@ class Bus:
                     )
                 )
             for short in OUTPUTS:
-                self._publishers[short] = session.declare_publisher(
-                    self.key(short), encoding=JSON
+                pub = session.declare_publisher(self.key(short), encoding=JSON)
+                self._publishers[short] = pub
+                self._entities.append(
+                    pub.declare_matching_listener(self._matching_callback(short))
                 )
+                # Read after the listener is declared: a change from now on is an event
+                # delivered after this, so the flag ends up right whatever the order.
+                self._watched[short] = pub.matching_status.matching
             self._entities.append(session.liveliness().declare_token(self.key("alive")))
         except BaseException:
             self.close()
@@ -201,6 +209,7 @@ class Bus:
             except zenoh.ZError as exc:  # already closed by the runtime at exit
                 log.debug("closing zenoh session: %s", exc)
         self._publishers.clear()
+        self._watched.clear()
         self._entities.clear()
 
     def locators(self) -> list[str]:
@@ -245,6 +254,16 @@ class Bus:
             self.twins.discard(zid)
         assert self._on_twin is not None
         self._on_twin(zid, appeared)
+
+    def _matching_callback(self, short: str) -> Callable[[zenoh.MatchingStatus], None]:
+        def callback(status: zenoh.MatchingStatus) -> None:
+            self._watched[short] = status.matching
+
+        return callback
+
+    def watched(self, short: str) -> bool:
+        """Whether a subscriber matches output key ``short`` (as Zenoh last told)."""
+        return self._watched.get(short, False)
 
     def _query_callback(self, short: str) -> Callable[[zenoh.Query], None]:
         def callback(query: zenoh.Query) -> None:
@@ -294,10 +313,13 @@ class Bus:
         """Publish one JSON payload on an output key; never raises (counted instead).
 
         Nothing is encoded or put while no subscriber matches the key (Zenoh tracks its
-        publishers' matching subscribers, across routers too): a key nobody watches costs
-        one lookup, not a JSON encoding and a put, per tick."""
+        publishers' matching subscribers, across routers too, and tells each change to a
+        listener): a key nobody watches costs two dict lookups, not a JSON encoding and a
+        put, per tick. Asking Zenoh instead costs ~60 µs per key at 10 Hz, cold."""
+        if not self._watched.get(short):
+            return
         pub = self._publishers.get(short)
-        if pub is None or not pub.matching_status.matching:
+        if pub is None:
             return
         try:
             pub.put(encode_json(payload))

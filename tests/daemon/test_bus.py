@@ -123,12 +123,18 @@ def test_publish_never_raises_after_close() -> None:
             got: list[bytes] = []
             sub = bus._session.declare_subscriber(bus.key("odom"), lambda s: got.append(
                 s.payload.to_bytes()))
+            # Zenoh's matching listener tells the bus, on its own thread.
+            _until(lambda: bus.watched("odom"), "the bus to see its odom subscriber")
+            assert not bus.watched("wheels")
             bus.publish("odom", {"x": 1.0})
             bus.publish("odom", {"x": float("nan")})  # not JSON: counted, not raised
             assert bus.stats.publish_errors == 1
             _until(lambda: got, "the odom sample")
             assert [json.loads(g) for g in got] == [{"x": 1.0}]
             sub.undeclare()
+            _until(lambda: not bus.watched("odom"), "the bus to see its subscriber go")
+            bus.publish("odom", {"x": float("nan")})  # unwatched again: not encoded
+            assert bus.stats.publish_errors == 1
         finally:  # a failed assertion must not leave the session (and its threads) open
             bus.close()
         bus.close()  # idempotent
