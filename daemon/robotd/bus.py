@@ -5,9 +5,13 @@ subscribers, queries queryables, outputs publishers; ``alive`` is a liveliness t
 the session is open).
 
 Zenoh runs callbacks on its own threads. They do nothing but copy the payload and append an
-:class:`Inbound` to a deque; the first append after a drain schedules one
-``loop.call_soon_threadsafe(drain)`` (a batched wake-up: a burst of samples costs one wake-up).
-All parsing and validation happens on the asyncio loop, in the daemon's handler.
+:class:`Inbound` to a deque. Samples of the inputs the controller only reads at its tick
+(``cmd_vel``, ``goal``, ``tune``, ``release``) wait there for the tick, which calls
+:meth:`Bus.drain` first: they change nothing before it, and a 10 Hz teleop then costs no
+wake-up of the loop of its own. A query, a ``stop`` or an ``estop`` wakes the loop at once:
+the first such append after a wake-up schedules one ``loop.call_soon_threadsafe`` (a burst
+costs one wake-up), and the drain takes everything queued. All parsing and validation happens
+on the asyncio loop, in the daemon's handler.
 
 The session is opened in :meth:`Bus.open` and closed in :meth:`Bus.close` (call it in
 ``finally``). Never fork after opening it.
@@ -42,6 +46,10 @@ QUEUE_LIMIT = 4096
 or an e-stop is never dropped: each also raises a flag the loop checks every tick)."""
 
 JSON = zenoh.Encoding.APPLICATION_JSON
+
+WAKE_AT_ONCE = frozenset({"stop", "estop"})
+"""Inputs whose samples wake the loop when they arrive (queries always do): what a user expects
+answered or announced at once. The other inputs wait for the tick's :meth:`Bus.drain`."""
 
 
 @dataclass(slots=True)
@@ -288,20 +296,26 @@ class Bus:
                     self.reply_err(query, {"error": "daemon overloaded, query dropped"})
                 return
             self._queue.append(item)
-            schedule = not self._wake_pending
-            self._wake_pending = True
+            schedule = not self._wake_pending and (query is not None or short in WAKE_AT_ONCE)
+            if schedule:
+                self._wake_pending = True
         if schedule:
             with contextlib.suppress(RuntimeError):  # loop closed: shutting down
-                self._loop.call_soon_threadsafe(self._drain)
+                self._loop.call_soon_threadsafe(self._wake)
 
     # ------------------------------------------------------------ inbound (loop)
 
-    def _drain(self) -> None:
+    def _wake(self) -> None:
         with self._lock:
             self._wake_pending = False
+        self.stats.wakeups += 1
+        self.drain()
+
+    def drain(self) -> None:
+        """Hand everything queued to the handler, in arrival order (the tick calls this)."""
+        with self._lock:
             items = list(self._queue)
             self._queue.clear()
-        self.stats.wakeups += 1
         for item in items:
             self.stats.received[item.key] = self.stats.received.get(item.key, 0) + 1
         if items:

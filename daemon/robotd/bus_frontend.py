@@ -48,7 +48,9 @@ class ZenohFrontEnd:
                     self.bus.reply_err(item.query, {"error": "internal error"})
 
     def before_tick(self) -> None:
-        """Stops and e-stops that raced past a full queue still act at this tick."""
+        """The samples that waited for this tick (:meth:`robotd.bus.Bus.drain`), then the
+        stops and e-stops that raced past a full queue: all act at this tick."""
+        self.bus.drain()
         if self.bus.estop_flag.is_set():
             self.bus.estop_flag.clear()
             self.port.estop(SOURCE, "e-stop received while the input queue was full")
@@ -77,14 +79,15 @@ class ZenohFrontEnd:
             port.reject(SOURCE, key, f"payload too large: {item.size} bytes")
             return
         try:
+            # Stamped with their arrival, not this tick: the deadman counts from then.
             if key == "cmd_vel":
                 msg = parse_input(CmdVel, item.payload)
-                port.cmd_vel(SOURCE, msg.linear, msg.angular)
+                port.cmd_vel(SOURCE, msg.linear, msg.angular, at=item.received)
             elif key == "goal":
                 goal = parse_input(Goal, item.payload)
-                port.goal(SOURCE, goal.x, goal.y, goal.theta)
+                port.goal(SOURCE, goal.x, goal.y, goal.theta, at=item.received)
             elif key == "tune":
-                port.tune(SOURCE, item.payload)
+                port.tune(SOURCE, item.payload, at=item.received)
             elif key == "release":
                 reason = None
                 if item.payload.strip():

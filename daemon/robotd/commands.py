@@ -66,23 +66,28 @@ class CommandPort:
 
     # ------------------------------------------------------------------ commands
 
-    def cmd_vel(self, source: Source, linear: float, angular: float) -> Verdict:
+    def cmd_vel(self, source: Source, linear: float, angular: float,
+                at: float | None = None) -> Verdict:
+        """``at``: when it arrived, on the port's clock (default now): a front-end that holds
+        its inputs until the tick passes it, so the deadman counts from the arrival."""
         try:
             msg = CmdVel.model_validate({"linear": linear, "angular": angular})
         except ValidationError as exc:
             return self._refuse(source, "cmd_vel", describe(exc))
         verdict = self._submit(source, "cmd_vel",
-                               core.CmdVel(msg.linear, msg.angular, self._clock()))
+                               core.CmdVel(msg.linear, msg.angular, self._arrival(at)))
         if verdict.accepted:  # logged in the tick's /control/input.commands, exactly
             self._note_limited(source, msg)
         return verdict
 
-    def goal(self, source: Source, x: float, y: float, theta: float | None) -> Verdict:
+    def goal(self, source: Source, x: float, y: float, theta: float | None,
+             at: float | None = None) -> Verdict:
         try:
             msg = Goal.model_validate({"x": x, "y": y, "theta": theta})
         except ValidationError as exc:
             return self._refuse(source, "goal", describe(exc))
-        verdict = self._submit(source, "goal", core.Goal(msg.x, msg.y, msg.theta, self._clock()))
+        verdict = self._submit(source, "goal",
+                               core.Goal(msg.x, msg.y, msg.theta, self._arrival(at)))
         if verdict.accepted:
             self._record("/goal", msg.model_dump())
         return verdict
@@ -98,15 +103,20 @@ class CommandPort:
     def release(self, source: Source, reason: str | None = None) -> None:
         self.inbox.release(source, reason)
 
-    def tune(self, source: Source, payload: bytes) -> Verdict:
+    def tune(self, source: Source, payload: bytes, at: float | None = None) -> Verdict:
         try:
-            command = tune_command_from_payload(payload, self._clock())
+            command = tune_command_from_payload(payload, self._arrival(at))
         except PayloadError as exc:
             return self._refuse(source, "tune", str(exc))
         verdict = self._submit(source, "tune", command)
         if verdict.accepted:
             self._record("/tune", json.loads(payload))
         return verdict
+
+    def _arrival(self, at: float | None) -> float:
+        # Never later than now: a stamp from the future would outlive the deadman.
+        now = self._clock()
+        return now if at is None else min(at, now)
 
     def reject(self, source: Source, key: str, reason: str) -> None:
         """A front-end's own refusal (wire format, size, schema): counted and announced."""

@@ -110,6 +110,48 @@ def test_burst_is_one_wakeup_and_queries_are_answered_on_the_loop() -> None:
     assert answers == [(True, b'{"size": 8}')]
 
 
+def test_tick_inputs_wait_for_the_tick_and_a_stop_wakes_the_loop() -> None:
+    settings = _settings()
+
+    async def main() -> tuple[list[list[str]], int, int]:
+        batches: list[list[str]] = []
+        bus = Bus(settings, "unit3", asyncio.get_running_loop(),
+                  lambda items: batches.append([it.key for it in items]))
+        bus.open()
+        bus.declare()
+        client = zenoh.open(client_config(settings.listen[0]))
+        try:
+            pubs = {k: client.declare_publisher(f"robot/unit3/{k}") for k in ("cmd_vel", "goal",
+                                                                              "stop")}
+            _until(lambda: all(p.matching_status.matching for p in pubs.values()),
+                   "the bus's subscribers")
+            for i in range(3):
+                pubs["cmd_vel"].put(json.dumps({"i": i}))
+            pubs["goal"].put(b"{}")
+            _until(lambda: len(bus._queue) == 4, "4 samples queued")
+            for _ in range(3):  # a wake-up scheduled by a callback would run here
+                await asyncio.sleep(0)
+            woken_before_tick = bus.stats.wakeups
+            bus.drain()  # what the tick does first
+            pubs["stop"].put(b"")
+            await asyncio.wait_for(_wait_for(lambda: len(batches) == 2), 20)
+            return batches, woken_before_tick, bus.stats.wakeups
+        finally:
+            client.close()
+            bus.close()
+
+    batches, woken_before_tick, woken = asyncio.run(main())
+    assert woken_before_tick == 0
+    # (samples of different keys are not ordered with respect to each other)
+    assert [sorted(b) for b in batches] == [["cmd_vel", "cmd_vel", "cmd_vel", "goal"], ["stop"]]
+    assert woken == 1  # the stop
+
+
+async def _wait_for(pred: Callable[[], object]) -> None:
+    while not pred():
+        await asyncio.sleep(0.005)
+
+
 def test_publish_never_raises_after_close() -> None:
     async def main() -> None:
         bus = Bus(_settings(), "unit2", asyncio.get_running_loop(), lambda items: None)

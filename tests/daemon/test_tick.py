@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import threading
+import time
 from typing import Any
 
 import pytest
@@ -52,6 +53,9 @@ class FakeBus:
         self.stats = BusStats()
         self.twins: set[str] = set()
 
+    def drain(self) -> None:
+        """Nothing waits here: the tests hand samples to the front-end themselves."""
+
     def publish(self, key: str, payload: dict[str, Any]) -> None:
         # what the real bus does: JSON, no NaN
         self.published.append((key, json.loads(json.dumps(payload, allow_nan=False))))
@@ -92,6 +96,21 @@ def test_stop_in_the_same_tick_wins_whatever_the_arrival_order() -> None:
     d.tick(0.1)
     assert _modes(bus)[-1] == "stop"
     assert link.sent[-1] == (0, 0)
+
+
+def test_a_cmd_vel_that_waited_for_the_tick_lives_from_its_arrival() -> None:
+    # The bus holds cmd_vel samples until the tick: the deadman (0.5 s) counts from arrival.
+    d, _, bus = _daemon()
+    arrived = Inbound("cmd_vel", b'{"linear":0.3,"angular":0}', 26, 0.05, None)
+    d.zenoh.on_inbound([arrived])  # handed over by the tick at 0.1
+    timeouts = []
+    for now in (0.1, 0.5, 0.6):
+        d.tick(now)
+        timeouts.append(len(_events(bus, "cmd_timeout")))
+    assert timeouts == [0, 0, 1]  # 0.6 - 0.05 > 0.5: expired at the third tick
+    later = Inbound("cmd_vel", b'{"linear":0.3,"angular":0}', 26, time.monotonic() + 60, None)
+    d.zenoh.on_inbound([later])  # a stamp from the future is taken as now, never later
+    assert d.inbox.take(0.7).commands[-1].t <= time.monotonic()
 
 
 def test_stop_flag_from_the_zenoh_thread_is_a_stop_even_without_the_sample() -> None:
