@@ -7,6 +7,7 @@ format; neither computes anything of its own.
 from __future__ import annotations
 
 import math
+from functools import partial
 from typing import TYPE_CHECKING, Any
 
 from robotd.logs import records
@@ -14,7 +15,7 @@ from robotd.snapshot import Snapshot
 
 if TYPE_CHECKING:
     from robotd.bus import Bus
-    from robotd.logs.api import LogSink
+    from robotd.logs.api import LogSink, Payload
 
 STATUS_HEARTBEAT_S = 60.0
 """A ``/status`` record at least this often, so its counters are in the log too."""
@@ -57,13 +58,14 @@ class LogOutput:
         self._status_logged = -math.inf
 
     def on_tick(self, snap: Snapshot) -> None:
+        # Rendered by the writer thread (robotd.logs.api.Payload): the snapshot's values are
+        # never changed after the tick, and the rounding then costs the loop nothing.
         t, out = snap.stamp_ns, snap.output
-        tick = [
-            ("/control/input", records.control_input(
-                snap.tick, snap.tick_input.to_dict(), snap.serial, snap.motor_seq), t),
-            ("/odom", records.odom_record(snap.odom), t),
-            ("/wheels", records.wheels_record(snap.wheels), t),
-            ("/tf", records.tf_record(t, out.x, out.y, out.theta), t),
+        tick: list[tuple[str, Payload, int]] = [
+            ("/control/input", partial(_control_input, snap), t),
+            ("/odom", partial(records.odom_record, snap.odom), t),
+            ("/wheels", partial(records.wheels_record, snap.wheels), t),
+            ("/tf", partial(records.tf_record, t, out.x, out.y, out.theta), t),
         ]
         if snap.truth_payload is not None:
             tick.append(("/sim/truth", snap.truth_payload, t))
@@ -79,3 +81,8 @@ class LogOutput:
 
     def on_event(self, event: dict[str, Any]) -> None:
         self.sink.log("/events", event, int(event["stamp"] * 1e9))
+
+
+def _control_input(snap: Snapshot) -> dict[str, Any]:
+    return records.control_input(snap.tick, snap.tick_input.to_dict(), snap.serial,
+                                 snap.motor_seq)

@@ -4,13 +4,18 @@ Python logging handler that writes to a sink. The MCAP sink itself is :mod:`.sin
 from __future__ import annotations
 
 import logging
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any, Protocol, runtime_checkable
 
 from robotd.foxglove import level_from_python, log_message
 
 FirstRecords = Sequence[tuple[str, Mapping[str, Any], int]]
 """(topic, payload, log_time_ns) records a new file begins with."""
+
+Payload = Mapping[str, Any] | Callable[[], Mapping[str, Any]]
+"""A record's payload, or a function of no arguments the writer thread calls for it: a tick's
+derived records are rendered (rounded) there, in a batch, instead of on the control loop. The
+function must read only values nobody changes afterwards (the tick's snapshot)."""
 
 
 @runtime_checkable
@@ -20,7 +25,7 @@ class LogSink(Protocol):
     def log(self, topic: str, payload: Mapping[str, Any], log_time_ns: int) -> None:
         """Queue one JSON-able record. ``log_time_ns``: Unix ns, never 0."""
 
-    def log_many(self, records: Sequence[tuple[str, Mapping[str, Any], int]]) -> None:
+    def log_many(self, records: Sequence[tuple[str, Payload, int]]) -> None:
         """Queue (topic, payload, log_time_ns) records together (a tick's)."""
 
     def rotation_due(self) -> bool:
@@ -46,7 +51,7 @@ class NullLogSink:
     def log(self, topic: str, payload: Mapping[str, Any], log_time_ns: int) -> None:
         self.offered += 1
 
-    def log_many(self, records: Sequence[tuple[str, Mapping[str, Any], int]]) -> None:
+    def log_many(self, records: Sequence[tuple[str, Payload, int]]) -> None:
         self.offered += len(records)
 
     def rotation_due(self) -> bool:

@@ -37,7 +37,7 @@ from typing import TYPE_CHECKING, Any
 
 from robotd.foxglove import FOXGLOVE_SCHEMAS
 from robotd.logs import ACTIVE_SUFFIX
-from robotd.logs.api import FirstRecords
+from robotd.logs.api import FirstRecords, Payload
 from robotd.logs.budget import Budget
 from robotd.logs.mcapfile import JsonSchema, OpenFile, metadata_strings
 from robotd.logs.writer import _STOP, Handover, LogWriter, _Record, _Rotate
@@ -122,7 +122,7 @@ class McapLogSink(LogWriter):
 
     # ---- the caller's side (log from any thread; rotate from one); never blocks
 
-    def _record(self, topic: str, payload: Mapping[str, Any], log_time_ns: int) -> _Record:
+    def _record(self, topic: str, payload: Payload, log_time_ns: int) -> _Record:
         counter = self._sequences.get(topic)
         if counter is None:
             counter = self._sequences.setdefault(topic, itertools.count(1))
@@ -142,7 +142,7 @@ class McapLogSink(LogWriter):
         if not self._queue.put(record):
             self._drop()
 
-    def log_many(self, records: Sequence[tuple[str, Mapping[str, Any], int]]) -> None:
+    def log_many(self, records: Sequence[tuple[str, Payload, int]]) -> None:
         """Queue several records as one entry (one lock, one slot of the queue)."""
         batch = [self._record(topic, payload, t) for topic, payload, t in records]
         if not self._accepting:

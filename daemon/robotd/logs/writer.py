@@ -13,11 +13,10 @@ import logging
 import threading
 import time
 from collections import deque
-from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
+from robotd.logs.api import Payload
 from robotd.logs.budget import enforce
 from robotd.logs.mcapfile import PERMISSIVE_SCHEMA, OpenFile, log_file_name, unique_stem
 from robotd.messages import encode_json
@@ -34,7 +33,7 @@ def _why(exc: Exception) -> str:
 @dataclass
 class _Record:
     topic: str
-    payload: Mapping[str, Any]
+    payload: Payload
     log_time_ns: int
     sequence: int
 
@@ -235,10 +234,13 @@ class LogWriter:
 
     def _write(self, current: OpenFile, record: _Record) -> None:
         try:
+            payload = record.payload
+            if callable(payload):  # rendered here, not on the loop (robotd.logs.api.Payload)
+                payload = payload()
             if self._profile is not None:
-                data = self._profile.encode(record.topic, record.payload, record.log_time_ns)
+                data = self._profile.encode(record.topic, payload, record.log_time_ns)
             else:
-                data = encode_json(record.payload).encode()
+                data = encode_json(payload).encode()
         except (TypeError, ValueError, KeyError) as exc:
             with self._lock:
                 self._invalid += 1
