@@ -547,3 +547,7 @@ def test_handover_refuses_only_what_exceeds_its_bound_and_keeps_order() -> None:
     assert len(queue) == 3
     assert queue.take(10.0) == ["a", "b", "stop"]  # returns at once: an urgent entry waits
     assert queue.take(0.0) == [] and len(queue) == 0
+    queue = Handover(100, wake_after=3)  # bounds the work of one wake-up at high loop rates
+    for item in "xyz":
+        queue.put(item)
+    assert queue.take(10.0) == ["x", "y", "z"]  # at once: three entries wait

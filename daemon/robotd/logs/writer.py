@@ -52,15 +52,19 @@ Item = _Record | list[_Record] | _Rotate | object
 class Handover:
     """The queue from the loop to the writer thread, which it does not wake for each entry.
 
-    Records wait here until the writer's next flush (``take`` with the time left until it),
-    where they would have waited in the open chunk anyway: a crash loses no more than before,
-    and the writer wakes once per flush period instead of once per tick (at 10 Hz a wake-up
-    of a cold thread is most of its cost). A rotation or the stop mark wakes it at once.
+    The writer takes what is queued at its next flush (``take`` with the time left until it),
+    or as soon as ``wake_after`` entries wait: records wait here where they would have waited
+    in the open chunk anyway, so a crash loses no more, and at 10 Hz the writer wakes once a
+    second instead of ten times (a cold thread's wake-up is most of its cost). ``wake_after``
+    bounds the work of one wake-up at high loop rates, while the loop may wait for the GIL: 10
+    ticks' records are about 2 ms of writing, a second's at 200 Hz would miss ticks. A
+    rotation or the stop mark wakes it at once.
     """
 
-    def __init__(self, maxsize: int) -> None:
+    def __init__(self, maxsize: int, wake_after: int = 10) -> None:
         self._items: deque[Item] = deque()
         self._maxsize = maxsize
+        self._wake_after = wake_after
         self._ready = threading.Condition(threading.Lock())
         self._urgent = False
 
@@ -74,12 +78,15 @@ class Handover:
             if urgent:
                 self._urgent = True
                 self._ready.notify()
+            elif len(self._items) == self._wake_after:
+                self._ready.notify()
         return True
 
     def take(self, timeout: float) -> list[Item]:
-        """Every entry queued, in order, once an urgent one is there or `timeout` s passed."""
+        """Every entry queued, in order, once an urgent one or ``wake_after`` entries are
+        there, or `timeout` s passed."""
         with self._ready:
-            if not self._urgent:
+            if not self._urgent and len(self._items) < self._wake_after:
                 self._ready.wait(timeout)
             self._urgent = False
             items = list(self._items)
