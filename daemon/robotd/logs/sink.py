@@ -55,7 +55,7 @@ class McapLogSink(LogWriter):
         self,
         directory: Path | str,
         *,
-        schemas: SchemaMap,
+        schemas: SchemaMap | Callable[[], SchemaMap],
         metadata: Mapping[str, Any],
         rotate_seconds: float = 600.0,
         rotate_bytes: int = 256 * 2**20,
@@ -74,7 +74,11 @@ class McapLogSink(LogWriter):
             raise ValueError("rotate_seconds, rotate_bytes, flush_seconds, retry_seconds and "
                              "queue_size must be > 0")
         self.directory = Path(directory)
-        self._schemas: dict[str, tuple[str, JsonSchema]] = {**FOXGLOVE_SCHEMAS, **schemas}
+        # A function of the schemas is called by the writer thread when it first needs one
+        # (the daemon's are generated from its models: time it need not spend before READY).
+        self._schema_source = schemas
+        self._schemas: dict[str, tuple[str, JsonSchema]] | None = (
+            None if callable(schemas) else {**FOXGLOVE_SCHEMAS, **schemas})
         self._metadata = metadata_strings(metadata)
         self._rotate_ns = int(rotate_seconds * 1e9)
         self._rotate_bytes = rotate_bytes
@@ -150,6 +154,14 @@ class McapLogSink(LogWriter):
             return
         if not self._queue.put(batch):
             self._drop(len(batch))
+
+    def _schema(self, topic: str) -> tuple[str, JsonSchema] | None:
+        schemas = self._schemas
+        if schemas is None:
+            source = self._schema_source
+            assert callable(source)
+            schemas = self._schemas = {**FOXGLOVE_SCHEMAS, **source()}
+        return schemas.get(topic)
 
     def rotation_due(self) -> bool:
         return self._due is not None and self._asked == self._done

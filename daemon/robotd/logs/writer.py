@@ -253,7 +253,7 @@ class LogWriter:
                 self._invalid += 1
             _log.debug("not logging %s: %s", record.topic, exc)
             return
-        schema = self._schemas.get(record.topic)
+        schema = self._schema(record.topic)
         if schema is None:
             schema = PERMISSIVE_SCHEMA
             with self._lock:
