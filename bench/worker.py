@@ -10,13 +10,15 @@ Each prints ``ready`` once it is set up, then, when done, one JSON line with its
 - ``sim``:   the simulated base on a pty, in its own process (so the daemon's CPU and GIL
              are its own);
 - ``skeleton``: what Python can reach for a daemon's tick with none of its logic (the CPU and
-             RSS floor): the daemon's libraries imported, a 10 Hz asyncio loop on absolute
-             deadlines, per tick one telemetry-sized ``struct`` decode, two Zenoh puts of
-             odom/wheels-sized JSON and five JSON records handed to a writer thread that
-             writes them into an MCAP file (zstd chunks closed every second). With ``--link``
-             and ``--cmd-key`` it also has the daemon's wake-ups: a simulated base's telemetry
-             batch read and a MotorCommand written per tick, and a teleop's cmd_vel samples
-             handed over from Zenoh's threads and parsed.
+             RSS floor): the daemon's libraries imported (pydantic with a model built), a 10 Hz
+             asyncio loop on absolute deadlines, per tick one telemetry-sized ``struct``
+             decode, Zenoh puts of odom/wheels-sized JSON (each only while a subscriber
+             matches, as the daemon's) and five JSON records handed to a writer thread that
+             takes them once a second (or once ten ticks wait) and writes them into an MCAP
+             file (zstd chunks closed every second). With ``--link`` and ``--cmd-key`` it also
+             has the daemon's wake-ups: a simulated base's telemetry batch read and a
+             MotorCommand written per tick, and a teleop's cmd_vel samples queued on Zenoh's
+             threads and parsed by the next tick.
 """
 
 from __future__ import annotations
@@ -156,14 +158,13 @@ def cmd_sim(args: argparse.Namespace) -> None:
 
 def cmd_skeleton(args: argparse.Namespace) -> None:
     import os
-    import queue
     import struct
     import tempfile
     import threading
     from collections import deque
     from pathlib import Path
 
-    import pydantic  # noqa: F401  (the daemon's libraries: the same interpreter footprint)
+    import pydantic
     import serial
     import zenoh
     from mcap.writer import CompressionType, Writer
@@ -171,7 +172,16 @@ def cmd_skeleton(args: argparse.Namespace) -> None:
     from bench.procs import peer_config
     from robotd.protocol import ConfigureBatch, MotorCommand, encode
 
-    records: queue.Queue[tuple[int, str, dict[str, Any]] | None] = queue.Queue()
+    # The daemon's libraries, the same interpreter footprint: "import pydantic" alone loads
+    # almost nothing (its names load on first use), one model built loads pydantic-core.
+    class Cmd(pydantic.BaseModel):
+        linear: float = 0.0
+
+    Cmd.model_validate_json(b'{"linear": 0.1}')
+    # The daemon's log hand-over: a tick's records are appended without waking the writer,
+    # which takes what is queued once a second (or once ten ticks wait) and closes a chunk.
+    pending: deque[list[tuple[int, str, dict[str, Any]]] | None] = deque()
+    ready = threading.Condition()
 
     def writer(path: Path) -> None:
         with path.open("wb") as f:
@@ -179,17 +189,33 @@ def cmd_skeleton(args: argparse.Namespace) -> None:
             w.start()
             channels: dict[str, int] = {}
             next_flush = time.monotonic() + 1.0
-            while (item := records.get()) is not None:
-                t, topic, payload = item
-                if topic not in channels:
-                    channels[topic] = w.register_channel(topic, "json", 0)
-                w.add_message(channels[topic], log_time=t, publish_time=t,
-                              data=json.dumps(payload, separators=(",", ":")).encode())
+            stop = False
+            while not stop:
+                with ready:
+                    if len(pending) < 10:
+                        ready.wait(max(0.0, next_flush - time.monotonic()))
+                    batch = list(pending)
+                    pending.clear()
+                for tick in batch:
+                    if tick is None:
+                        stop = True
+                        break
+                    for t, topic, payload in tick:
+                        if topic not in channels:
+                            channels[topic] = w.register_channel(topic, "json", 0)
+                        w.add_message(channels[topic], log_time=t, publish_time=t,
+                                      data=json.dumps(payload, separators=(",", ":")).encode())
                 if time.monotonic() >= next_flush:
                     w.flush()
                     f.flush()
                     next_flush += 1.0
             w.finish()
+
+    def hand_over(item: list[tuple[int, str, dict[str, Any]]] | None) -> None:
+        with ready:
+            pending.append(item)
+            if item is None or len(pending) == 10:
+                ready.notify()
 
     # The serial side has the daemon's wake-ups and none of its logic: the device is asked for
     # one batch per period once, then each tick writes one prepared MotorCommand frame (which
@@ -206,29 +232,29 @@ def cmd_skeleton(args: argparse.Namespace) -> None:
     motor = encode(MotorCommand(50, -50), 2)
     received: bytearray = bytearray()
     commands: deque[bytes] = deque()
-    wake_pending = [False]
     session = zenoh.open(peer_config(args.listen))
     with tempfile.TemporaryDirectory(prefix="bench-skeleton-") as tmp:
         thread = threading.Thread(target=writer, args=(Path(tmp) / "s.mcap",))
         thread.start()
         try:
             pubs = [session.declare_publisher(f"bench/skeleton/{k}") for k in ("odom", "wheels")]
+            # The daemon puts only what someone subscribes to, as Zenoh's listeners tell it.
+            watched = [p.matching_status.matching for p in pubs]
+
+            def listener(i: int) -> Any:
+                return lambda status: watched.__setitem__(i, status.matching)
+
+            _listeners = [  # held: a listener dropped is undeclared
+                p.declare_matching_listener(listener(i)) for i, p in enumerate(pubs)]
 
             async def run() -> int:
                 nonlocal frame
                 loop = asyncio.get_running_loop()
                 last_cmd: dict[str, Any] = {}
 
-                def drain() -> None:  # the daemon's batched hand-over from Zenoh's threads
-                    wake_pending[0] = False
-                    while commands:
-                        last_cmd.update(json.loads(commands.popleft()))
-
                 def on_cmd(sample: zenoh.Sample) -> None:
+                    # the daemon's hand-over: queued on Zenoh's thread, taken by the next tick
                     commands.append(sample.payload.to_bytes())
-                    if not wake_pending[0]:
-                        wake_pending[0] = True
-                        loop.call_soon_threadsafe(drain)
 
                 if args.cmd_key:
                     session.declare_subscriber(args.cmd_key, on_cmd)
@@ -238,6 +264,8 @@ def cmd_skeleton(args: argparse.Namespace) -> None:
                 t0 = loop.time() + period
                 for k in range(n):
                     await asyncio.sleep(max(0.0, t0 + k * period - loop.time()))
+                    while commands:
+                        last_cmd.update(json.loads(commands.popleft()))
                     if received:
                         end = received.rfind(0, 0, len(received) - 1) + 1
                         newest = bytes(received[end:-1])
@@ -254,19 +282,20 @@ def cmd_skeleton(args: argparse.Namespace) -> None:
                     wheel = {"counts": left, "target": 1.5, "measured": 1.4, "p": 0.1, "i": 2.0,
                              "d": 0.0, "ff": 30.0, "pwm": 50}
                     wheels = {"stamp": t / 1e9, "tick": k, "left": wheel, "right": wheel}
-                    pubs[0].put(json.dumps(odom))
-                    pubs[1].put(json.dumps(wheels))
-                    for topic, payload in (("/control/input", {"tick": k, "seq": seq}),
-                                           ("/serial/motor", {"left": 50, "right": -50}),
-                                           ("/odom", odom), ("/wheels", wheels),
-                                           ("/tf", {"x": odom["x"], "y": odom["y"]})):
-                        records.put((t, topic, payload))
+                    for pub, is_watched, payload in zip(pubs, watched, (odom, wheels), strict=True):
+                        if is_watched:
+                            pub.put(json.dumps(payload))
+                    hand_over([(t, topic, payload) for topic, payload in (
+                        ("/control/input", {"tick": k, "seq": seq}),
+                        ("/serial/motor", {"left": 50, "right": -50}),
+                        ("/odom", odom), ("/wheels", wheels),
+                        ("/tf", {"x": odom["x"], "y": odom["y"]}))])
                 return n
 
             _ready()
             ticks = asyncio.run(run())
         finally:
-            records.put(None)
+            hand_over(None)
             thread.join()
             session.close()
             if port is not None:

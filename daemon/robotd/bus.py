@@ -8,7 +8,8 @@ Zenoh runs callbacks on its own threads. They do nothing but copy the payload an
 :class:`Inbound` to a deque. Samples of the inputs the controller only reads at its tick
 (``cmd_vel``, ``goal``, ``tune``, ``release``) wait there for the tick, which calls
 :meth:`Bus.drain` first: they change nothing before it, and a 10 Hz teleop then costs no
-wake-up of the loop of its own. A query, a ``stop`` or an ``estop`` wakes the loop at once:
+wake-up of the loop of its own. A query, a ``stop``, an ``estop`` or a backlog of
+:data:`WAKE_BACKLOG` samples (a flood) wakes the loop at once:
 the first such append after a wake-up schedules one ``loop.call_soon_threadsafe`` (a burst
 costs one wake-up), and the drain takes everything queued. All parsing and validation happens
 on the asyncio loop, in the daemon's handler.
@@ -50,6 +51,10 @@ JSON = zenoh.Encoding.APPLICATION_JSON
 WAKE_AT_ONCE = frozenset({"stop", "estop"})
 """Inputs whose samples wake the loop when they arrive (queries always do): what a user expects
 answered or announced at once. The other inputs wait for the tick's :meth:`Bus.drain`."""
+
+WAKE_BACKLOG = 32
+"""Samples waiting that wake the loop anyway: a flood is parsed between ticks, as it comes,
+not all inside the next tick before its motor command (a 1 kHz flood is 100 per tick)."""
 
 
 @dataclass(slots=True)
@@ -296,7 +301,8 @@ class Bus:
                     self.reply_err(query, {"error": "daemon overloaded, query dropped"})
                 return
             self._queue.append(item)
-            schedule = not self._wake_pending and (query is not None or short in WAKE_AT_ONCE)
+            schedule = not self._wake_pending and (
+                query is not None or short in WAKE_AT_ONCE or len(self._queue) >= WAKE_BACKLOG)
             if schedule:
                 self._wake_pending = True
         if schedule:

@@ -9,7 +9,7 @@ from collections.abc import Callable
 
 import zenoh
 
-from robotd.bus import Bus, Inbound, zenoh_config
+from robotd.bus import WAKE_BACKLOG, Bus, Inbound, zenoh_config
 from robotd.link_sections import ZenohSettings
 from robotd.messages import MAX_PAYLOAD_BYTES
 
@@ -135,6 +135,13 @@ def test_tick_inputs_wait_for_the_tick_and_a_stop_wakes_the_loop() -> None:
             bus.drain()  # what the tick does first
             pubs["stop"].put(b"")
             await asyncio.wait_for(_wait_for(lambda: len(batches) == 2), 20)
+            for i in range(WAKE_BACKLOG + 1):  # a flood is parsed as it comes, not by the tick
+                pubs["cmd_vel"].put(json.dumps({"i": i}))
+
+            def flood_handled() -> bool:
+                return sum(map(len, batches)) >= 5 + WAKE_BACKLOG
+
+            await asyncio.wait_for(_wait_for(flood_handled), 20)
             return batches, woken_before_tick, bus.stats.wakeups
         finally:
             client.close()
@@ -143,8 +150,9 @@ def test_tick_inputs_wait_for_the_tick_and_a_stop_wakes_the_loop() -> None:
     batches, woken_before_tick, woken = asyncio.run(main())
     assert woken_before_tick == 0
     # (samples of different keys are not ordered with respect to each other)
-    assert [sorted(b) for b in batches] == [["cmd_vel", "cmd_vel", "cmd_vel", "goal"], ["stop"]]
-    assert woken == 1  # the stop
+    assert [sorted(b) for b in batches[:2]] == [["cmd_vel", "cmd_vel", "cmd_vel", "goal"],
+                                                ["stop"]]
+    assert woken >= 2  # the stop, then the backlog (once or more: the loop drains as it can)
 
 
 async def _wait_for(pred: Callable[[], object]) -> None:
