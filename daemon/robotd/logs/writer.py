@@ -120,6 +120,9 @@ class LogWriter:
                     current = self._write_entry(current, item)
                     if current is None:
                         retry_at = time.monotonic() + self._retry_seconds
+                    # Hand the GIL over between entries: the control loop, if it waits for it,
+                    # waits for one entry (~0.2 ms), not for the batch or a 5 ms switch interval.
+                    time.sleep(0)
             now = time.monotonic()
             if current is None:  # logging is off: retry in a while
                 if now >= retry_at and self._due is None:
