@@ -14,7 +14,7 @@ Each prints ``ready`` once it is set up, then, when done, one JSON line with its
              asyncio loop on absolute deadlines, per tick one telemetry-sized ``struct``
              decode, Zenoh puts of odom/wheels-sized JSON (each only while a subscriber
              matches, as the daemon's) and five JSON records handed to a writer thread that
-             takes them once a second (or once ten ticks wait) and writes them into an MCAP
+             takes them once a second (or once 16 ticks wait) and writes them into an MCAP
              file (zstd chunks closed every second). With ``--link`` and ``--cmd-key`` it also
              has the daemon's wake-ups: a simulated base's telemetry batch read and a
              MotorCommand written per tick, and a teleop's cmd_vel samples queued on Zenoh's
@@ -179,7 +179,7 @@ def cmd_skeleton(args: argparse.Namespace) -> None:
 
     Cmd.model_validate_json(b'{"linear": 0.1}')
     # The daemon's log hand-over: a tick's records are appended without waking the writer,
-    # which takes what is queued once a second (or once ten ticks wait) and closes a chunk.
+    # which takes what is queued once a second (or once 16 ticks wait) and closes a chunk.
     pending: deque[list[tuple[int, str, dict[str, Any]]] | None] = deque()
     ready = threading.Condition()
 
@@ -192,7 +192,7 @@ def cmd_skeleton(args: argparse.Namespace) -> None:
             stop = False
             while not stop:
                 with ready:
-                    if len(pending) < 10:
+                    if len(pending) < 16:
                         ready.wait(max(0.0, next_flush - time.monotonic()))
                     batch = list(pending)
                     pending.clear()
@@ -205,6 +205,7 @@ def cmd_skeleton(args: argparse.Namespace) -> None:
                             channels[topic] = w.register_channel(topic, "json", 0)
                         w.add_message(channels[topic], log_time=t, publish_time=t,
                                       data=json.dumps(payload, separators=(",", ":")).encode())
+                    time.sleep(0)  # the GIL handed over between entries, as the daemon's
                 if time.monotonic() >= next_flush:
                     w.flush()
                     f.flush()
@@ -214,7 +215,7 @@ def cmd_skeleton(args: argparse.Namespace) -> None:
     def hand_over(item: list[tuple[int, str, dict[str, Any]]] | None) -> None:
         with ready:
             pending.append(item)
-            if item is None or len(pending) == 10:
+            if item is None or len(pending) == 16:
                 ready.notify()
 
     # The serial side has the daemon's wake-ups and none of its logic: the device is asked for

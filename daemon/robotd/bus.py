@@ -5,11 +5,11 @@ subscribers, queries queryables, outputs publishers; ``alive`` is a liveliness t
 the session is open).
 
 Zenoh runs callbacks on its own threads. They do nothing but copy the payload and append an
-:class:`Inbound` to a deque. Samples of the inputs the controller only reads at its tick
-(``cmd_vel``, ``goal``, ``tune``, ``release``) wait there for the tick, which calls
-:meth:`Bus.drain` first: they change nothing before it, and a 10 Hz teleop then costs no
-wake-up of the loop of its own. A query, a ``stop``, an ``estop`` or a backlog of
-:data:`WAKE_BACKLOG` samples (a flood) wakes the loop at once:
+:class:`Inbound` to a deque. ``cmd_vel`` samples wait there for the tick, which calls
+:meth:`Bus.drain` first: the controller reads a velocity only at its tick, each is stamped with
+its arrival (the inbox orders by it and refuses one from before an e-stop's release), and a
+10 Hz teleop then costs no wake-up of the loop of its own. Any other sample or query, or a
+backlog of :data:`WAKE_BACKLOG` samples (a flood), wakes the loop at once:
 the first such append after a wake-up schedules one ``loop.call_soon_threadsafe`` (a burst
 costs one wake-up), and the drain takes everything queued. All parsing and validation happens
 on the asyncio loop, in the daemon's handler.
@@ -48,9 +48,10 @@ or an e-stop is never dropped: each also raises a flag the loop checks every tic
 
 JSON = zenoh.Encoding.APPLICATION_JSON
 
-WAKE_AT_ONCE = frozenset({"stop", "estop"})
-"""Inputs whose samples wake the loop when they arrive (queries always do): what a user expects
-answered or announced at once. The other inputs wait for the tick's :meth:`Bus.drain`."""
+WAITS_FOR_TICK = frozenset({"cmd_vel"})
+"""Inputs whose samples wait for the tick's :meth:`Bus.drain` instead of waking the loop: the
+stream that comes every tick and acts only at one. Every other input changes state others see
+at once (a stop, the e-stop latch and its release, a goal or tune and its answer)."""
 
 WAKE_BACKLOG = 32
 """Samples waiting that wake the loop anyway: a flood is parsed between ticks, as it comes,
@@ -197,9 +198,9 @@ class Bus:
                 self._entities.append(
                     pub.declare_matching_listener(self._matching_callback(short))
                 )
-                # Read after the listener is declared: a change from now on is an event
-                # delivered after this, so the flag ends up right whatever the order.
-                self._watched[short] = pub.matching_status.matching
+                # Read after the listener is declared, kept only if the listener has not
+                # spoken yet: its value is newer, and any later change is an event of its own.
+                self._watched.setdefault(short, pub.matching_status.matching)
             self._entities.append(session.liveliness().declare_token(self.key("alive")))
         except BaseException:
             self.close()
@@ -274,10 +275,6 @@ class Bus:
 
         return callback
 
-    def watched(self, short: str) -> bool:
-        """Whether a subscriber matches output key ``short`` (as Zenoh last told)."""
-        return self._watched.get(short, False)
-
     def _query_callback(self, short: str) -> Callable[[zenoh.Query], None]:
         def callback(query: zenoh.Query) -> None:
             self._enqueue(short, query.payload, query)
@@ -302,7 +299,8 @@ class Bus:
                 return
             self._queue.append(item)
             schedule = not self._wake_pending and (
-                query is not None or short in WAKE_AT_ONCE or len(self._queue) >= WAKE_BACKLOG)
+                short not in WAITS_FOR_TICK or query is not None
+                or len(self._queue) >= WAKE_BACKLOG)
             if schedule:
                 self._wake_pending = True
         if schedule:

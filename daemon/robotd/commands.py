@@ -101,7 +101,7 @@ class CommandPort:
         self.inbox.estop(source, reason, self._clock(), time.time())
 
     def release(self, source: Source, reason: str | None = None) -> None:
-        self.inbox.release(source, reason)
+        self.inbox.release(source, reason, self._clock())
 
     def tune(self, source: Source, payload: bytes, at: float | None = None) -> Verdict:
         try:

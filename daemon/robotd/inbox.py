@@ -12,7 +12,11 @@ hold whatever the front-end:
 - **the e-stop latch**: :meth:`Inbox.estop` latches; while latched every motion command is
   discarded (not queued) and each batch holds a Stop; :meth:`Inbox.release` unlatches, and the
   robot stays still until a *new* command arrives (the controller holds a stop until then, and
-  nothing older than the release is left to resume);
+  nothing older than the release is left to resume: a command that arrived before it, handed
+  over later, is refused);
+- **arrival order**: a batch's motion commands are in the order they arrived (their ``t``),
+  whichever front-end handed them over first (the Zenoh bus hands its cmd_vel over at the
+  tick);
 - **source priorities** (as ROS ``twist_mux``): a cmd_vel stream from a higher-priority source
   holds control until its own deadman expires; lower-priority cmd_vel and goals are refused
   meanwhile. Equal priorities: the newest command wins.
@@ -113,6 +117,7 @@ class Inbox:
         self._notices: list[Notice] = []
         self._stop_pending = False
         self._last_cmd_vel: dict[str, float] = {}
+        self._released_at = float("-inf")
         self.counters = InboxCounters()
 
     @property
@@ -131,6 +136,9 @@ class Inbox:
             return Verdict(False, f"e-stop latched by {self._estop.source}"
                            + (f" ({self._estop.reason})" if self._estop.reason else "")
                            + ": release it first")
+        if command.t < self._released_at:  # sent while latched, handed over since
+            self.counters.discarded_latched += 1
+            return Verdict(False, "sent while the e-stop was latched: send it again")
         holder = self._holder(source, command.t)
         if holder is not None:
             self.counters.refused_priority += 1
@@ -158,7 +166,8 @@ class Inbox:
             text += f" ({dropped} pending commands discarded)"
         self._notices.append(Notice("estop", text, source))
 
-    def release(self, source: str, reason: str | None) -> None:
+    def release(self, source: str, reason: str | None, now: float) -> None:
+        """Unlatch at ``now`` (host monotonic s, the clock of the commands' ``t``)."""
         if not self._estop.latched:
             self._notices.append(Notice("release", f"release from {source}: not latched",
                                         source))
@@ -167,13 +176,14 @@ class Inbox:
         self._estop = EstopState()
         # Nothing from before the release may resume: streams start over.
         self._last_cmd_vel.clear()
+        self._released_at = now
         text = (f"e-stop released by {source}" + (f": {reason}" if reason else "")
                 + f" (latched by {was.source}); the robot waits for a new command")
         self._notices.append(Notice("release", text, source))
 
     def take(self, now: float) -> Batch:
-        """This tick's commands, stops last; while latched, always a Stop."""
-        commands = self._pending
+        """This tick's commands in arrival order, stops last; while latched, always a Stop."""
+        commands = sorted(self._pending, key=_arrival)  # stable: ties keep submission order
         if self._estop.latched or self._stop_pending:
             motion = [c for c in commands if not isinstance(c, Stop)]
             stops = [c for c in commands if isinstance(c, Stop)] or [Stop(t=now)]
@@ -219,3 +229,6 @@ class Inbox:
         self.counters.discarded_latched += dropped
         return dropped
 
+
+def _arrival(command: Command) -> float:
+    return command.t

@@ -42,7 +42,9 @@ class Snapshot:
 
 class OutputAdapter(Protocol):
     """What an output adapter implements. All calls come on the loop thread and must be cheap:
-    an adapter with slow work hands it to its own thread or queue."""
+    an adapter with slow work hands it to its own thread or queue. A snapshot and its payload
+    dicts are shared by every adapter and read later by other threads (the log renders its
+    records in the writer thread): an adapter reads them and never changes them."""
 
     def on_tick(self, snap: Snapshot) -> None: ...
 

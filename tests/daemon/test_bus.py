@@ -110,7 +110,7 @@ def test_burst_is_one_wakeup_and_queries_are_answered_on_the_loop() -> None:
     assert answers == [(True, b'{"size": 8}')]
 
 
-def test_tick_inputs_wait_for_the_tick_and_a_stop_wakes_the_loop() -> None:
+def test_cmd_vel_waits_for_the_tick_and_every_other_input_wakes_the_loop() -> None:
     settings = _settings()
 
     async def main() -> tuple[list[list[str]], int, int]:
@@ -121,25 +121,25 @@ def test_tick_inputs_wait_for_the_tick_and_a_stop_wakes_the_loop() -> None:
         bus.declare()
         client = zenoh.open(client_config(settings.listen[0]))
         try:
-            pubs = {k: client.declare_publisher(f"robot/unit3/{k}") for k in ("cmd_vel", "goal",
-                                                                              "stop")}
+            keys = ("cmd_vel", "goal", "tune", "release", "stop", "estop")
+            pubs = {k: client.declare_publisher(f"robot/unit3/{k}") for k in keys}
             _until(lambda: all(p.matching_status.matching for p in pubs.values()),
                    "the bus's subscribers")
             for i in range(3):
                 pubs["cmd_vel"].put(json.dumps({"i": i}))
-            pubs["goal"].put(b"{}")
-            _until(lambda: len(bus._queue) == 4, "4 samples queued")
+            _until(lambda: len(bus._queue) == 3, "3 samples queued")
             for _ in range(3):  # a wake-up scheduled by a callback would run here
                 await asyncio.sleep(0)
             woken_before_tick = bus.stats.wakeups
             bus.drain()  # what the tick does first
-            pubs["stop"].put(b"")
-            await asyncio.wait_for(_wait_for(lambda: len(batches) == 2), 20)
+            for k in keys[1:]:  # each on its own wakes the loop
+                pubs[k].put(b"{}")
+                await asyncio.wait_for(_wait_for(lambda k=k: batches[-1] == [k]), 20)
             for i in range(WAKE_BACKLOG + 1):  # a flood is parsed as it comes, not by the tick
                 pubs["cmd_vel"].put(json.dumps({"i": i}))
 
             def flood_handled() -> bool:
-                return sum(map(len, batches)) >= 5 + WAKE_BACKLOG
+                return sum(map(len, batches)) >= 3 + 5 + WAKE_BACKLOG
 
             await asyncio.wait_for(_wait_for(flood_handled), 20)
             return batches, woken_before_tick, bus.stats.wakeups
@@ -149,10 +149,9 @@ def test_tick_inputs_wait_for_the_tick_and_a_stop_wakes_the_loop() -> None:
 
     batches, woken_before_tick, woken = asyncio.run(main())
     assert woken_before_tick == 0
-    # (samples of different keys are not ordered with respect to each other)
-    assert [sorted(b) for b in batches[:2]] == [["cmd_vel", "cmd_vel", "cmd_vel", "goal"],
-                                                ["stop"]]
-    assert woken >= 2  # the stop, then the backlog (once or more: the loop drains as it can)
+    assert batches[:6] == [["cmd_vel"] * 3, ["goal"], ["tune"], ["release"], ["stop"],
+                           ["estop"]]
+    assert woken >= 6  # five inputs, then the backlog (once or more: the loop drains as it can)
 
 
 async def _wait_for(pred: Callable[[], object]) -> None:
@@ -174,15 +173,15 @@ def test_publish_never_raises_after_close() -> None:
             sub = bus._session.declare_subscriber(bus.key("odom"), lambda s: got.append(
                 s.payload.to_bytes()))
             # Zenoh's matching listener tells the bus, on its own thread.
-            _until(lambda: bus.watched("odom"), "the bus to see its odom subscriber")
-            assert not bus.watched("wheels")
+            _until(lambda: bus._watched["odom"], "the bus to see its odom subscriber")
+            assert not bus._watched["wheels"]
             bus.publish("odom", {"x": 1.0})
             bus.publish("odom", {"x": float("nan")})  # not JSON: counted, not raised
             assert bus.stats.publish_errors == 1
             _until(lambda: got, "the odom sample")
             assert [json.loads(g) for g in got] == [{"x": 1.0}]
             sub.undeclare()
-            _until(lambda: not bus.watched("odom"), "the bus to see its subscriber go")
+            _until(lambda: not bus._watched["odom"], "the bus to see its subscriber go")
             bus.publish("odom", {"x": float("nan")})  # unwatched again: not encoded
             assert bus.stats.publish_errors == 1
         finally:  # a failed assertion must not leave the session (and its threads) open

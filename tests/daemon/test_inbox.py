@@ -53,16 +53,38 @@ def test_release_then_only_new_commands_move() -> None:
     inbox = Inbox()
     inbox.estop("zenoh", None, now=0.0, stamp=1.0)
     inbox.take(0.1)
-    inbox.release("web", "clear")
+    inbox.release("web", "clear", now=0.15)
     batch = inbox.take(0.2)
     assert batch.commands == ()  # nothing resumes by itself
     assert [n.kind for n in batch.notices] == ["release"]
     assert inbox.submit("zenoh", CmdVel(0.1, 0.0, t=0.3)).accepted
 
 
+def test_a_command_sent_while_latched_and_handed_over_after_the_release_is_refused() -> None:
+    # The Zenoh bus hands its cmd_vel over at the tick: one that arrived before a release
+    # (another front-end's) is from before it, and must not resume.
+    inbox = Inbox()
+    inbox.estop("zenoh", None, now=0.0, stamp=1.0)
+    inbox.take(0.05)
+    inbox.release("web", "clear", now=0.15)
+    late = inbox.submit("zenoh", CmdVel(0.3, 0.0, t=0.1))
+    assert not late.accepted and "sent while the e-stop was latched" in (late.reason or "")
+    assert inbox.counters.discarded_latched == 1
+    assert inbox.take(0.2).commands == ()
+    assert inbox.submit("zenoh", CmdVel(0.3, 0.0, t=0.16)).accepted
+
+
+def test_a_batch_is_in_arrival_order_whoever_handed_it_over_first() -> None:
+    inbox = Inbox()
+    assert inbox.submit("web", CmdVel(0.2, 0.0, t=0.05)).accepted  # handed over on arrival
+    assert inbox.submit("zenoh", CmdVel(0.1, 0.0, t=0.01)).accepted  # at the tick
+    assert inbox.submit("zenoh", Stop(t=0.02)).accepted
+    assert [c.t for c in inbox.take(0.1).commands] == [0.01, 0.05, 0.02]  # stops last
+
+
 def test_release_when_not_latched_is_announced_and_harmless() -> None:
     inbox = Inbox()
-    inbox.release("web", None)
+    inbox.release("web", None, now=0.0)
     assert "not latched" in inbox.take(0.0).notices[0].text
 
 

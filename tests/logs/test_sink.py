@@ -521,14 +521,14 @@ def test_records_wait_for_the_flush_and_a_rotation_or_close_wakes_the_writer(
     # A flush period longer than the test: the writer takes records only when woken.
     sink = make_sink(tmp_path, flush_seconds=3600.0)
     sink.start()
-    wait_for(lambda: sink.status()["queued"] == 0, "the writer to wait")
     for k in range(5):
         sink.log_many([("/odom", {"k": k}, T0_NS + k), ("/wheels", {"k": k}, T0_NS + k)])
     time.sleep(0.2)  # a chance for a wrong wake-up to show (not a timing assertion)
     assert sink.status()["queued"] == 5 and sink.status()["written"] == 0
     sink.rotate([("/control/state", {"k": "state"}, T0_NS + 10)])  # urgent: at once
-    wait_for(lambda: sink.status()["files"] == 2, "the rotation")
-    assert sink.status()["queued"] == 0 and sink.status()["written"] == 11
+    wait_for(lambda: sink.status()["files"] == 2 and sink.status()["written"] == 11,
+             "the rotation, with what was queued before it")
+    assert sink.status()["queued"] == 0
     sink.log("/odom", {"k": 9}, T0_NS + 20)
     sink.close()  # writes what is queued, then finishes the file
     first, second = sorted(tmp_path.glob("*.mcap"), key=lambda f: read_all(f)[0][1])
@@ -551,3 +551,20 @@ def test_handover_refuses_only_what_exceeds_its_bound_and_keeps_order() -> None:
     for item in "xyz":
         queue.put(item)
     assert queue.take(10.0) == ["x", "y", "z"]  # at once: three entries wait
+    assert Handover(2, wake_after=16)._wake_after == 2  # a small queue still wakes it
+
+
+def test_handover_wakes_a_waiting_writer_on_the_entry_that_reaches_wake_after() -> None:
+    from robotd.logs.writer import Handover
+
+    queue = Handover(100, wake_after=3)
+    taken: list[list[object]] = []
+    writer = threading.Thread(target=lambda: taken.append(queue.take(3600.0)), daemon=True)
+    writer.start()
+    queue.put("a")
+    queue.put("b")
+    wait_for(lambda: queue._ready._waiters, "the writer to wait")  # type: ignore[attr-defined]
+    assert taken == []
+    queue.put("c")  # the third: wakes it, long before its hour is up
+    writer.join(20)
+    assert not writer.is_alive() and taken == [["a", "b", "c"]]

@@ -3,7 +3,8 @@
 The control loop calls :meth:`McapLogSink.log`, which only stamps a per-topic sequence number
 and appends to a bounded queue (:class:`robotd.logs.writer.Handover`): when the queue is full
 the record is dropped and counted (a gap in that topic's ``sequence`` shows where). A writer
-thread wakes every ``flush_seconds``, JSON-encodes what is queued, writes it with
+thread wakes every ``flush_seconds`` (or once 16 entries wait), renders and JSON-encodes what
+is queued, writes it with
 ``mcap.writer.Writer`` (zstd chunks), closes the open chunk (``Writer.flush``) and fsyncs, so a
 crash loses at most about that much;
 :func:`robotd.logs.salvage.salvage` turns a leftover ``*.mcap.active`` into a readable file.
@@ -268,9 +269,12 @@ class McapLogSink(LogWriter):
         thread = self._thread
         if thread is None:
             return
-        # The writer writes what is queued before it sees the stop mark.
+        # The writer writes what is queued before it sees the stop mark; whatever is logged
+        # from another thread from now on is counted as dropped.
+        self._accepting = False
         self._queue.put(_STOP, urgent=True)
         thread.join(timeout)
-        self._accepting = False
+        left = self._queue.take(0.0)  # raced past the check in log(): counted, not lost
+        self._drop(sum(len(e) if isinstance(e, list) else 1 for e in left if e is not _STOP))
         if self._state == "ok":
             self._state = "disabled"

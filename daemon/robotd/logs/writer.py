@@ -56,15 +56,16 @@ class Handover:
     or as soon as ``wake_after`` entries wait: records wait here where they would have waited
     in the open chunk anyway, so a crash loses no more, and at 10 Hz the writer wakes once a
     second instead of ten times (a cold thread's wake-up is most of its cost). ``wake_after``
-    bounds the work of one wake-up at high loop rates, while the loop may wait for the GIL: 10
-    ticks' records are about 2 ms of writing, a second's at 200 Hz would miss ticks. A
-    rotation or the stop mark wakes it at once.
+    bounds the work of one wake-up at high loop rates (a second's records at 200 Hz in one go
+    missed ticks); 16 entries are more than a second holds at 10 Hz (ten ticks, the status and
+    a few events), so there it stays one wake-up a second. A rotation or the stop mark wakes
+    it at once.
     """
 
-    def __init__(self, maxsize: int, wake_after: int = 10) -> None:
+    def __init__(self, maxsize: int, wake_after: int = 16) -> None:
         self._items: deque[Item] = deque()
         self._maxsize = maxsize
-        self._wake_after = wake_after
+        self._wake_after = min(wake_after, maxsize)  # a full queue always wakes the writer
         self._ready = threading.Condition(threading.Lock())
         self._urgent = False
 
@@ -109,7 +110,7 @@ class LogWriter:
         while not stopping:
             items = self._queue.take(max(0.0, next_flush - time.monotonic()))
             for item in items:
-                if item is _STOP:  # the last entry: close() stops logging before it
+                if item is _STOP:  # close() stops accepting records before it
                     stopping = True
                 elif isinstance(item, _Rotate):
                     current = self._rotate(current, item)
@@ -251,7 +252,8 @@ class LogWriter:
                 data = self._profile.encode(record.topic, payload, record.log_time_ns)
             else:
                 data = encode_json(payload).encode()
-        except (TypeError, ValueError, KeyError) as exc:
+        except Exception as exc:  # a record that cannot be rendered or encoded: not the disk's
+            # fault, so it is counted and skipped; logging stays on
             with self._lock:
                 self._invalid += 1
             _log.debug("not logging %s: %s", record.topic, exc)
