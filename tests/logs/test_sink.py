@@ -262,10 +262,11 @@ def test_write_error_mid_run_turns_logging_off(
 
     monkeypatch.setattr("robotd.logs.mcapfile.os.fsync", full)
     sink.log("/odom", {"k": 1}, T0_NS + 1)
-    wait_for(lambda: sink.status()["state"] == "off", "logging to turn off")
+    # the event comes after the state: wait for it (a loaded machine shows the gap)
+    wait_for(lambda: events.kinds() == ["log_off"], "logging to turn off")
     status = sink.status()
+    assert status["state"] == "off"
     assert "No space left on device" in status["error"]
-    assert events.kinds() == ["log_off"]
     for k in range(2, 12):
         sink.log("/odom", {"k": k}, T0_NS + k)
     assert sink.status()["dropped"] == 10
@@ -290,7 +291,9 @@ def test_full_tmpfs_turns_logging_off(tmp_path: Path) -> None:
             sink.log("/events", {**blob, "k": k}, T0_NS + k)
             if k % 10 == 0:
                 time.sleep(0.03)  # let flushes happen
-        wait_for(lambda: sink.status()["state"] == "off", "the disk to fill")
+        # the event comes after the state: wait for it (a loaded machine shows the gap)
+        wait_for(lambda: events.kinds() == ["log_off"], "the disk to fill")
+        assert sink.status()["state"] == "off"
         assert "No space left on device" in sink.status()["error"]
         assert events.kinds() == ["log_off"]
         sink.log("/events", {"k": -1}, T0_NS)
@@ -410,7 +413,9 @@ def test_unexpected_writer_error_turns_logging_off(
     monkeypatch.setattr(sink, "_write", broken)
     sink.start()
     sink.log("/odom", {"x": 1}, T0_NS)
-    wait_for(lambda: sink.status()["state"] == "off", "logging to turn off")
+    # the event comes after the state: wait for it (a loaded machine shows the gap)
+    wait_for(lambda: events.kinds() == ["log_off"], "logging to turn off")
+    assert sink.status()["state"] == "off"
     assert "ValueError: bug in the writer" in sink.status()["error"]
     assert events.kinds() == ["log_off"]
     sink.close()
@@ -437,9 +442,9 @@ def test_logging_comes_back_after_a_write_error(
     wait_for(sink.rotation_due, "a retry to be due")
     sink.rotate([state(3)])
     sink.log("/odom", {"tick": 3}, T0_NS + 3)  # follows the state into the new file
-    wait_for(lambda: sink.status()["state"] == "ok", "logging to come back")
-    assert events.kinds() == ["log_off", "log_on"]
-    assert sink.status()["error"] is None
+    # the event comes after the state: wait for it (a loaded machine shows the gap)
+    wait_for(lambda: events.kinds() == ["log_off", "log_on"], "logging to come back")
+    assert sink.status()["state"] == "ok" and sink.status()["error"] is None
     sink.close()
     (new,) = tmp_path.glob("*.mcap")
     assert [(t, p["tick"]) for t, *_, p in read_all(new)] == [
