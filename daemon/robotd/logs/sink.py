@@ -41,7 +41,7 @@ from robotd.logs import ACTIVE_SUFFIX
 from robotd.logs.api import FirstRecords, Payload
 from robotd.logs.budget import Budget
 from robotd.logs.mcapfile import JsonSchema, OpenFile, metadata_strings
-from robotd.logs.writer import _STOP, Handover, LogWriter, _Record, _Rotate
+from robotd.logs.writer import _STOP, Handover, LogWriter, _Record, _Rotate, records_in
 
 SchemaMap = Mapping[str, tuple[str, JsonSchema]]
 
@@ -275,6 +275,6 @@ class McapLogSink(LogWriter):
         self._queue.put(_STOP, urgent=True)
         thread.join(timeout)
         left = self._queue.take(0.0)  # raced past the check in log(): counted, not lost
-        self._drop(sum(len(e) if isinstance(e, list) else 1 for e in left if e is not _STOP))
+        self._drop(sum(map(records_in, left)))
         if self._state == "ok":
             self._state = "disabled"

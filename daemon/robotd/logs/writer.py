@@ -49,6 +49,15 @@ Item = _Record | list[_Record] | _Rotate | object
 """One entry of the hand-over: a record, a tick's records, a rotation, or the stop mark."""
 
 
+def records_in(item: Item) -> int:
+    """How many records an entry holds (what dropping it drops)."""
+    if isinstance(item, list):
+        return len(item)
+    if isinstance(item, _Rotate):
+        return len(item.first)
+    return 1 if isinstance(item, _Record) else 0
+
+
 class Handover:
     """The queue from the loop to the writer thread, which it does not wake for each entry.
 
@@ -116,7 +125,7 @@ class LogWriter:
                     current = self._rotate(current, item)
                     retry_at = time.monotonic() + self._retry_seconds
                 elif current is None:  # logging is off: count what comes
-                    self._drop(len(item) if isinstance(item, list) else 1)
+                    self._drop(records_in(item))
                 else:
                     current = self._write_entry(current, item)
                     if current is None:
