@@ -107,12 +107,14 @@ def test_hiding_the_page_stops_it_while_the_finger_is_still_down(browser: Any,
     finger.down(pad.x, pad.y)
     finger.move(*pad.at(0.3, 0.6))
     wait_for(lambda: sum(c[0] == "cmd_vel" for c in port.calls) >= 3)
+    before = len(port.calls)
     page.evaluate(HIDE)
     wait_for(lambda: port.calls[-1] == ("stop", "web"))
-    n = len(port.calls)
     finger.move(*pad.at(0.0, 0.9))  # still touching, still moving: nothing more is sent
     page.evaluate("new Promise(r => setTimeout(r, 400))")
-    assert since(port, n) == []
+    after_hide = [c for c in since(port, before) if c[0] != "cmd_vel"]
+    assert after_hide == [("stop", "web")]  # one stop, then nothing
+    assert port.calls[-1] == ("stop", "web")
     finger.up()
     page.context.close()
 

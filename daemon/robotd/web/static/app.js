@@ -151,11 +151,13 @@ function main() {
     } else if (msg.type === "error") show("verdict", `message refused: ${msg.text}`, "bad");
   }
 
-  // Released, hidden, disconnected: nothing of this page keeps the robot moving.
+  // Released, hidden, disconnected: nothing of this page keeps the robot moving. One stop,
+  // not two: releasing a held joystick already halts the driver when it was the last control.
   function stopAll(sayStop = true) {
+    const wasActive = driver.active;
     keys.clear();
     joystick.release();
-    if (sayStop || driver.active) driver.halt();
+    if (driver.active || (sayStop && !wasActive)) driver.halt();
   }
 
   $("token-form").addEventListener("submit", (e) => {
