@@ -18,9 +18,15 @@ venv: $(STAMP)
 run: $(STAMP)
 	$(BIN)/robotd --sim $(ARGS)
 
+# Most tests wait on real processes and the wall clock, not the CPU: four workers share two
+# cores well. tests/hil runs apart, alone: simavr emulates the AVR against the wall clock, and
+# a starved emulator would stretch the firmware's own timings.
+TEST_WORKERS ?= 4
+
 test: $(STAMP)
 	$(BIN)/ruff check .
-	$(BIN)/python -m pytest $(PYTEST_ARGS)
+	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist worksteal --ignore=tests/hil $(PYTEST_ARGS)
+	$(BIN)/python -m pytest tests/hil $(PYTEST_ARGS)
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
