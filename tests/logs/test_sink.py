@@ -520,6 +520,28 @@ def test_log_many_writes_a_ticks_records_in_order_or_drops_them_all(tmp_path: Pa
     assert sink.status()["written"] == len(logged)
 
 
+def test_a_write_error_inside_a_ticks_records_counts_the_rest_as_dropped(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    events = Events()
+    sink = make_sink(tmp_path, on_event=events)
+    real_write = sink._write
+
+    def full_on_the_second(current: Any, record: Any) -> None:
+        if record.payload.get("k") == 2:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        real_write(current, record)
+
+    monkeypatch.setattr(sink, "_write", full_on_the_second)
+    sink.start()
+    sink.log_many([(f"/t{k}", {"k": k}, T0_NS + k) for k in range(1, 6)])
+    wait_for(lambda: events.kinds() == ["log_off"], "logging to turn off")
+    status = sink.status()
+    assert (status["written"], status["dropped"]) == (1, 4)  # the failed one and the 3 after it
+    assert "No space left on device" in status["error"]
+    sink.close()
+
+
 def test_records_wait_for_the_flush_and_a_rotation_or_close_wakes_the_writer(
     tmp_path: Path,
 ) -> None:

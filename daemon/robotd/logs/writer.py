@@ -159,15 +159,21 @@ class LogWriter:
 
     def _write_entry(self, current: OpenFile, item: Item) -> OpenFile | None:
         """Write a record or a tick's records; an error turns logging off (-> None)."""
-        try:
-            if isinstance(item, list):  # a tick's records, handed over at once
-                for record in item:
-                    self._write(current, record)
-            elif isinstance(item, _Record):
-                self._write(current, item)
+        try:  # a tick's records come as one list, handed over at once
+            self._write_records(current, item if isinstance(item, list) else [item])
         except Exception as exc:  # OSError: disk full, dir gone; anything else: a bug
             return self._fail(current, f"writing {current.active.name}: {_why(exc)}")
         return current
+
+    def _write_records(self, current: OpenFile, records: list[_Record]) -> None:
+        """Write `records` in order. On an error the one that failed and those after it are
+        counted as dropped, then the error goes on up."""
+        for k, record in enumerate(records):
+            try:
+                self._write(current, record)
+            except Exception:
+                self._drop(len(records) - k)
+                raise
 
     def _rotate(self, current: OpenFile | None, rotate: _Rotate) -> OpenFile | None:
         self._due = None  # before _done: rotation_due() must not see the old reason again
@@ -178,12 +184,14 @@ class LogWriter:
                 self._finish(current)
                 current = None
             current = self._open_file()
-            for record in rotate.first:
-                self._write(current, record)
         except Exception as exc:
             what = current.active.name if current is not None else f"a file in {self.directory}"
             self._drop(len(rotate.first))
             return self._fail(current, f"rotating ({what}): {_why(exc)}")
+        try:
+            self._write_records(current, rotate.first)
+        except Exception as exc:
+            return self._fail(current, f"rotating ({current.active.name}): {_why(exc)}")
         self._accepting = True
         if was_off:
             with self._lock:
