@@ -25,6 +25,8 @@ from typing import Self
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from robotd.core.angles import require_finite
+
 MAX_GAIN = 1e4
 """Bound of every gain: a wheel's PWM is +-255 for errors of a few rad/s, so a gain beyond this
 is a typo (and 1e308 would overflow the arithmetic)."""
@@ -166,15 +168,6 @@ def _sign(x: float) -> float:
     return (x > 0) - (x < 0)
 
 
-def _check_finite(name: str, value: float) -> float:
-    if type(value) is float and value - value == 0.0:  # finite: the usual case, three a step
-        return value
-    value = float(value)
-    if not math.isfinite(value):
-        raise ValueError(f"{name} must be finite, got {value!r}")
-    return value
-
-
 class Pid:
     """One PID loop. ``step(setpoint, measured, dt)`` once per control period."""
 
@@ -228,9 +221,9 @@ class Pid:
         Raises ValueError (naming the argument) for dt <= 0 or non-finite inputs; the state
         is left unchanged then.
         """
-        setpoint = _check_finite("setpoint", setpoint)
-        measured = _check_finite("measured", measured)
-        dt = _check_finite("dt", dt)
+        setpoint = require_finite("setpoint", setpoint)
+        measured = require_finite("measured", measured)
+        dt = require_finite("dt", dt)
         if dt <= 0:
             raise ValueError(f"dt must be > 0, got {dt!r}")
         pr, st = self._params, self._state
