@@ -113,3 +113,26 @@ def test_a_torn_ros2_log_is_salvaged_readable(tmp_path: Path) -> None:
     with Reader(Path(report.output)) as reader:
         assert {c.topic: c.msgtype for c in reader.connections}["/odom"] == rt.ODOMETRY
         assert sum(1 for _ in reader.messages()) == report.messages
+
+
+def test_the_profile_brings_its_own_schemas_so_no_json_schema_is_generated(
+    tmp_path: Path,
+) -> None:
+    asked: list[int] = []
+
+    def json_schemas() -> dict[str, tuple[str, dict[str, object]]]:
+        asked.append(1)
+        return topic_schemas()
+
+    sink = McapLogSink(tmp_path, schemas=json_schemas, metadata=METADATA, fsync=False,
+                       profile=Ros2LogProfile(Settings()))
+    sink.start()
+    logged = list(run_messages(5))
+    for topic, payload, t in logged:
+        sink.log(topic, payload, t)
+    sink.log("/not/in/the/contract", {"x": 1}, 10**18)  # a String channel, not "unknown"
+    sink.close()
+    assert asked == []
+    status = sink.status()
+    assert status["written"] == len(logged) + 1 and status["invalid"] == 0
+    assert status["unknown_topics"] == []

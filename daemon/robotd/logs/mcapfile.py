@@ -107,8 +107,9 @@ class OpenFile:
     def size(self) -> int:
         return self.stream.tell()
 
-    def add(self, topic: str, schema: tuple[str, JsonSchema], data: bytes, log_time_ns: int,
-            sequence: int) -> None:
+    def add(self, topic: str, schema: tuple[str, JsonSchema] | None, data: bytes,
+            log_time_ns: int, sequence: int) -> None:
+        """Add one record; `schema` names the JSON record's schema, None with a profile."""
         channel = self.channels.get(topic)
         if channel is None and self.profile is not None:
             spec = self.profile.channel(topic)
@@ -120,6 +121,7 @@ class OpenFile:
             )
             self.channels[topic] = channel
         if channel is None:
+            assert schema is not None, f"{topic}: a JSON record needs its schema"
             name, body = schema
             schema_id = self.writer.register_schema(
                 name, "jsonschema", json.dumps(body, sort_keys=True).encode()

@@ -275,11 +275,13 @@ class LogWriter:
                 self._invalid += 1
             _log.debug("not logging %s: %s", record.topic, exc)
             return
-        schema = self._schema(record.topic)
-        if schema is None:
-            schema = PERMISSIVE_SCHEMA
-            with self._lock:
-                self._unknown_topics.add(record.topic)
+        schema = None  # a profile registers its own schemas (OpenFile.add): none generated
+        if self._profile is None:
+            schema = self._schema(record.topic)
+            if schema is None:
+                schema = PERMISSIVE_SCHEMA
+                with self._lock:
+                    self._unknown_topics.add(record.topic)
         current.add(record.topic, schema, data, record.log_time_ns, record.sequence)
         assert current.first_log_time is not None
         # Time follows the records' own clock, so a file holds rotate_seconds of data
