@@ -82,6 +82,23 @@ def machine() -> str:
     return f"{os.cpu_count()} CPUs, {model}, Python {platform.python_version()}"
 
 
+def compile_bytecode() -> int:
+    """Compile robotd's, robotctl's and the bench's sources to bytecode, as ``pip install``
+    does on the robot, and return how many modules had none. A checkout run with
+    ``PYTHONDONTWRITEBYTECODE`` set never caches bytecode: each start would compile ~60 modules
+    again, and the compiler's leftovers cost ~0.5 MB of RSS that an installed robotd has not."""
+    import compileall
+    import importlib.util
+
+    root = Path(__file__).resolve().parent.parent
+    sources = [p for d in ("daemon/robotd", "clients/robotctl", "bench")
+               for p in (root / d).rglob("*.py")]
+    missing = sum(not Path(importlib.util.cache_from_source(str(p))).exists() for p in sources)
+    for d in ("daemon/robotd", "clients/robotctl", "bench"):
+        compileall.compile_dir(root / d, quiet=1)
+    return missing
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m bench", description=__doc__.split("\n")[0])
     parser.add_argument("--long", action="store_true",
@@ -113,6 +130,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     figures: list[Figure] = []
     t_all = time.monotonic()
     print(f"bench: {machine()}; {'long' if args.long else 'quick'} mode; scratch {ctx.root}",
+          file=sys.stderr)
+    print(f"bench: bytecode as installed ({compile_bytecode()} modules compiled now)",
           file=sys.stderr)
     try:
         for g in chosen:

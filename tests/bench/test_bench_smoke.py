@@ -212,3 +212,14 @@ def test_skeleton_floor_does_the_daemons_serial_io(tmp_path: Path, free_port: in
         assert sim.counters().frames_rx == 11  # one ConfigureBatch, then a MotorCommand a tick
     finally:
         sim.close()
+
+
+def test_the_bench_measures_robotd_with_its_bytecode_as_installed() -> None:
+    import importlib.util
+
+    import robotd.main
+    from bench.cli import compile_bytecode
+
+    compile_bytecode()
+    assert compile_bytecode() == 0  # nothing left to compile
+    assert Path(importlib.util.cache_from_source(robotd.main.__file__)).exists()
