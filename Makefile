@@ -20,13 +20,18 @@ run: $(STAMP)
 
 # Most tests wait on real processes and the wall clock, not the CPU: four workers share two
 # cores well. tests/hil runs apart, alone: simavr emulates the AVR against the wall clock, and
-# a starved emulator would stretch the firmware's own timings.
+# a starved emulator would stretch the firmware's own timings. Both runs always run; the
+# target fails if either does (pytest's exit 5, no tests collected, included). PYTEST_ARGS
+# are options for both runs; to run some tests, call .venv/bin/python -m pytest on them.
 TEST_WORKERS ?= 4
 
 test: $(STAMP)
 	$(BIN)/ruff check .
-	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist worksteal --ignore=tests/hil $(PYTEST_ARGS)
-	$(BIN)/python -m pytest tests/hil $(PYTEST_ARGS)
+	rc=0; \
+	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist worksteal --ignore=tests/hil \
+	    $(PYTEST_ARGS) || rc=$$?; \
+	$(BIN)/python -m pytest tests/hil $(PYTEST_ARGS) || rc=$$?; \
+	exit $$rc
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

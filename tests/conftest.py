@@ -7,10 +7,17 @@ from pathlib import Path
 from typing import NoReturn
 
 import pytest
+from hypothesis import settings
 
 pytest_plugins: list[str] = [
     "robotd.sim.pytest_plugin",
 ]
+
+
+# Hypothesis's default 200 ms deadline per example is a wall-clock assertion: on a loaded
+# machine (the suite runs on four workers over two cores) it fails code that is right.
+settings.register_profile("robotd", deadline=None)
+settings.load_profile("robotd")
 
 
 def pick_free_port() -> int:
