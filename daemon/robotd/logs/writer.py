@@ -15,6 +15,7 @@ import time
 from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
+from typing import cast
 
 from robotd.logs.api import Payload
 from robotd.logs.budget import enforce
@@ -159,8 +160,10 @@ class LogWriter:
 
     def _write_entry(self, current: OpenFile, item: Item) -> OpenFile | None:
         """Write a record or a tick's records; an error turns logging off (-> None)."""
-        try:  # a tick's records come as one list, handed over at once
-            self._write_records(current, item if isinstance(item, list) else [item])
+        # `_run` passes records only: one, or a tick's as one list, handed over at once
+        records = item if isinstance(item, list) else [cast(_Record, item)]
+        try:
+            self._write_records(current, records)
         except Exception as exc:  # OSError: disk full, dir gone; anything else: a bug
             return self._fail(current, f"writing {current.active.name}: {_why(exc)}")
         return current
