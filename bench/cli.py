@@ -82,20 +82,26 @@ def machine() -> str:
     return f"{os.cpu_count()} CPUs, {model}, Python {platform.python_version()}"
 
 
-def compile_bytecode() -> int:
-    """Compile robotd's, robotctl's and the bench's sources to bytecode, as ``pip install``
-    does on the robot, and return how many modules had none. A checkout run with
-    ``PYTHONDONTWRITEBYTECODE`` set never caches bytecode: each start would compile ~60 modules
-    again, and the compiler's leftovers cost ~0.5 MB of RSS that an installed robotd has not."""
+CHECKOUT = Path(__file__).resolve().parent.parent
+PACKAGES = ("daemon/robotd", "clients/robotctl", "bench")
+"""The source trees the bench runs, relative to the checkout."""
+
+
+def compile_bytecode(root: Path = CHECKOUT) -> int:
+    """Compile robotd's, robotctl's and the bench's sources under `root` to bytecode, as
+    ``pip install`` does on the robot, and return how many modules had none. A checkout run
+    with ``PYTHONDONTWRITEBYTECODE`` set never caches bytecode: each start would compile ~60
+    modules again, and the compiler's leftovers cost ~0.5 MB of RSS that an installed robotd
+    has not. RuntimeError when a module cannot be compiled (a read-only tree, a syntax error):
+    the figures would not be those of robotd as installed."""
     import compileall
     import importlib.util
 
-    root = Path(__file__).resolve().parent.parent
-    sources = [p for d in ("daemon/robotd", "clients/robotctl", "bench")
-               for p in (root / d).rglob("*.py")]
+    sources = [p for d in PACKAGES for p in (root / d).rglob("*.py")]
     missing = sum(not Path(importlib.util.cache_from_source(str(p))).exists() for p in sources)
-    for d in ("daemon/robotd", "clients/robotctl", "bench"):
-        compileall.compile_dir(root / d, quiet=1)
+    for d in PACKAGES:
+        if not compileall.compile_dir(root / d, quiet=1):
+            raise RuntimeError(f"cannot compile the sources in {root / d} to bytecode")
     return missing
 
 

@@ -214,12 +214,18 @@ def test_skeleton_floor_does_the_daemons_serial_io(tmp_path: Path, free_port: in
         sim.close()
 
 
-def test_the_bench_measures_robotd_with_its_bytecode_as_installed() -> None:
+def test_the_bench_measures_robotd_with_its_bytecode_as_installed(tmp_path: Path) -> None:
     import importlib.util
 
-    import robotd.main
-    from bench.cli import compile_bytecode
+    from bench.cli import PACKAGES, compile_bytecode
 
-    compile_bytecode()
-    assert compile_bytecode() == 0  # nothing left to compile
-    assert Path(importlib.util.cache_from_source(robotd.main.__file__)).exists()
+    for d in PACKAGES:
+        (tmp_path / d).mkdir(parents=True)
+        (tmp_path / d / "__init__.py").write_text("X = 1\n")
+    (tmp_path / "bench" / "worker.py").write_text("Y = 2\n")
+    assert compile_bytecode(tmp_path) == 4
+    assert compile_bytecode(tmp_path) == 0  # nothing left to compile
+    assert Path(importlib.util.cache_from_source(str(tmp_path / "bench" / "worker.py"))).exists()
+    (tmp_path / "bench" / "broken.py").write_text("def (:\n")
+    with pytest.raises(RuntimeError, match="cannot compile"):
+        compile_bytecode(tmp_path)
