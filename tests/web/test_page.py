@@ -16,6 +16,7 @@ from .browser import (
     LAPTOP,
     PHONE,
     RECORD_SOCKETS,
+    SHOW,
     Mouse,
     Touch,
     chromium,
@@ -116,6 +117,29 @@ def test_hiding_the_page_stops_it_while_the_finger_is_still_down(browser: Any,
     assert after_hide == [("stop", "web")]  # one stop, then nothing
     assert port.calls[-1] == ("stop", "web")
     finger.up()
+    page.context.close()
+
+
+def test_hiding_with_an_arrow_key_held_and_the_space_bar_each_send_one_stop(
+        browser: Any, console: Served) -> None:
+    page = open_page(browser, console, LAPTOP)
+    connected(page)
+    port = console.port
+    page.keyboard.down("ArrowUp")
+    wait_for(lambda: sum(c[0] == "cmd_vel" for c in port.calls) >= 2)
+    before = len(port.calls)
+    page.evaluate(HIDE)
+    wait_for(lambda: port.calls[-1] == ("stop", "web"))
+    page.evaluate("new Promise(r => setTimeout(r, 400))")
+    assert [c for c in since(port, before) if c[0] != "cmd_vel"] == [("stop", "web")]
+    assert port.calls[-1] == ("stop", "web")  # the key still down streams nothing
+    page.keyboard.up("ArrowUp")
+    page.evaluate(SHOW)
+    n = len(port.calls)
+    page.keyboard.press(" ")  # nothing held: the space bar still says stop, once
+    wait_for(lambda: len(since(port, n)) >= 1)
+    page.evaluate("new Promise(r => setTimeout(r, 400))")
+    assert since(port, n) == [("stop", "web")]
     page.context.close()
 
 
