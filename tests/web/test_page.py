@@ -235,3 +235,25 @@ def test_a_gamepad_drives_and_its_button_1_is_estop(browser: Any, console: Serve
     page.evaluate("window.__pad.buttons[1].pressed = true")
     wait_for(lambda: any(c[0] == "estop" for c in port.calls))
     context.close()
+
+
+def test_a_held_gamepad_stick_does_not_drive_a_hidden_page(browser: Any,
+                                                            console: Served) -> None:
+    context = browser.new_context(**LAPTOP)
+    context.add_init_script(FAKE_GAMEPAD)
+    page = context.new_page()
+    page.goto(console.url + f"#token={TOKEN}")
+    connected(page)
+    port = console.port
+    page.evaluate("window.__pad.axes[1] = -0.6; "
+                  "window.dispatchEvent(new Event('gamepadconnected'))")
+    wait_for(lambda: sum(c[0] == "cmd_vel" for c in port.calls) >= 2)
+    before = len(port.calls)
+    page.evaluate(HIDE)  # the stick is still held forward
+    wait_for(lambda: port.calls[-1] == ("stop", "web"))
+    page.evaluate("new Promise(r => setTimeout(r, 400))")  # four polls of the gamepad
+    assert [c for c in since(port, before) if c[0] != "cmd_vel"] == [("stop", "web")]
+    assert port.calls[-1] == ("stop", "web")
+    page.evaluate("window.__pad.buttons[1].pressed = true")  # its E-STOP still goes out
+    wait_for(lambda: any(c[0] == "estop" for c in port.calls))
+    context.close()

@@ -207,6 +207,7 @@ function main() {
         const pad = [...navigator.getGamepads()].find((p) => p && p.connected);
         if (!pad) { clearInterval(polling); polling = null; driver.set("gamepad", null); return; }
         if (pad.buttons[1]?.pressed) estop();
+        if (document.visibilityState === "hidden") return;  // hidden: only its E-STOP goes out
         const x = pad.axes[0] ?? 0, y = -(pad.axes[1] ?? 0);
         driver.set("gamepad", Math.hypot(x, y) > STICK_DEAD ? { x, y } : null);
       }, 100);
