@@ -120,6 +120,9 @@ def test_hiding_the_page_stops_it_while_the_finger_is_still_down(browser: Any,
     page.context.close()
 
 
+PAGEHIDE = "window.dispatchEvent(new PageTransitionEvent('pagehide'))"
+
+
 def test_hiding_with_an_arrow_key_held_and_the_space_bar_each_send_one_stop(
         browser: Any, console: Served) -> None:
     page = open_page(browser, console, LAPTOP)
@@ -130,11 +133,20 @@ def test_hiding_with_an_arrow_key_held_and_the_space_bar_each_send_one_stop(
     before = len(port.calls)
     page.evaluate(HIDE)
     wait_for(lambda: port.calls[-1] == ("stop", "web"))
+    page.evaluate(PAGEHIDE)  # closing a tab: hidden first, then pagehide
     page.evaluate("new Promise(r => setTimeout(r, 400))")
     assert [c for c in since(port, before) if c[0] != "cmd_vel"] == [("stop", "web")]
     assert port.calls[-1] == ("stop", "web")  # the key still down streams nothing
     page.keyboard.up("ArrowUp")
     page.evaluate(SHOW)
+    page.keyboard.down("ArrowUp")
+    wait_for(lambda: port.calls[-1][0] == "cmd_vel")
+    before = len(port.calls)
+    page.evaluate(PAGEHIDE)  # a pagehide with no visibilitychange before it stops too
+    wait_for(lambda: port.calls[-1] == ("stop", "web"))
+    page.evaluate("new Promise(r => setTimeout(r, 400))")
+    assert [c for c in since(port, before) if c[0] != "cmd_vel"] == [("stop", "web")]
+    page.keyboard.up("ArrowUp")
     n = len(port.calls)
     page.keyboard.press(" ")  # nothing held: the space bar still says stop, once
     wait_for(lambda: len(since(port, n)) >= 1)

@@ -179,7 +179,8 @@ function main() {
   document.addEventListener("visibilitychange", () => {
     if (document.visibilityState === "hidden") stopAll();
   });
-  window.addEventListener("pagehide", () => stopAll());
+  // Closing a tab hides it first: its stop went out then, unless something drove since.
+  window.addEventListener("pagehide", () => stopAll(document.visibilityState !== "hidden"));
   window.addEventListener("blur", () => { if (keys.size) { keys.clear(); driver.set("keys", null); } });
 
   const arrows = { ArrowUp: [0, 1], ArrowDown: [0, -1], ArrowLeft: [-1, 0], ArrowRight: [1, 0] };
