@@ -69,8 +69,11 @@ def test_burst_is_one_wakeup_and_queries_are_answered_on_the_loop() -> None:
         bus.declare()  # the master: subscribers, queryables, publishers
         client = zenoh.open(client_config(settings.listen[0]))
         try:
-            pubs = {k: client.declare_publisher(f"robot/unit/{k}") for k in ("cmd_vel", "stop",
-                                                                             "goal")}
+            # BLOCK: a starved client (the stress pass) would otherwise drop some of the burst
+            # in its own queue, and the 52 would never all arrive
+            pubs = {k: client.declare_publisher(f"robot/unit/{k}",
+                                                congestion_control=zenoh.CongestionControl.BLOCK)
+                    for k in ("cmd_vel", "stop", "goal")}
             querier = client.declare_querier("robot/unit/config", timeout=10.0)
             # The client sends only once it knows of the bus's subscribers and queryable.
             _until(lambda: all(p.matching_status.matching for p in pubs.values())
