@@ -125,7 +125,9 @@ def test_cmd_vel_waits_for_the_tick_and_every_other_input_wakes_the_loop() -> No
         client = zenoh.open(client_config(settings.listen[0]))
         try:
             keys = ("cmd_vel", "goal", "tune", "release", "stop", "estop")
-            pubs = {k: client.declare_publisher(f"robot/unit3/{k}") for k in keys}
+            pubs = {k: client.declare_publisher(f"robot/unit3/{k}",  # BLOCK: as above
+                                                congestion_control=zenoh.CongestionControl.BLOCK)
+                    for k in keys}
             _until(lambda: all(p.matching_status.matching for p in pubs.values()),
                    "the bus's subscribers")
             for i in range(3):
