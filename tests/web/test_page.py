@@ -232,33 +232,31 @@ navigator.getGamepads = () => [window.__pad];
 """
 
 
-def test_a_gamepad_drives_and_its_button_1_is_estop(browser: Any, console: Served) -> None:
+def gamepad_held_forward(browser: Any, console: Served) -> Any:
+    """A laptop's page with a stand-in gamepad, its stick held forward at 0.6."""
     context = browser.new_context(**LAPTOP)
     context.add_init_script(FAKE_GAMEPAD)
     page = context.new_page()
     page.goto(console.url + f"#token={TOKEN}")
     connected(page)
-    port = console.port
     page.evaluate("window.__pad.axes[1] = -0.6; "
                   "window.dispatchEvent(new Event('gamepadconnected'))")
+    return page
+
+
+def test_a_gamepad_drives_and_its_button_1_is_estop(browser: Any, console: Served) -> None:
+    page, port = gamepad_held_forward(browser, console), console.port
     wait_for(lambda: port.calls and port.calls[-1][:3] == ("cmd_vel", "web", 0.3))
     page.evaluate("window.__pad.axes[1] = 0.05")  # back inside the dead zone
     wait_for(lambda: port.calls[-1] == ("stop", "web"))
     page.evaluate("window.__pad.buttons[1].pressed = true")
     wait_for(lambda: any(c[0] == "estop" for c in port.calls))
-    context.close()
+    page.context.close()
 
 
 def test_a_held_gamepad_stick_does_not_drive_a_hidden_page(browser: Any,
                                                             console: Served) -> None:
-    context = browser.new_context(**LAPTOP)
-    context.add_init_script(FAKE_GAMEPAD)
-    page = context.new_page()
-    page.goto(console.url + f"#token={TOKEN}")
-    connected(page)
-    port = console.port
-    page.evaluate("window.__pad.axes[1] = -0.6; "
-                  "window.dispatchEvent(new Event('gamepadconnected'))")
+    page, port = gamepad_held_forward(browser, console), console.port
     wait_for(lambda: sum(c[0] == "cmd_vel" for c in port.calls) >= 2)
     before = len(port.calls)
     page.evaluate(HIDE)  # the stick is still held forward
@@ -268,4 +266,4 @@ def test_a_held_gamepad_stick_does_not_drive_a_hidden_page(browser: Any,
     assert port.calls[-1] == ("stop", "web")
     page.evaluate("window.__pad.buttons[1].pressed = true")  # its E-STOP still goes out
     wait_for(lambda: any(c[0] == "estop" for c in port.calls))
-    context.close()
+    page.context.close()
