@@ -6,7 +6,17 @@ the error names the field); kept here so that ``config.py`` stays one readable p
 
 from __future__ import annotations
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from typing import Annotated
+
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    Secret,
+    StringConstraints,
+    field_validator,
+    model_validator,
+)
 
 from robotd.listen import is_loopback, parse_listen
 
@@ -88,14 +98,21 @@ class FoxgloveSettings(BaseModel):
         return parse_listen(self.listen, any_port=True).port
 
 
+WebToken = Secret[Annotated[str, StringConstraints(min_length=16, max_length=256,
+                                                   pattern=r"^[\x21-\x7e]+$")]]
+"""The web console's token: 16-256 printable ASCII characters, kept out of every dump."""
+
+
 class WebSettings(BaseModel):
     """The web console (``--web [HOST:]PORT``): a page to drive and watch the robot."""
 
     model_config = STRICT
     enabled: bool = False
     listen: str = Field(default="127.0.0.1:8080", description="[HOST:]PORT of page + socket")
-    token: str | None = Field(
-        default=None, min_length=16, max_length=256, pattern=r"^[\x21-\x7e]+$",
+    # A Secret: whatever dumps the settings (the `config` query, the log's /config record,
+    # --print-config) shows "**********", never the token itself.
+    token: WebToken | None = Field(
+        default=None,
         description="required of every page; unset beyond loopback: one is generated per run",
     )
     max_pages: int = Field(default=8, ge=1, le=64, description="sockets open at once")

@@ -7,6 +7,7 @@ the moment the page saw the finger lift (its event's time stamp, the same system
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import urllib.request
@@ -240,6 +241,12 @@ def test_a_wrong_token_is_refused(browser: Any, robot: Robot) -> None:
     rejected = robot.client.events_since(0, "rejected")
     assert any("wrong or missing token" in e["text"] for e in rejected), rejected
     page.context.close()
+
+
+def test_the_token_is_kept_out_of_the_config_query(robot: Robot) -> None:
+    ok, reply = robot.client.config()
+    assert ok and reply["config"]["web"]["token"] == "**********"
+    assert TOKEN not in json.dumps(reply)  # a viewer on the bus cannot read it to drive
 
 
 def test_bad_input_on_the_socket_moves_nothing(robot: Robot) -> None:

@@ -237,7 +237,8 @@ async def run(ctx: FrontEndContext) -> None:
     """Serve the console until cancelled (a task of the daemon's TaskGroup)."""
     cfg = ctx.settings.web
     address = parse_listen(cfg.listen)
-    token, generated = access_token(cfg.token, address,
+    configured = cfg.token.get_secret_value() if cfg.token is not None else None
+    token, generated = access_token(configured, address,
                                     lambda: secrets.token_urlsafe(GENERATED_TOKEN_BYTES))
     console = Console(ctx, token, cfg.max_pages, load_files())
     try:
