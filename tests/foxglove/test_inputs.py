@@ -94,3 +94,13 @@ def test_channels_outside_the_contract_are_refused(topic: str, encoding: str, sc
     with pytest.raises(PayloadError) as err:
         inputs.check_channel(topic, encoding, schema)
     assert text in str(err.value)
+
+
+def test_a_service_request_nested_too_deeply_is_refused_by_name() -> None:
+    from types import SimpleNamespace
+
+    from robotd.foxglove.callbacks import service_reason
+
+    request = SimpleNamespace(encoding="json", payload=b"[" * 4000)  # json's RecursionError
+    with pytest.raises(PayloadError, match="nested too deeply"):
+        service_reason(request)  # type: ignore[arg-type]

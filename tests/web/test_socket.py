@@ -152,6 +152,7 @@ def test_a_silent_socket_is_closed(monkeypatch: pytest.MonkeyPatch, console: Ser
 
 BAD = [
     ("not json", "not JSON"),
+    ("[" * 4000, "JSON nested too deeply"),  # a RecursionError in json, not a ValueError
     ("[1, 2]", "expected a JSON object"),
     ('"cmd_vel"', "expected a JSON object"),
     ('{"type": "warp", "speed": 9}', "type: expected one of"),

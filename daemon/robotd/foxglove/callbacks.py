@@ -100,6 +100,8 @@ def service_reason(request: ServiceRequest) -> str | None:
         body = json.loads(raw)
     except ValueError as exc:
         raise PayloadError(f"not JSON: {exc}") from None
+    except RecursionError:  # "[[[[..." a few thousand deep: json's C decoder gives up
+        raise PayloadError("JSON nested too deeply") from None
     if not isinstance(body, dict) or set(body) - {"reason"}:
         raise PayloadError('expected {} or {"reason": "..."}')
     reason = body.get("reason")

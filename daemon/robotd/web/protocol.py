@@ -95,6 +95,8 @@ def parse_message(raw: str | bytes) -> ClientMessage:
         data = json.loads(raw, parse_constant=_no_constant)
     except ValueError as exc:
         raise WireError(f"not JSON: {exc}") from None
+    except RecursionError:  # "[[[[..." a few thousand deep: json's C decoder gives up
+        raise WireError("JSON nested too deeply") from None
     if not isinstance(data, dict):
         raise WireError(f"expected a JSON object, got {type(data).__name__}")
     kind = data.get("type")
