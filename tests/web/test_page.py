@@ -235,6 +235,7 @@ navigator.getGamepads = () => [window.__pad];
 def gamepad_held_forward(browser: Any, console: Served) -> Any:
     """A laptop's page with a stand-in gamepad, its stick held forward at 0.6."""
     context = browser.new_context(**LAPTOP)
+    context.add_init_script(RECORD_SOCKETS)
     context.add_init_script(FAKE_GAMEPAD)
     page = context.new_page()
     page.goto(console.url + f"#token={TOKEN}")
@@ -266,4 +267,43 @@ def test_a_held_gamepad_stick_does_not_drive_a_hidden_page(browser: Any,
     assert port.calls[-1] == ("stop", "web")
     page.evaluate("window.__pad.buttons[1].pressed = true")  # its E-STOP still goes out
     wait_for(lambda: any(c[0] == "estop" for c in port.calls))
+    page.context.close()
+
+
+def test_a_stick_held_through_a_dropped_socket_drives_only_after_it_was_centred(
+        browser: Any, console: Served) -> None:
+    page, port = gamepad_held_forward(browser, console), console.port
+    wait_for(lambda: sum(c[0] == "cmd_vel" for c in port.calls) >= 2)
+    page.evaluate("window.__sockets.at(-1).close()")
+    wait_for(lambda: field(page, "socket").inner_text().startswith("closed"))
+    connected(page)  # it reconnects by itself, the stick still forward
+    n = len(port.calls)
+    page.evaluate("new Promise(r => setTimeout(r, 400))")  # four polls of the gamepad
+    assert [c for c in since(port, n) if c[0] == "cmd_vel"] == []
+    page.evaluate("window.__pad.axes[1] = 0")  # centred: the next push is a new gesture
+    page.evaluate("new Promise(r => setTimeout(r, 250))")
+    page.evaluate("window.__pad.axes[1] = -0.6")
+    wait_for(lambda: port.calls[-1][:3] == ("cmd_vel", "web", 0.3))
+    page.context.close()
+
+
+def test_a_control_held_through_an_estop_moves_nothing_when_it_is_released(
+        browser: Any, console: Served) -> None:
+    page = open_page(browser, console, LAPTOP)
+    connected(page)
+    pad, mouse, port = pad_of(page, "joystick"), Mouse(page), console.port
+    mouse.down(pad.x, pad.y)
+    mouse.move(*pad.at(0.0, 0.8))
+    page.keyboard.down("ArrowUp")  # a key held too: its auto-repeat is no new press
+    wait_for(lambda: sum(c[0] == "cmd_vel" for c in port.calls) >= 2)
+    console.call(port.estop, "zenoh", "latched from elsewhere")
+    wait_for(lambda: field(page, "estop").inner_text().startswith("LATCHED"))
+    console.call(port.release, "zenoh")
+    wait_for(lambda: field(page, "estop").inner_text() == "released")
+    n = len(port.calls)
+    mouse.move(*pad.at(0.1, 0.9))  # still held, still moving
+    page.evaluate("new Promise(r => setTimeout(r, 400))")
+    assert [c for c in since(port, n) if c[0] == "cmd_vel"] == []
+    page.keyboard.up("ArrowUp")
+    mouse.up()
     page.context.close()

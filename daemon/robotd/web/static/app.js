@@ -114,6 +114,10 @@ function main() {
   const map = new MapView($("map"), (goal) => conn.send({ type: "goal", ...goal }));
   const plot = new WheelPlot($("plot"));
   const keys = new Set();
+  // After a stop of the page's own (released, hidden, disconnected, latched) a gamepad stick
+  // drives again only once it has been back in its dead zone: a new gesture, as for the
+  // joystick and the keys.
+  let stickArmed = true;
 
   function onUp(welcome) {
     driver.maxLinear = welcome.max_linear ?? driver.maxLinear;
@@ -142,7 +146,12 @@ function main() {
   }
 
   function onMessage(msg) {
-    if (msg.type === "tick") showTick(msg, map, plot);
+    if (msg.type === "tick") {
+      showTick(msg, map, plot);
+      // Latched: let go of every control, so a release (from anywhere) moves nothing until a
+      // new gesture; the inbox would take a cmd_vel still streaming then as a new command.
+      if (msg.estop.latched) stopAll(false);
+    }
     else if (msg.type === "status") showStatus(msg.status);
     else if (msg.type === "event") addEvent(msg.event);
     else if (msg.type === "verdict") {
@@ -156,6 +165,7 @@ function main() {
   function stopAll(sayStop = true) {
     const wasActive = driver.active;
     keys.clear();
+    stickArmed = false;
     joystick.release();
     if (driver.active || (sayStop && !wasActive)) driver.halt();
   }
@@ -193,7 +203,8 @@ function main() {
     if (e.target instanceof HTMLInputElement) return;
     if (e.key in arrows) {
       e.preventDefault();
-      if (!keys.has(e.key)) { keys.add(e.key); keysChanged(); }
+      // a key's auto-repeat is not a new press: a key held through a stop stays stopped
+      if (!e.repeat && !keys.has(e.key)) { keys.add(e.key); keysChanged(); }
     } else if (e.key === " ") { e.preventDefault(); stopAll(); }
   });
   document.addEventListener("keyup", (e) => {
@@ -210,7 +221,9 @@ function main() {
         if (pad.buttons[1]?.pressed) estop();
         if (document.visibilityState === "hidden") return;  // hidden: only its E-STOP goes out
         const x = pad.axes[0] ?? 0, y = -(pad.axes[1] ?? 0);
-        driver.set("gamepad", Math.hypot(x, y) > STICK_DEAD ? { x, y } : null);
+        const deflected = Math.hypot(x, y) > STICK_DEAD;
+        if (!deflected) stickArmed = true;
+        driver.set("gamepad", deflected && stickArmed ? { x, y } : null);
       }, 100);
     });
   }
