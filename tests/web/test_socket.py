@@ -19,6 +19,8 @@ from websockets.exceptions import ConnectionClosed, InvalidStatus
 from websockets.sync.client import ClientConnection, connect
 
 from robotd.web import protocol as wire
+from robotd.web import server
+from robotd.web.static import SOCKET_PATH
 
 from .fakes import Served, make_settings, serve_console, wait_for
 
@@ -287,3 +289,30 @@ def test_a_port_in_use_is_a_clear_start_error() -> None:
 
         with pytest.raises(FrontEndError, match=f"cannot listen on 127.0.0.1:{port}"):
             asyncio.run(start())
+
+
+def _masked_text_frame(text: str) -> bytes:
+    """One masked text frame, as a browser sends it (a client must mask; RFC 6455 5.3)."""
+    data = text.encode()
+    assert len(data) < 126
+    mask = b"\x01\x02\x03\x04"
+    return bytes([0x81, 0x80 | len(data)]) + mask + bytes(b ^ mask[i % 4]
+                                                         for i, b in enumerate(data))
+
+
+def test_a_page_that_vanishes_mid_goal_is_stopped_once_it_misses_its_pings(
+        console: Served) -> None:
+    """A phone that goes out of range leaves a half-open connection: nothing closes it, and a
+    goal has no deadman. The server's pings find it gone within a few seconds and stop it."""
+    with socket.create_connection(("127.0.0.1", console.http_port), timeout=5) as raw:
+        raw.sendall(f"GET {SOCKET_PATH} HTTP/1.1\r\nHost: 127.0.0.1:{console.http_port}\r\n"
+                    "Upgrade: websocket\r\nConnection: Upgrade\r\n"
+                    "Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\n"
+                    "Sec-WebSocket-Version: 13\r\n\r\n".encode())
+        assert raw.recv(4096).startswith(b"HTTP/1.1 101")
+        raw.sendall(_masked_text_frame(json.dumps({"type": "hello", "token": TOKEN})))
+        raw.sendall(_masked_text_frame(json.dumps({"type": "goal", "x": 3.0, "y": 0.0})))
+        wait_for(lambda: ("goal", "web", 3.0, 0.0, None) in console.port.calls)
+        # from here the page reads nothing and answers no ping, its socket left open
+        wait_for(lambda: console.port.calls[-1] == ("stop", "web"),
+                 timeout=3 * (server.PING_INTERVAL_S + server.PING_TIMEOUT_S))

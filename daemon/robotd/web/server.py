@@ -7,7 +7,8 @@ e-stop latch and priorities as any other source); this module only checks the wi
 the token and the rate, and sends each tick, status and event to the pages that are listening.
 
 A page that drops while it was moving the robot (a cmd_vel or goal not followed by a stop) gets
-a stop on its behalf at once, not only when the deadman expires.
+a stop on its behalf: at once when its socket closes, within :data:`PING_INTERVAL_S` +
+:data:`PING_TIMEOUT_S` when it vanishes without closing it (a goal has no deadman).
 """
 
 from __future__ import annotations
@@ -35,6 +36,11 @@ if TYPE_CHECKING:
     from robotd.snapshot import Snapshot
 
 SOURCE = "web"
+PING_INTERVAL_S = 1.0
+PING_TIMEOUT_S = 2.0
+"""A page that answers no ping for this long after one is gone (a phone out of range, a
+half-open connection): its socket is closed, and if it was moving the robot, stopped. Goals
+have no deadman, so this bounds how long a vanished page's goal runs on (~3 s)."""
 SLOW_PAGE_BYTES = 256 * 1024
 """A page whose unsent data exceeds this misses ticks until it catches up (no backpressure on
 the control loop); one that stops answering pings is closed by the library."""
@@ -246,7 +252,8 @@ async def run(ctx: FrontEndContext) -> None:
             console.handle, address.host, address.port,
             process_request=console.process_request,
             max_size=wire.MAX_MESSAGE_BYTES, max_queue=16, compression=None,
-            ping_interval=5.0, ping_timeout=10.0, close_timeout=1.0, server_header=None,
+            ping_interval=PING_INTERVAL_S, ping_timeout=PING_TIMEOUT_S, close_timeout=1.0,
+            server_header=None,
             logger=_library_log(ctx.log),
         )
     except OSError as exc:
