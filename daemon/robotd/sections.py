@@ -115,7 +115,8 @@ class WebSettings(BaseModel):
         default=None,
         description="required of every page; unset beyond loopback: one is generated per run",
     )
-    max_pages: int = Field(default=8, ge=1, le=64, description="sockets open at once")
+    max_pages: int = Field(default=8, ge=1, le=64,
+                           description="pages open at once (with the token)")
 
     @field_validator("listen")
     @classmethod

@@ -222,12 +222,28 @@ def test_a_flood_disconnects_that_page_and_spares_the_others(console: Served) ->
 def test_pages_beyond_the_cap_are_turned_away() -> None:
     with serve_console(make_settings(TOKEN, max_pages=2)) as served:
         pages = [welcomed(served), welcomed(served)]
-        extra = open_socket(served)
+        extra = hello(served)  # turned away once it said who it is, not before
         assert closed_with(extra) == (wire.CLOSE_BUSY, "too many pages open (at most 2)")
         next_of(pages[0], "tick")
         pages[1].close()
         welcomed(served).close()  # a freed place is taken again
         pages[0].close()
+
+
+def test_sockets_that_never_say_hello_cannot_keep_a_page_with_the_token_out() -> None:
+    with serve_console(make_settings(TOKEN, max_pages=2)) as served:
+        silent = [open_socket(served) for _ in range(server.MAX_WAITING + 4)]
+        page = welcomed(served)  # the operator's page still gets in, E-STOP and all
+        page.send(json.dumps({"type": "estop"}))
+        wait_for(lambda: any(c[0] == "estop" for c in served.port.calls))
+        closed = 0
+        for ws in silent[:4]:  # the oldest were closed to make room
+            with pytest.raises(ConnectionClosed):
+                ws.recv(5)
+            closed += 1
+        rejected = [c for c in served.port.calls if c[0] == "reject"]
+        assert closed == 4 and sum("without a hello" in c[3] for c in rejected) >= 4
+        page.close()
 
 
 def test_another_sites_script_cannot_open_the_socket(console: Served) -> None:

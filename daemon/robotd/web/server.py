@@ -45,6 +45,10 @@ SLOW_PAGE_BYTES = 256 * 1024
 """A page whose unsent data exceeds this misses ticks until it catches up (no backpressure on
 the control loop); one that stops answering pings is closed by the library."""
 GENERATED_TOKEN_BYTES = 18
+MAX_WAITING = 8
+"""Sockets waiting for their hello at once; one more closes the oldest. They do not count
+against ``max_pages``, so sockets that never say hello cannot keep a page with the token (its
+E-STOP included) out: a real page says hello as soon as its socket opens."""
 
 
 @dataclass(eq=False)
@@ -69,6 +73,7 @@ class Console:
         self.max_pages = max_pages
         self.files = files
         self.pages: set[Page] = set()
+        self._waiting: dict[Page, None] = {}  # not yet welcomed, oldest first
         self._status: str | None = None
 
     # ------------------------------------------------------------ outputs (loop, each tick)
@@ -116,10 +121,15 @@ class Console:
     # ------------------------------------------------------------ one socket
 
     async def handle(self, ws: ServerConnection) -> None:
-        if len(self.pages) >= self.max_pages:
-            await ws.close(wire.CLOSE_BUSY, f"too many pages open (at most {self.max_pages})")
-            return
         page = Page(ws)
+        if len(self._waiting) >= MAX_WAITING:
+            oldest = next(iter(self._waiting))
+            self.commands.reject(SOURCE, "web", f"more than {MAX_WAITING} sockets without a "
+                                 f"hello: the oldest ({_peer(oldest.ws)}) closed")
+            del self._waiting[oldest]
+            if oldest.ws.transport is not None:
+                oldest.ws.transport.abort()  # its handler's recv() ends with ConnectionClosed
+        self._waiting[page] = None
         self.pages.add(page)
         loop = asyncio.get_running_loop()
         try:
@@ -137,6 +147,7 @@ class Console:
                 self.commands.reject(SOURCE, "web", f"message larger than "
                                      f"{wire.MAX_MESSAGE_BYTES} bytes: socket closed")
         finally:
+            self._waiting.pop(page, None)
             self.pages.discard(page)
             if page.moving:
                 self.commands.stop(SOURCE)
@@ -166,6 +177,10 @@ class Console:
                 and hmac.compare_digest(msg.token.encode(), self.token.encode())):
             self.commands.reject(SOURCE, "web", "wrong or missing token")
             await ws.close(wire.CLOSE_TOKEN, "wrong or missing token")
+            return False
+        self._waiting.pop(page, None)
+        if sum(p.ready for p in self.pages) >= self.max_pages:
+            await ws.close(wire.CLOSE_BUSY, f"too many pages open (at most {self.max_pages})")
             return False
         await ws.send(wire.welcome_message(self.ctx.settings.name, self.commands.live_config()
                                            ["config"], self.token is not None))
