@@ -307,3 +307,32 @@ def test_a_control_held_through_an_estop_moves_nothing_when_it_is_released(
     page.keyboard.up("ArrowUp")
     mouse.up()
     page.context.close()
+
+
+def test_a_press_on_the_map_cut_by_a_hide_sends_no_goal_when_it_lifts(browser: Any,
+                                                                      console: Served) -> None:
+    page = open_page(browser, console, LAPTOP)
+    connected(page)
+    port, mouse = console.port, Mouse(page)
+    mouse.down(*map_point(page, 0.5, 0.0))
+    page.evaluate(HIDE)
+    wait_for(lambda: port.calls[-1] == ("stop", "web"))
+    page.evaluate(SHOW)
+    mouse.up()  # the press it began before the hide
+    page.evaluate("new Promise(r => setTimeout(r, 300))")
+    assert not any(c[0] == "goal" for c in port.calls)
+    page.context.close()
+
+
+def test_an_estop_pressed_while_disconnected_says_it_was_not_sent(browser: Any,
+                                                                 console: Served) -> None:
+    page = open_page(browser, console, LAPTOP)
+    connected(page)
+    page.evaluate("window.__sockets.at(-1).close()")
+    wait_for(lambda: field(page, "socket").inner_text().startswith("closed"))
+    page.get_by_role("button", name="E-STOP", exact=True).click()
+    assert "estop NOT SENT: disconnected" in field(page, "verdict").inner_text()
+    connected(page)  # back: nothing was queued to latch it later
+    page.evaluate("new Promise(r => setTimeout(r, 300))")
+    assert not any(c[0] == "estop" for c in console.port.calls)
+    page.context.close()

@@ -166,6 +166,7 @@ function main() {
     const wasActive = driver.active;
     keys.clear();
     stickArmed = false;
+    map.cancel();  // a press on the map half done sends no goal afterwards
     joystick.release();
     if (driver.active || (sayStop && !wasActive)) driver.halt();
   }
@@ -178,10 +179,14 @@ function main() {
     conn.open();
   });
 
-  const estop = () => conn.send({ type: "estop" });
+  // Not queued while disconnected (it would latch later, by surprise): said instead.
+  const sendOrSay = (msg) => {
+    if (!conn.send(msg)) show("verdict", `${msg.type} NOT SENT: disconnected`, "bad");
+  };
+  const estop = () => sendOrSay({ type: "estop" });
   $("estop").addEventListener("pointerdown", estop);   // on touch, before the finger lifts
   $("estop").addEventListener("click", estop);         // and from the keyboard
-  $("release").addEventListener("click", () => conn.send({ type: "release" }));
+  $("release").addEventListener("click", () => sendOrSay({ type: "release" }));
   $("zoom-in").addEventListener("click", () => map.zoom(1.25));
   $("zoom-out").addEventListener("click", () => map.zoom(0.8));
   $("recenter").addEventListener("click", () => map.recenter());

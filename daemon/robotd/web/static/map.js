@@ -21,13 +21,19 @@ export class MapView {
     canvas.addEventListener("pointerdown", (e) => this.down(e));
     canvas.addEventListener("pointermove", (e) => this.drag(e));
     canvas.addEventListener("pointerup", (e) => this.up(e));
-    canvas.addEventListener("pointercancel", () => { this.press = null; this.redraw(); });
+    // A press that lost its pointer (cancelled, capture lost) sends no goal later.
+    for (const type of ["pointercancel", "lostpointercapture"]) {
+      canvas.addEventListener(type, (e) => { if (e.pointerId === this.press?.pointer) this.cancel(); });
+    }
     new ResizeObserver(() => this.redraw()).observe(canvas);
     const frame = () => { if (this.dirty) this.draw(); requestAnimationFrame(frame); };
     requestAnimationFrame(frame);
   }
 
   redraw() { this.dirty = true; }
+
+  // Also called from outside: page hidden, socket dropped, e-stop latched.
+  cancel() { if (this.press) { this.press = null; this.redraw(); } }
 
   zoom(factor) { this.view.ppm = Math.min(2000, Math.max(20, this.view.ppm * factor)); this.redraw(); }
 
