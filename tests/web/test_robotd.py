@@ -56,6 +56,18 @@ class Robot:
     def odoms_after(self, stamp: float) -> list[dict[str, Any]]:
         return [o for _, o in self.client.rec["odom"].snapshot() if o["stamp"] > stamp]
 
+    def still(self) -> dict[str, Any]:
+        """The latest odom once the last three stood still (no encoder count changed): where
+        a test that expects no motion starts from. On a pytest-xdist worker the test before
+        may have left the robot coasting."""
+        def settled() -> dict[str, Any] | None:
+            recent = [o for _, o in self.client.rec["odom"].snapshot()][-3:]
+            if len(recent) == 3 and all(o["v"] == 0.0 and o["w"] == 0.0 for o in recent):
+                return recent[-1]
+            return None
+
+        return wait_for(settled, 10)
+
     def moved_from(self, start: dict[str, Any]) -> float:
         now = self.odom()
         return math.hypot(now["x"] - start["x"], now["y"] - start["y"])
@@ -232,7 +244,7 @@ def test_a_wrong_token_is_refused(browser: Any, robot: Robot) -> None:
     page.get_by_role("dialog").wait_for()
     assert "wrong or missing token" in field(page, "socket").inner_text()
     pad, finger = pad_of(page, "joystick"), Touch(page)
-    start = robot.odom()
+    start = robot.still()
     finger.down(pad.x, pad.y)
     finger.move(*pad.at(0.0, 0.8))
     ticks = robot.robot_time_passes(1.0)
@@ -257,7 +269,7 @@ def test_bad_input_on_the_socket_moves_nothing(robot: Robot) -> None:
     from websockets.sync.client import connect
 
     ws_url = robot.url.replace("http://", "ws://") + "ws"
-    start = robot.odom()
+    start = robot.still()
     with connect(ws_url) as ws:
         ws.send(json.dumps({"type": "hello", "token": TOKEN}))
         assert json.loads(ws.recv(5))["type"] == "welcome"
