@@ -57,9 +57,11 @@ class Live:
         return self.bus.rec["odom"].latest()
 
     def wait_still(self) -> None:
-        """Soft-stop and wait until the robot stands still."""
+        """Soft-stop and wait until the daemon took it (mode ``stop``: a fresh robot is
+        ``idle``, so a test first on its daemon would not wait for a stop still on its way, and
+        that stop would then cancel the test's goal) and the robot stands still."""
         self.bus.put("stop", b"{}")
-        wait_for(lambda: self.odom()["mode"] in STILL and abs(self.odom()["v"]) < 1e-3, 5)
+        wait_for(lambda: self.odom()["mode"] == "stop" and abs(self.odom()["v"]) < 1e-3, 5)
 
 
 async def connect(url: str, timeout: float = 20.0) -> FoxgloveClient:
@@ -82,8 +84,10 @@ async def connect(url: str, timeout: float = 20.0) -> FoxgloveClient:
 def live(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Live]:
     tmp = tmp_path_factory.mktemp("foxglove")
     port = pick_free_port()
+    config = tmp / "robotd.toml"
+    config.write_text("[foxglove]\nallow_control = true\n")  # off unless asked, loopback too
     with running_daemon(tmp, "/nonexistent", "--sim", "--foxglove", f"127.0.0.1:{port}",
-                        name=NAME) as (daemon, bus):
+                        "--config", str(config), name=NAME) as (daemon, bus):
         yield Live(daemon, bus, port)
 
 
