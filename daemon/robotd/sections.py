@@ -65,7 +65,8 @@ class FoxgloveSettings(BaseModel):
         default=False, description="bind beyond loopback (the protocol has no authentication)"
     )
     allow_control: bool = Field(
-        default=False, description="beyond loopback, clients may also drive and set parameters"
+        default=False, description="clients may also drive, latch, release and set parameters "
+        "(no authentication, no Origin check: any web page reaching the server could too)",
     )
     body_length: float = Field(default=0.20, gt=0.0, le=5.0, description="drawn body, m")
     trail: int = Field(default=200, ge=0, le=5000, description="poses kept in the 3D trail")

@@ -41,7 +41,7 @@ def serve(body: Callable[[FoxgloveBridge, Port, FoxgloveClient], Awaitable[None]
     async def main() -> None:
         bridge = FoxgloveBridge(port.settings, port.port, asyncio.get_running_loop(),
                                 logging.getLogger("test"))
-        bridge.control = control  # as for a server beyond loopback without allow_control
+        bridge.control = control  # as [foxglove] allow_control says
         number = bridge.start()
         try:
             client = await FoxgloveClient.connect(f"ws://127.0.0.1:{number}")
@@ -125,3 +125,18 @@ def test_a_flood_is_capped_and_every_message_accounted_for() -> None:
     assert len(batch.commands) == port.inbox.params.max_commands_per_tick
     if seen["dropped"]:  # the handover overflowed: announced with the count
         assert any(f"{seen['dropped']} client messages dropped" in e[1] for e in port.events)
+
+
+
+def test_control_is_off_unless_asked_for_on_loopback_too() -> None:
+    """The protocol has no authentication and the SDK cannot check a browser's Origin: a web
+    page open in any browser that reaches the server could otherwise drive and release."""
+    loop = asyncio.new_event_loop()
+    try:
+        for allow, control in ((None, False), (False, False), (True, True)):
+            cfg = {"listen": "127.0.0.1:0"} | ({} if allow is None else {"allow_control": allow})
+            settings = Settings.model_validate({"foxglove": cfg})
+            bridge = FoxgloveBridge(settings, Port().port, loop, logging.getLogger("test"))
+            assert bridge.control is control
+    finally:
+        loop.close()

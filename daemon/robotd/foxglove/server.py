@@ -99,7 +99,10 @@ class FoxgloveBridge:
         self.commands = commands
         self.loop = loop
         self.log = log
-        self.control = is_loopback(cfg.host) or cfg.allow_control
+        # Off unless asked for, loopback too: the protocol has no authentication and the SDK
+        # cannot check a browser's Origin, so any web page in a browser that reaches the
+        # server (on the robot, or through an SSH tunnel) could drive and release.
+        self.control = cfg.allow_control
         geo = settings.controller.geometry
         self.body = scene.Body(geo.radius, geo.track, cfg.body_length,
                                geo.counts_per_rev_left, geo.counts_per_rev_right)
@@ -237,7 +240,7 @@ class FoxgloveBridge:
         error = None
         kind: inputs.Kind | None = None
         if not self.control:
-            error = "control is off for a server beyond loopback ([foxglove] allow_control)"
+            error = "control is off ([foxglove] allow_control)"
         else:
             try:
                 kind = inputs.check_channel(item.topic, item.encoding, item.schema_name)
@@ -311,8 +314,7 @@ class FoxgloveBridge:
         names = [p.name for p in updates]
         try:
             if not self.control:
-                raise PayloadError("control is off for a server beyond loopback "
-                                   "([foxglove] allow_control)")
+                raise PayloadError("control is off ([foxglove] allow_control)")
             change = params.change_from(self._params, [(p.name, p.get_value()) for p in updates])
         except PayloadError as exc:
             self.handover.put_always(Refusal(client, "parameters", str(exc)))
