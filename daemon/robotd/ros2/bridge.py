@@ -303,7 +303,7 @@ class Bridge:
             message = rt.decode(item.payload, ep.ros_type.name)
             if item.role == "goal_pose":
                 x, y, theta = convert.goal_command(message, self.frames.odom)
-                verdict = self.commands.goal(SOURCE, x, y, theta)
+                verdict = self.commands.goal(SOURCE, x, y, theta, at=item.arrival)
             else:
                 if ep.ros_type.name == rt.TWIST_STAMPED:
                     v, w = convert.twist_stamped_command(
@@ -311,7 +311,9 @@ class Bridge:
                     )
                 else:
                     v, w = convert.twist_command(message)
-                verdict = self.commands.cmd_vel(SOURCE, v, w)
+                # stamped with its arrival: one that came while the e-stop was latched is
+                # refused even if a release from another front-end was handled first
+                verdict = self.commands.cmd_vel(SOURCE, v, w, at=item.arrival)
         except (WireError, rt.DecodeError, convert.CommandError) as exc:
             self._reject(item, str(exc))
             return

@@ -1,0 +1,50 @@
+"""The bridge hands each sample to the command port with its arrival time, as the bus does: a
+cmd_vel that came while the e-stop was latched stays refused when a release from another
+front-end was handled before it (docs/safety.md)."""
+
+from __future__ import annotations
+
+import logging
+import time
+
+from robotd.commands import CommandPort
+from robotd.config import Settings
+from robotd.inbox import Inbox
+from robotd.ros2 import graph
+from robotd.ros2 import types as rt
+from robotd.ros2.bridge import Bridge, Received
+from robotd.ros2.wire import encode_attachment
+
+
+def _bridge() -> tuple[Bridge, list[tuple[str, str]]]:
+    settings = Settings.model_validate({"ros2": {"cmd_vel_type": "Twist"}})
+    events: list[tuple[str, str]] = []
+    port = CommandPort(Inbox(), settings, lambda: settings.controller,
+                       lambda kind, text, **_kw: events.append((kind, text)),
+                       lambda topic, payload: None)
+    bridge = Bridge(settings, port, None, logging.getLogger("test"))  # type: ignore[arg-type]
+    bridge.graph = graph.build("abcd", 0, "", "robotd", "Twist")
+    return bridge, events
+
+
+def _cmd_vel(bridge: Bridge, arrival: float) -> Received:
+    assert bridge.graph is not None
+    ep = bridge.graph.subscriptions["cmd_vel"]
+    twist = rt.T[rt.TWIST](linear=rt.T["geometry_msgs/msg/Vector3"](x=0.2, y=0.0, z=0.0),
+                           angular=rt.T["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0))
+    payload = rt.encode(twist, rt.TWIST)
+    return Received("cmd_vel", f"{ep.topic_prefix}/{ep.ros_type.dds}/{ep.ros_type.hash}",
+                    payload, len(payload), encode_attachment(1, time.time_ns(), bytes(16)),
+                    arrival)
+
+
+def test_a_cmd_vel_that_arrived_while_latched_is_refused_after_a_release() -> None:
+    bridge, events = _bridge()
+    bridge.commands.estop("zenoh", "from the bus")
+    arrived = time.monotonic()  # on a Zenoh thread, while latched
+    bridge.commands.release("zenoh", None)  # another front-end's release, handled first
+    bridge._handle(_cmd_vel(bridge, arrived))
+    assert bridge.stats.accepted == 0
+    assert any("sent while the e-stop was latched" in text for _kind, text in events), events
+    bridge._handle(_cmd_vel(bridge, time.monotonic()))  # one sent after the release: taken
+    assert bridge.stats.accepted == 1
