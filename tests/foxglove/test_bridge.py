@@ -140,3 +140,16 @@ def test_control_is_off_unless_asked_for_on_loopback_too() -> None:
             assert bridge.control is control
     finally:
         loop.close()
+
+
+
+def test_a_clients_own_topic_names_never_become_status_keys() -> None:
+    async def body(bridge: FoxgloveBridge, port: Port, c: FoxgloveClient) -> None:
+        for k in range(40):
+            cid = await c.advertise(f"/bogus/{k}/" + "x" * 300)
+            await c.publish(cid, TWIST)
+        await c.wait_for(lambda: sum(port.port.rejected.values()) >= 80, what="80 refusals")
+
+    port = serve(body)
+    assert set(port.port.rejected) == {"advertise", "message"}  # not 40 keys of the client's
+    assert all(len(text) < 400 for kind, text, _ in port.events if kind == "rejected")

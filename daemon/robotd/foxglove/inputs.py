@@ -57,7 +57,7 @@ def check_channel(topic: str, encoding: str, schema_name: str) -> Kind:
     entry = CONTROL_TOPICS.get(topic)
     if entry is None:
         raise PayloadError(
-            f"topic {topic!r} is not accepted (clients may publish on "
+            f"topic {topic[:64]!r} is not accepted (clients may publish on "
             f"{', '.join(sorted(CONTROL_TOPICS))})"
         )
     kind, names = entry

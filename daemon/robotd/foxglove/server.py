@@ -255,10 +255,12 @@ class FoxgloveBridge:
         if entry is None:
             self._refuse(item.client, "message", f"channel {item.channel} was not advertised")
             return
-        key = entry.topic
-        if entry.kind is None:
-            self._refuse(item.client, key, f"channel {item.channel} was refused: {entry.error}")
+        if entry.kind is None:  # keyed "message": a client's own topic names never become
+            # counters in the status or buckets of the event limiter
+            self._refuse(item.client, "message",
+                         f"channel {item.channel} was refused: {entry.error}")
             return
+        key = entry.topic  # one of inputs.CONTROL_TOPICS
         if item.data is None:
             self._refuse(item.client, key, f"message too large: {item.size} bytes > "
                                            f"{inputs.MAX_MESSAGE_BYTES}")
