@@ -8,7 +8,8 @@ the token and the rate, and sends each tick, status and event to the pages that 
 
 A page that drops while it was moving the robot (a cmd_vel or goal not followed by a stop) gets
 a stop on its behalf: at once when its socket closes, within :data:`PING_INTERVAL_S` +
-:data:`PING_TIMEOUT_S` when it vanishes without closing it (a goal has no deadman).
+:data:`PING_TIMEOUT_S` + the 1 s close timeout when it vanishes without closing it (a goal has
+no deadman).
 """
 
 from __future__ import annotations
@@ -40,15 +41,17 @@ PING_INTERVAL_S = 1.0
 PING_TIMEOUT_S = 2.0
 """A page that answers no ping for this long after one is gone (a phone out of range, a
 half-open connection): its socket is closed, and if it was moving the robot, stopped. Goals
-have no deadman, so this bounds how long a vanished page's goal runs on (~3 s)."""
+have no deadman, so this bounds how long a vanished page's goal runs on (~4 s with the
+close timeout)."""
 SLOW_PAGE_BYTES = 256 * 1024
 """A page whose unsent data exceeds this misses ticks until it catches up (no backpressure on
 the control loop); one that stops answering pings is closed by the library."""
 GENERATED_TOKEN_BYTES = 18
 MAX_WAITING = 8
 """Sockets waiting for their hello at once; one more closes the oldest. They do not count
-against ``max_pages``, so sockets that never say hello cannot keep a page with the token (its
-E-STOP included) out: a real page says hello as soon as its socket opens."""
+against ``max_pages``, so sockets that sit silent cannot keep a page with the token (its
+E-STOP included) out: a real page says hello as soon as its socket opens. (A peer that opens
+more than 8 sockets within a page's round trip still can: per-peer caps are not done.)"""
 
 
 @dataclass(eq=False)
