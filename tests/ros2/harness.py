@@ -103,12 +103,14 @@ class RecordingPort:
     calls: list[tuple[Any, ...]] = field(default_factory=list)
     lock: threading.Lock = field(default_factory=threading.Lock)
 
-    def cmd_vel(self, source: str, linear: float, angular: float) -> Verdict:
+    def cmd_vel(self, source: str, linear: float, angular: float,
+                at: float | None = None) -> Verdict:
         with self.lock:
             self.calls.append(("cmd_vel", source, linear, angular))
         return Verdict(True)
 
-    def goal(self, source: str, x: float, y: float, theta: float | None) -> Verdict:
+    def goal(self, source: str, x: float, y: float, theta: float | None,
+             at: float | None = None) -> Verdict:
         with self.lock:
             self.calls.append(("goal", source, x, y, theta))
         return Verdict(True)

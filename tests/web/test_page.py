@@ -316,7 +316,7 @@ def test_a_press_on_the_map_cut_by_a_hide_sends_no_goal_when_it_lifts(browser: A
     port, mouse = console.port, Mouse(page)
     mouse.down(*map_point(page, 0.5, 0.0))
     page.evaluate(HIDE)
-    wait_for(lambda: port.calls[-1] == ("stop", "web"))
+    wait_for(lambda: ("stop", "web") in port.calls)  # the first call of this page
     page.evaluate(SHOW)
     mouse.up()  # the press it began before the hide
     page.evaluate("new Promise(r => setTimeout(r, 300))")
