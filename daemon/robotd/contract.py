@@ -7,8 +7,7 @@ come from here too (:func:`json_schemas`, :func:`log_schemas`).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any, Literal, NamedTuple
 
 from pydantic import BaseModel
 
@@ -33,8 +32,7 @@ from robotd.messages import (
 Direction = Literal["in", "out", "query", "liveliness"]
 
 
-@dataclass(frozen=True, slots=True)
-class Key:
+class Key(NamedTuple):
     name: str
     """Short key under ``robot/<name>/``."""
     direction: Direction

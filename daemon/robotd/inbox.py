@@ -25,8 +25,8 @@ hold whatever the front-end:
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass, field, replace
-from typing import Literal, get_args
+from dataclasses import dataclass, field
+from typing import Literal, NamedTuple, get_args
 
 from robotd.core.tick_io import CmdVel, Command, Stop
 
@@ -37,8 +37,7 @@ MAX_COMMANDS_PER_TICK = 256
 """A flood beyond this many motion commands within one tick is dropped (counted)."""
 
 
-@dataclass(frozen=True, slots=True)
-class Verdict:
+class Verdict(NamedTuple):
     """What became of one submitted command."""
 
     accepted: bool
@@ -48,8 +47,7 @@ class Verdict:
 ACCEPTED = Verdict(True)
 
 
-@dataclass(frozen=True, slots=True)
-class EstopState:
+class EstopState(NamedTuple):
     """The latch as status shows it: ``since`` is the Unix time (s) the latch was set."""
 
     latched: bool = False
@@ -62,8 +60,7 @@ class EstopState:
                 "reason": self.reason}
 
 
-@dataclass(frozen=True, slots=True)
-class Notice:
+class Notice(NamedTuple):
     """An event the shell publishes on the inbox's behalf (latch, release, refusals)."""
 
     kind: str
@@ -71,8 +68,7 @@ class Notice:
     source: str | None = None
 
 
-@dataclass(frozen=True, slots=True)
-class Batch:
+class Batch(NamedTuple):
     """One tick's commands (stops last) and what the shell should announce."""
 
     commands: tuple[Command, ...]
@@ -197,7 +193,7 @@ class Inbox:
 
     def restore_latch(self, state: EstopState) -> None:
         """Carry a latch across a restart of the inbox (same daemon, new parameters)."""
-        self._estop = replace(state)
+        self._estop = state
 
     # ------------------------------------------------------------------ internals
 

@@ -9,17 +9,14 @@ the controller, the link or another adapter.
 
 from __future__ import annotations
 
-import dataclasses
-from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Any, NamedTuple, Protocol
 
 from robotd.core.odometry import Pose
 from robotd.core.tick_io import GoalStatus, TickInput, TickOutput, WheelOutput
 from robotd.inbox import EstopState
 
 
-@dataclass(frozen=True, slots=True)
-class Snapshot:
+class Snapshot(NamedTuple):
     stamp_ns: int
     """Unix ns of this tick."""
     tick: int
@@ -81,7 +78,7 @@ def wheels_payload(stamp: float, tick: int, out: TickOutput) -> dict[str, Any]:
     return {
         "stamp": stamp, "tick": tick,
         "left": wheel_payload(out.left), "right": wheel_payload(out.right),
-        "tune": None if out.tune is None else dataclasses.asdict(out.tune),
+        "tune": None if out.tune is None else out.tune._asdict(),
     }
 
 

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import time
 from typing import TYPE_CHECKING, Any
 
@@ -49,7 +48,7 @@ def status_payload(
             "detail": link.counters.as_dict() if link is not None else {},
             "firmware_report": None
             if link is None
-            else dataclasses.asdict(link.firmware_report),
+            else link.firmware_report._asdict(),
         },
         "loop": {
             "period": settings.controller.period,

@@ -16,7 +16,7 @@ import math
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass
+from typing import NamedTuple
 
 LATE_FRACTION = 0.2
 """A tick is *late* when it starts more than this fraction of a period after its deadline."""
@@ -27,8 +27,7 @@ sleep wakes 0-1 ms late (measured: p50 0.8 ms, p99 2.2 ms at 10 Hz; with this, 0
 The loop is blocked at most this long per tick (capped at a tenth of the period)."""
 
 
-@dataclass(frozen=True, slots=True)
-class Slot:
+class Slot(NamedTuple):
     index: int
     """k: this tick's deadline is t0 + k*T."""
     deadline: float

@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import json
-from dataclasses import asdict
 
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from robotd.core.controller import CmdVel, Controller, Goal, Stop, Telemetry, TickInput
+from robotd.core.tick_io import TickOutput, WheelOutput
 
 
 @settings(max_examples=40, deadline=None)
@@ -41,5 +41,8 @@ def test_to_dict_is_its_own_json_round_trip(steps: list[tuple[int, int, str, flo
         )
         plain = out.to_dict()
         assert json.loads(json.dumps(plain)) == plain
-        assert json.dumps(plain) == json.dumps(asdict(out))  # same document as asdict gave
+        # every field by name, in declaration order: the log's document
+        assert list(plain) == list(TickOutput._fields)
+        assert list(plain["left"]) == list(WheelOutput._fields)
+        assert plain["left"] == out.left._asdict() and plain["dt"] == out.dt
         assert isinstance(plain["events"], list) and isinstance(plain["left"], dict)

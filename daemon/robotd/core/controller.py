@@ -35,7 +35,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
-from typing import Any
+from typing import Any, NamedTuple
 
 from robotd.core import controller_state, goto
 from robotd.core.controller_inputs import InputSteps
@@ -125,8 +125,7 @@ class _Mutable:
 _PLAIN = tuple(f.name for f in fields(_Mutable) if f.name != "tune")
 
 
-@dataclass(frozen=True, slots=True)
-class _Demand:
+class _Demand(NamedTuple):
     """What the mode that rules this tick asks of the body, before limits."""
 
     mode: Mode

@@ -13,8 +13,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, fields
-from typing import Any, get_args
+from typing import Any, NamedTuple, get_args
 
 from robotd.core.experiments import TUNE_EXPERIMENTS, WHEELS, TuneState, pid_params
 from robotd.core.limits import BodyLimiterState
@@ -32,8 +31,7 @@ _U32 = 1 << 32
 _I32 = 1 << 31
 
 
-@dataclass(frozen=True, slots=True)
-class ControllerState:
+class ControllerState(NamedTuple):
     """A snapshot of everything the controller remembers (for logging, inspection, restore)."""
 
     mode: Mode
@@ -309,7 +307,7 @@ def _tune_in(d: object, path: str) -> TuneState:
     )
 
 
-_TOP_KEYS = ("version", *(f.name for f in fields(ControllerState)))
+_TOP_KEYS = ("version", *ControllerState._fields)
 
 
 def to_dict(s: ControllerState) -> dict[str, Any]:

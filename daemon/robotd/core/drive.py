@@ -9,7 +9,7 @@ output, rounded and clamped to +-pwm_max, is the PWM.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
 
 from robotd.core.kinematics import wheel_speeds
 from robotd.core.limits import BodyLimiterState
@@ -20,8 +20,7 @@ from robotd.core.tick_io import WheelOutput
 __all__ = ["AT_REST", "WheelTargets", "body_to_wheels", "wheel_pwm"]
 
 
-@dataclass(frozen=True, slots=True)
-class WheelTargets:
+class WheelTargets(NamedTuple):
     """The body command after the limiter, and the wheel speed targets (rad/s) from it."""
 
     v: float

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, NamedTuple
 
 from robotd.core.params import ControllerParams
 from robotd.core.pid import MAX_GAIN, Pid, PidParams, PidState
@@ -118,8 +118,7 @@ def spin_busy(c: Tune, goal_active: bool, velocity: CmdVel | None) -> str | None
     return None
 
 
-@dataclass(frozen=True, slots=True)
-class TuneState:
+class TuneState(NamedTuple):
     """Everything a running experiment remembers (for logging, inspection and restore)."""
 
     command: Tune

@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields
+from typing import NamedTuple
 
 from robotd.core.angles import angle_diff, require_finite, wrap_angle
 from robotd.core.kinematics import wheel_speeds
@@ -95,8 +96,7 @@ class CourseGoToParams:
         )
 
 
-@dataclass(frozen=True, slots=True)
-class GoToStep:
+class GoToStep(NamedTuple):
     """Every intermediate quantity of one step of the course's Go To Pose."""
 
     alpha: float
@@ -204,8 +204,7 @@ class PolarGoToParams:
             raise ValueError(f"allow_reverse must be a bool, got {self.allow_reverse!r}")
 
 
-@dataclass(frozen=True, slots=True)
-class GoToResult:
+class GoToResult(NamedTuple):
     """One step of ``go_to_pose``.
 
     ``direction`` is +1 (forward) or -1 (backwards); feed it back to keep the direction chosen at

@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 from robotd.core.angles import require_finite
 
@@ -226,8 +227,7 @@ def _check4(v: float, v0: float, v1: float, dt: float) -> tuple[float, float, fl
     return v, v0, v1, dt
 
 
-@dataclass(frozen=True, slots=True)
-class BodyLimiterState:
+class BodyLimiterState(NamedTuple):
     """The two previous limited commands (v, w), most recent first, as ROS keeps them."""
 
     last: tuple[float, float] = (0.0, 0.0)

@@ -21,7 +21,7 @@ import math
 import operator
 from collections.abc import Iterable
 from dataclasses import dataclass, field, replace
-from typing import Literal, get_args
+from typing import Literal, NamedTuple, get_args
 
 from robotd.core.angles import angle_diff, require_finite, wrap_angle
 from robotd.core.kinematics import body_velocity, wheel_travel
@@ -209,8 +209,7 @@ class OdometryState:
     w_right: float = 0.0
 
 
-@dataclass(frozen=True, slots=True)
-class OdometryUpdate:
+class OdometryUpdate(NamedTuple):
     """Result of one sample.
 
     ``v``, ``w``: body velocity (length unit/s, rad/s); ``w_left``, ``w_right``: wheel angular

@@ -19,9 +19,8 @@ time is a parameter (``dt``), never read from a clock.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, replace
 from enum import StrEnum
-from typing import Self
+from typing import NamedTuple, Self
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
@@ -129,8 +128,7 @@ class PidParams(BaseModel):
         return value
 
 
-@dataclass(frozen=True, slots=True)
-class PidOutput:
+class PidOutput(NamedTuple):
     """One step's result: the output and the terms it is the (clamped) sum of."""
 
     output: float
@@ -143,8 +141,7 @@ class PidOutput:
     error: float
 
 
-@dataclass(frozen=True, slots=True)
-class PidState:
+class PidState(NamedTuple):
     """Everything a :class:`Pid` remembers between steps (for logging and exact replay)."""
 
     integral: float = 0.0
@@ -161,7 +158,7 @@ class PidState:
     """Reference model: the setpoint of the previous step, held since then."""
 
     def to_dict(self) -> dict[str, float | None]:
-        return asdict(self)
+        return self._asdict()
 
 
 def _sign(x: float) -> float:
@@ -201,7 +198,7 @@ class Pid:
         if params.ki != 0.0 and params.kp != old.kp:
             integral += (old.kp - params.kp) * st.prev_error
         self._params = params
-        self._state = replace(st, integral=integral)
+        self._state = st._replace(integral=integral)
 
     def _tracking_time(self, dt: float) -> float:
         pr = self._params

@@ -1,6 +1,6 @@
 """The values one control tick takes and gives: commands, :class:`TickInput`, :class:`TickOutput`.
 
-Plain frozen dataclasses with an exact JSON form (``to_dict`` / ``from_dict``): floats survive
+Immutable values with an exact JSON form (``to_dict`` / ``from_dict``): floats survive
 ``json.dumps`` bit for bit and non-finite values are written as strings, so a logged tick
 replays identically (``robotctl recompute``). :mod:`robotd.core.controller` re-exports them.
 """
@@ -9,9 +9,9 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, fields, is_dataclass
+from dataclasses import dataclass
 from functools import cache
-from typing import Any, Literal
+from typing import Any, Literal, NamedTuple
 
 from robotd.core.params import ControllerParams
 
@@ -72,8 +72,7 @@ class Telemetry:
                 raise ValueError(f"Telemetry.{name} must be an int32, got {getattr(self, name)!r}")
 
 
-@dataclass(frozen=True, slots=True)
-class CmdVel:
+class CmdVel(NamedTuple):
     """Desired body velocity (m/s, rad/s), received at host monotonic time ``t``."""
 
     linear: float
@@ -81,8 +80,7 @@ class CmdVel:
     t: float
 
 
-@dataclass(frozen=True, slots=True)
-class Goal:
+class Goal(NamedTuple):
     """Go to (x, y) in the odom frame, and to heading ``theta`` unless None."""
 
     x: float
@@ -91,15 +89,13 @@ class Goal:
     t: float
 
 
-@dataclass(frozen=True, slots=True)
-class Stop:
+class Stop(NamedTuple):
     """Stop now, drop the goal; held until a new cmd_vel or goal."""
 
     t: float
 
 
-@dataclass(frozen=True, slots=True)
-class Tune:
+class Tune(NamedTuple):
     """Run one tuning experiment on one wheel; the other wheel is held at 0 (the robot pivots).
 
     ``experiment``:
@@ -297,16 +293,14 @@ def _samples_from_steps(newest: Any, steps: Any) -> tuple[Telemetry, ...]:
 # --- outputs --------------------------------------------------------------------------------
 
 
-@dataclass(frozen=True, slots=True)
-class Event:
+class Event(NamedTuple):
     """Something worth telling: ``kind`` (goal_reached, goal_aborted, rejected, ...), detail."""
 
     kind: str
     detail: str = ""
 
 
-@dataclass(frozen=True, slots=True)
-class WheelOutput:
+class WheelOutput(NamedTuple):
     """One wheel this tick, in the robot's frame (forward positive, after the invert flag):
     counts, target and measured rad/s, PID terms and PWM. ``TickOutput.pwm_left/right`` are
     what goes to the MCU's channels 0 and 1 (after the geometry's invert and wiring keys)."""
@@ -323,8 +317,7 @@ class WheelOutput:
     """The PID output was cut by its limits (+-pwm_max): the wheel cannot do more."""
 
 
-@dataclass(frozen=True, slots=True)
-class GoalStatus:
+class GoalStatus(NamedTuple):
     x: float
     y: float
     theta: float | None
@@ -332,8 +325,7 @@ class GoalStatus:
     heading_error: float | None
 
 
-@dataclass(frozen=True, slots=True)
-class TuneStatus:
+class TuneStatus(NamedTuple):
     """The running experiment, in every tick's output while the mode is ``tuning``."""
 
     experiment: str
@@ -354,8 +346,7 @@ class TuneStatus:
     """relay: +1 while the output is high, -1 while low (0 for the other experiments)."""
 
 
-@dataclass(frozen=True, slots=True)
-class TickOutput:
+class TickOutput(NamedTuple):
     """The motor command and everything the tick knows (published on odom/wheels, logged)."""
 
     now: float
@@ -394,13 +385,13 @@ _SCALARS = frozenset({float, int, bool, str, type(None)})
 
 @cache
 def _field_names(cls: type) -> tuple[str, ...] | None:
-    """A dataclass's field names, or None for any other type (cached per type)."""
-    return tuple(f.name for f in fields(cls)) if is_dataclass(cls) else None
+    """A record's (NamedTuple's) field names, or None for any other type (cached per type)."""
+    return cls._fields if issubclass(cls, tuple) and cls is not tuple else None  # type: ignore[attr-defined]
 
 
 def _plain(value: Any) -> Any:
-    """Dataclasses -> dicts, tuples -> lists, recursively (`dataclasses.asdict` deep-copies
-    every leaf and keeps tuples: slower, and not what JSON gives back)."""
+    """Records (NamedTuples) -> dicts, tuples -> lists, recursively (`_asdict` is not
+    recursive, and JSON gives tuples back as lists)."""
     cls = type(value)
     if cls in _SCALARS:
         return value

@@ -14,22 +14,20 @@ import os
 import re
 import shutil
 from collections.abc import Callable, Collection
-from dataclasses import dataclass
 from pathlib import Path
+from typing import NamedTuple
 
 from robotd.logs import ACTIVE_SUFFIX
 
 _NAME = re.compile(r"^robotd-(\d{8}T\d{6}Z)(?:-(\d+))?(\.recovered(?:-\d+)?)?\.mcap$")
 
 
-@dataclass(frozen=True)
-class Budget:
+class Budget(NamedTuple):
     max_total_bytes: int
     min_free_bytes: int
 
 
-@dataclass(frozen=True)
-class Usage:
+class Usage(NamedTuple):
     """What the directory holds after :func:`enforce`."""
 
     total_bytes: int

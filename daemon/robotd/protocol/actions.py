@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import enum
 from dataclasses import dataclass, fields
+from typing import NamedTuple
 
 from .framing import Frame
 from .messages import Ack, Telemetry
@@ -68,8 +69,7 @@ class LinkCounters:
         return {f.name: getattr(self, f.name) for f in fields(self)}
 
 
-@dataclass(frozen=True)
-class TelemetrySample:
+class TelemetrySample(NamedTuple):
     telemetry: Telemetry
     seq: int  # device frame sequence number
     received: float  # host time at arrival (diagnostics only: use mcu_us for rates)
@@ -81,44 +81,37 @@ class TelemetrySample:
 
 
 # ---------------------------------------------------------------- actions
-@dataclass(frozen=True)
-class Send:
+class Send(NamedTuple):
     data: bytes
     frame: Frame | None = None  # None for a bare delimiter
 
 
-@dataclass(frozen=True)
-class Deliver:
+class Deliver(NamedTuple):
     sample: TelemetrySample
 
 
-@dataclass(frozen=True)
-class StateChanged:
+class StateChanged(NamedTuple):
     up: bool
     reason: str
 
 
-@dataclass(frozen=True)
-class Report:
+class Report(NamedTuple):
     kind: str
     detail: str
 
 
-@dataclass(frozen=True)
-class Resolve:
+class Resolve(NamedTuple):
     request: int
     reply: Ack | None
     error: str | None = None
 
 
-@dataclass(frozen=True)
-class Rebooted:
+class Rebooted(NamedTuple):
     why: str
     reboots: int
 
 
-@dataclass(frozen=True)
-class Close:
+class Close(NamedTuple):
     reason: str
     incompatible: bool = False
 

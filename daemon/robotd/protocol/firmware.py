@@ -20,7 +20,7 @@ Telemetry sampled just before our command arrived) never flips it. Samples that 
 from __future__ import annotations
 
 from collections import deque
-from dataclasses import dataclass
+from typing import NamedTuple
 
 from .messages import PWM_LIMIT, Telemetry, TelemetryFlags
 
@@ -33,8 +33,7 @@ _RX_ERROR = int(TelemetryFlags.RX_ERROR)
 _WATCHDOG_TRIPPED = int(TelemetryFlags.WATCHDOG_TRIPPED)
 
 
-@dataclass(frozen=True)
-class FirmwareReport:
+class FirmwareReport(NamedTuple):
     """What the firmware's telemetry says about the host's commands (last known).
 
     ``applying`` is the debounced verdict; ``watchdog_tripped`` and ``pwm_mismatch`` are what
@@ -48,16 +47,14 @@ class FirmwareReport:
     reboots: int = 0
 
 
-@dataclass(frozen=True)
-class _Sent:
+class _Sent(NamedTuple):
     seq: int
     left: int
     right: int
     at: float  # host time it was written
 
 
-@dataclass(frozen=True)
-class Verdict:
+class Verdict(NamedTuple):
     """A change of ``applying``: the event kind and a sentence saying why."""
 
     applying: bool

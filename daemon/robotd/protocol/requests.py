@@ -2,15 +2,14 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from typing import NamedTuple
 
 from .messages import Configure, ConfigureBatch
 
 Request = Configure | ConfigureBatch
 
 
-@dataclass(frozen=True)
-class Pending:
+class Pending(NamedTuple):
     request: int | None  # the caller's request number; None: the session's own (on connect)
     message: Request
     deadline: float
