@@ -12,6 +12,37 @@ def test_version_matches_distribution() -> None:
 
 def test_console_scripts_declared() -> None:
     eps = {ep.name: ep.value for ep in importlib.metadata.entry_points(group="console_scripts")}
-    assert eps["robotd"] == "robotd.main:main"
+    assert eps["robotd"] == "robotd.launch:main"
     assert eps["robotctl"] == "robotctl.cli:main"
     assert build_parser().prog == "robotctl"
+
+
+def test_the_launcher_imports_with_the_collector_paused_then_runs_the_daemon(monkeypatch) -> None:
+    import gc
+
+    import robotd.main
+    from robotd import launch
+
+    seen: list[bool] = []
+
+    def fake_main() -> int:
+        seen.append(gc.isenabled())
+        return 7
+
+    monkeypatch.setattr(robotd.main, "main", fake_main)
+    try:
+        assert launch.main() == 7
+        assert seen == [True]  # the daemon itself runs with the collector on
+        assert gc.get_freeze_count() > 0  # what the import built is out of later collections
+    finally:
+        gc.unfreeze()
+        gc.enable()
+
+
+def test_python_dash_m_robotd_is_the_launcher() -> None:
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-m", "robotd", "--version"], capture_output=True,
+                         text=True, timeout=60, check=True)
+    assert out.stdout.strip() == f"robotd {robotd.__version__}"

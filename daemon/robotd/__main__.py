@@ -2,6 +2,6 @@
 
 import sys
 
-from robotd.main import main
+from robotd.launch import main
 
 sys.exit(main())
