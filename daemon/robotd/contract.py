@@ -2,7 +2,9 @@
 
 The daemon declares its subscribers, queryables and publishers from :data:`KEYS`; ``robotctl``,
 the docs and the drift test (``schemas/``) read the same table. JSON Schemas of every payload
-come from here too (:func:`json_schemas`, :func:`log_schemas`).
+come from here too (:func:`json_schemas`, :func:`log_schemas`). The table names each payload's
+model, and only those functions import the models: the daemon needs the key names alone, and
+its log carries the schemas as ``schemas/generate.py`` wrote them (:mod:`robotd.logs.schemas`).
 """
 
 from __future__ import annotations
@@ -11,24 +13,6 @@ from typing import Any, Literal, NamedTuple
 
 from pydantic import BaseModel
 
-from robotd.messages import (
-    CmdVel,
-    ConfigChange,
-    ConfigReply,
-    EstopRequest,
-    Event,
-    Goal,
-    Odom,
-    SerialMotor,
-    SerialTelemetry,
-    SimTruth,
-    Status,
-    StopRecord,
-    TuneRequest,
-    Wheels,
-    output_schema,
-)
-
 Direction = Literal["in", "out", "query", "liveliness"]
 
 
@@ -36,29 +20,30 @@ class Key(NamedTuple):
     name: str
     """Short key under ``robot/<name>/``."""
     direction: Direction
-    model: type[BaseModel] | None
-    """The payload (for a query: the reply); None where any payload is accepted."""
+    model: str | None
+    """The payload's model, by name (:func:`model`; for a query: the reply); None where any
+    payload is accepted."""
     description: str
-    request: type[BaseModel] | None = None
-    """For a query: the payload of a get that asks for something (None: plain get)."""
+    request: str | None = None
+    """For a query: the model of a get that asks for something (None: plain get)."""
 
 
 KEYS: tuple[Key, ...] = (
-    Key("cmd_vel", "in", CmdVel, "desired body velocity; a deadman: stops after cmd_timeout"),
-    Key("goal", "in", Goal, "go to a pose in the odom frame (theta optional)"),
+    Key("cmd_vel", "in", "CmdVel", "desired body velocity; a deadman: stops after cmd_timeout"),
+    Key("goal", "in", "Goal", "go to a pose in the odom frame (theta optional)"),
     Key("stop", "in", None, "any payload: stop now, drop the goal (soft: cleared by the next "
         "command)"),
-    Key("estop", "in", EstopRequest, "any payload: latch the emergency stop"),
-    Key("release", "in", EstopRequest, "release the latch; the robot waits for a new command"),
-    Key("tune", "in", TuneRequest, "run one tuning experiment on one wheel"),
-    Key("odom", "out", Odom, "pose and body velocity, every tick"),
-    Key("wheels", "out", Wheels, "per-wheel counts, targets, PID terms, PWM, every tick"),
-    Key("sim/truth", "out", SimTruth, "--sim only: the simulated robot's true pose, every tick"),
-    Key("status", "out", Status, "health, 1 Hz (also a queryable)"),
-    Key("events", "out", Event, "rejected inputs, goals, link, faults, latch"),
-    Key("config", "query", ConfigReply, "the live config; a get with a payload changes it",
-        request=ConfigChange),
-    Key("status", "query", Status, "the current status, on demand"),
+    Key("estop", "in", "EstopRequest", "any payload: latch the emergency stop"),
+    Key("release", "in", "EstopRequest", "release the latch; the robot waits for a new command"),
+    Key("tune", "in", "TuneRequest", "run one tuning experiment on one wheel"),
+    Key("odom", "out", "Odom", "pose and body velocity, every tick"),
+    Key("wheels", "out", "Wheels", "per-wheel counts, targets, PID terms, PWM, every tick"),
+    Key("sim/truth", "out", "SimTruth", "--sim only: the simulated robot's true pose, every tick"),
+    Key("status", "out", "Status", "health, 1 Hz (also a queryable)"),
+    Key("events", "out", "Event", "rejected inputs, goals, link, faults, latch"),
+    Key("config", "query", "ConfigReply", "the live config; a get with a payload changes it",
+        request="ConfigChange"),
+    Key("status", "query", "Status", "the current status, on demand"),
     Key("alive", "liveliness", None, "present while the daemon runs"),
 )
 """Every key once per direction (``status`` is published at 1 Hz and answers queries)."""
@@ -72,34 +57,57 @@ INPUTS = names("in")
 OUTPUTS = names("out")
 QUERYABLES = names("query")
 
-LOG_MODELS: dict[str, type[BaseModel]] = {
-    "/odom": Odom,
-    "/wheels": Wheels,
-    "/sim/truth": SimTruth,
-    "/status": Status,
-    "/events": Event,
-    "/cmd_vel": CmdVel,
-    "/goal": Goal,
-    "/stop": StopRecord,
-    "/estop": EstopRequest,
-    "/release": EstopRequest,
-    "/tune": TuneRequest,
-    "/serial/motor": SerialMotor,
+LOG_MODELS: dict[str, str] = {
+    "/odom": "Odom",
+    "/wheels": "Wheels",
+    "/sim/truth": "SimTruth",
+    "/status": "Status",
+    "/events": "Event",
+    "/cmd_vel": "CmdVel",
+    "/goal": "Goal",
+    "/stop": "StopRecord",
+    "/estop": "EstopRequest",
+    "/release": "EstopRequest",
+    "/tune": "TuneRequest",
+    "/serial/motor": "SerialMotor",
 }
-"""MCAP topic -> payload model (``/tf`` and ``/log`` use Foxglove's schemas;
+"""MCAP topic -> payload model name (``/tf`` and ``/log`` use Foxglove's schemas;
 ``/control/input`` and ``/config`` are the core's and config's dicts)."""
+
+
+def model(name: str) -> type[BaseModel]:
+    """The payload model called ``name``: an input's from :mod:`robotd.messages`, an output's
+    from :mod:`robotd.output_messages` (imported here, on first use: the daemon itself needs
+    only the key names)."""
+    from robotd import messages, output_messages
+
+    for module in (messages, output_messages):
+        found = vars(module).get(name)
+        if isinstance(found, type) and issubclass(found, BaseModel):
+            return found
+    raise KeyError(f"no payload model {name!r}")
+
+
+def output_schema(payload: type[BaseModel]) -> dict[str, Any]:
+    """The JSON Schema of a payload model (outputs as serialized, inputs as validated)."""
+    from robotd.output_messages import OUTPUT
+
+    mode = "serialization" if payload.model_config is OUTPUT else "validation"
+    return payload.model_json_schema(mode=mode)
 
 
 def json_schemas() -> dict[str, dict[str, Any]]:
     """Model name -> JSON Schema (draft 2020-12), for ``schemas/`` and MCAP channels."""
-    models = {m for k in KEYS for m in (k.model, k.request) if m is not None}
-    models |= set(LOG_MODELS.values()) | {SerialTelemetry}  # items of /control/input.serial
-    return {m.__name__: output_schema(m) for m in sorted(models, key=lambda m: m.__name__)}
+    names = {m for k in KEYS for m in (k.model, k.request) if m is not None}
+    names |= set(LOG_MODELS.values()) | {"SerialTelemetry"}  # items of /control/input.serial
+    return {name: output_schema(model(name)) for name in sorted(names)}
 
 
 def log_schemas() -> dict[str, tuple[str, dict[str, Any]]]:
-    """MCAP topic -> (schema name, JSON Schema), the shape the MCAP sink takes."""
-    out = {topic: (f"robotd.{m.__name__}", output_schema(m)) for topic, m in LOG_MODELS.items()}
+    """MCAP topic -> (schema name, JSON Schema), the shape the MCAP sink takes: what
+    ``schemas/generate.py`` writes for the daemon (:mod:`robotd.logs.schemas`)."""
+    out = {topic: (f"robotd.{name}", output_schema(model(name)))
+           for topic, name in LOG_MODELS.items()}
     free = {"type": "object"}
     out["/control/input"] = ("robotd.TickInput", {
         **free, "title": "TickInput",

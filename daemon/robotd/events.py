@@ -17,7 +17,7 @@ WARNING_KINDS = frozenset({
 
 def event_payload(stamp: float, kind: str, text: str, *, key: str | None = None,
                   data: dict[str, Any] | None = None) -> dict[str, Any]:
-    """The ``events`` payload (messages.Event shape)."""
+    """The ``events`` payload (output_messages.Event shape)."""
     payload: dict[str, Any] = {"stamp": stamp, "kind": kind, "text": text}
     if key is not None:
         payload["key"] = key

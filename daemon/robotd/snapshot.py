@@ -2,9 +2,9 @@
 
 The control loop turns each tick's :class:`TickOutput` into one :class:`Snapshot` (the ``odom``
 and ``wheels`` payloads are built here and nowhere else, and tests validate them against
-:mod:`robotd.messages`), then hands it to each :class:`OutputAdapter`: the Zenoh bus, the MCAP
-sink, and the optional bridges (Foxglove, ROS 2, web). An adapter only renders; it never talks to
-the controller, the link or another adapter.
+:mod:`robotd.output_messages`), then hands it to each :class:`OutputAdapter`: the Zenoh bus, the
+MCAP sink, and the optional bridges (Foxglove, ROS 2, web). An adapter only renders; it never
+talks to the controller, the link or another adapter.
 """
 
 from __future__ import annotations
@@ -25,14 +25,14 @@ class Snapshot(NamedTuple):
     motor_seq: int | None
     """Sequence number of the MotorCommand sent for this tick (None: link down, not sent)."""
     odom: dict[str, Any]
-    """The ``odom`` payload (messages.Odom)."""
+    """The ``odom`` payload (output_messages.Odom)."""
     wheels: dict[str, Any]
-    """The ``wheels`` payload (messages.Wheels)."""
+    """The ``wheels`` payload (output_messages.Wheels)."""
     estop: EstopState
     truth: Pose | None = None
     """The simulator's true pose (``--sim`` only)."""
     truth_payload: dict[str, Any] | None = None
-    """The ``sim/truth`` payload (messages.SimTruth), when ``truth`` is there."""
+    """The ``sim/truth`` payload (output_messages.SimTruth), when ``truth`` is there."""
     serial: tuple[dict[str, Any], ...] = ()
     """Every telemetry frame received since the previous tick, as logged (``/control/input``)."""
 
@@ -63,7 +63,7 @@ def build_snapshot(
 
 
 def odom_payload(stamp: float, tick: int, out: TickOutput) -> dict[str, Any]:
-    """The ``odom`` payload (messages.Odom) of one tick; `stamp` in Unix seconds."""
+    """The ``odom`` payload (output_messages.Odom) of one tick; `stamp` in Unix seconds."""
     return {
         "stamp": stamp, "frame_id": "odom", "child_frame_id": "base_link",
         "x": out.x, "y": out.y, "theta": out.theta, "v": out.v, "w": out.w,
@@ -74,7 +74,7 @@ def odom_payload(stamp: float, tick: int, out: TickOutput) -> dict[str, Any]:
 
 
 def wheels_payload(stamp: float, tick: int, out: TickOutput) -> dict[str, Any]:
-    """The ``wheels`` payload (messages.Wheels) of one tick."""
+    """The ``wheels`` payload (output_messages.Wheels) of one tick."""
     return {
         "stamp": stamp, "tick": tick,
         "left": wheel_payload(out.left), "right": wheel_payload(out.right),

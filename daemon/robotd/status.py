@@ -1,4 +1,4 @@
-"""The ``status`` payload (messages.Status), assembled from the daemon's parts."""
+"""The ``status`` payload (output_messages.Status), assembled from the daemon's parts."""
 
 from __future__ import annotations
 

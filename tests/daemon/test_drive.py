@@ -20,7 +20,7 @@ from collections.abc import Iterator
 import pytest
 import zenoh
 
-from robotd.messages import Event, Odom, Status, Wheels
+from robotd.output_messages import Event, Odom, Status, Wheels
 from robotd.sim import SimBase
 from robotd.sim.device import FIRMWARE_VERSION
 from tests.daemon_harness import Robotd, wait_for

@@ -14,9 +14,9 @@ from hypothesis import strategies as st
 from robotd.bus import BusStats, Inbound
 from robotd.bus_frontend import ZenohFrontEnd
 from robotd.config import load_settings
-from robotd.contract import KEYS
+from robotd.contract import KEYS, model
 from robotd.link import LinkCounters, LinkState
-from robotd.messages import Event, Odom, SimTruth, Status, Wheels
+from robotd.output_messages import Event, Odom, SimTruth, Status, Wheels
 from robotd.outputs import BusOutput
 from robotd.protocol.firmware import FirmwareReport
 from robotd.service import Daemon
@@ -212,7 +212,7 @@ def test_published_payloads_match_their_models() -> None:
     assert {k for k, _ in bus.published} == set(models)
     for key, payload in bus.published:
         models[key].model_validate(payload)
-    outputs = {k.name: k.model for k in KEYS if k.direction == "out"}
+    outputs = {k.name: model(k.model) for k in KEYS if k.direction == "out" and k.model}
     assert outputs.pop("sim/truth") is SimTruth  # published by robotd --sim only
     assert outputs == models
 

@@ -43,7 +43,6 @@ from foxglove.channels import (
     SceneUpdateChannel,
 )
 
-from robotd.contract import log_schemas
 from robotd.foxglove import inputs, params, scene
 from robotd.foxglove.callbacks import (
     Advertised,
@@ -61,6 +60,7 @@ from robotd.foxglove.callbacks import (
 from robotd.foxglove.handover import Handover
 from robotd.frontends import FrontEndContext, FrontEndError
 from robotd.listen import is_loopback
+from robotd.logs.schemas import log_schemas
 from robotd.messages import PayloadError
 
 if TYPE_CHECKING:
