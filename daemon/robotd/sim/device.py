@@ -14,6 +14,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 from robotd.protocol import (
     DEFAULT_TELEMETRY_PERIOD_MS,
@@ -81,8 +82,7 @@ def _int32(value: int) -> int:
     return (value + 0x8000_0000) % 0x1_0000_0000 - 0x8000_0000
 
 
-@dataclass(frozen=True)
-class GroundTruth:
+class GroundTruth(NamedTuple):
     """A consistent snapshot of the simulated world, for tests."""
 
     time: float  # s since the simulation started (not reset by reboots)

@@ -23,7 +23,8 @@ from __future__ import annotations
 
 import math
 import random
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
+from typing import NamedTuple
 
 TWO_PI = 2.0 * math.pi
 
@@ -116,21 +117,18 @@ class PlantParams:
         return left, right
 
 
-@dataclass(frozen=True)
-class WheelState:
+class WheelState(NamedTuple):
     angle: float = 0.0  # rad, cumulative, positive = driving the robot forward
     speed: float = 0.0  # rad/s
 
 
-@dataclass(frozen=True)
-class Pose:
+class Pose(NamedTuple):
     x: float = 0.0
     y: float = 0.0
     theta: float = 0.0  # rad, wrapped to (-pi, pi]
 
 
-@dataclass(frozen=True)
-class PlantInput:
+class PlantInput(NamedTuple):
     """What acts on the plant, held constant over a `step` call."""
 
     pwm_left: float = 0.0
@@ -139,12 +137,11 @@ class PlantInput:
     load_right: float = 0.0
 
 
-@dataclass(frozen=True)
-class PlantState:
+class PlantState(NamedTuple):
     time: float = 0.0  # s, simulated
-    left: WheelState = field(default_factory=WheelState)
-    right: WheelState = field(default_factory=WheelState)
-    pose: Pose = field(default_factory=Pose)
+    left: WheelState = WheelState()
+    right: WheelState = WheelState()
+    pose: Pose = Pose()
 
 
 def wrap_angle(theta: float) -> float:
@@ -216,7 +213,7 @@ def step(params: PlantParams, state: PlantState, inputs: PlantInput, dt: float) 
         )
         left, right = new_left, new_right
         remaining -= h
-    return replace(state, time=state.time + dt, left=left, right=right, pose=pose)
+    return state._replace(time=state.time + dt, left=left, right=right, pose=pose)
 
 
 def encoder_count(encoder: EncoderParams, angle: float, wheel: int = 0, sample: int = 0) -> int:

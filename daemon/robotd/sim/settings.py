@@ -6,7 +6,7 @@ true robot differ from it (wheel radii, track, motor gains, wiring faults).
 
 from __future__ import annotations
 
-from dataclasses import fields, replace
+from dataclasses import replace
 
 from robotd.core.params import Geometry
 from robotd.link_sections import SimSettings
@@ -31,4 +31,4 @@ def sim_plant(s: SimSettings, g: Geometry) -> PlantParams:
 
 
 def sim_wiring(s: SimSettings) -> Wiring:
-    return Wiring(**{f.name: getattr(s, f.name) for f in fields(Wiring)})
+    return Wiring(**{name: getattr(s, name) for name in Wiring._fields})

@@ -13,11 +13,10 @@ lands on a count channel (``swap_encoders``).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from typing import NamedTuple
 
 
-@dataclass(frozen=True)
-class Wiring:
+class Wiring(NamedTuple):
     swap_motors: bool = False
     swap_encoders: bool = False
     invert_motor_left: bool = False
