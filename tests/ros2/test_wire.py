@@ -145,6 +145,10 @@ def test_goal_conversion() -> None:
     # An unnormalised quaternion gives the same yaw.
     assert convert.goal_command(_pose("odom", 0, (0, 0, 2.0, 2.0)), "odom")[2] == pytest.approx(
         math.pi / 2)
+    # ... however large or small its components (squared, 1e200 overflowed: the yaw came out 0)
+    for scale in (1e200, 1e-3):
+        assert convert.goal_command(_pose("odom", 0, (0, 0, scale, scale)), "odom")[2] == \
+            pytest.approx(math.pi / 2)
     with pytest.raises(convert.CommandError, match="unknown"):
         convert.goal_command(_pose("map", 0.0), "odom")
     with pytest.raises(convert.CommandError, match="zero quaternion"):

@@ -187,7 +187,7 @@ def goal_command(message: Any, odom_frame: str) -> tuple[float, float, float]:
     p, q = message.pose.position, message.pose.orientation
     _finite(x=p.x, y=p.y, z=p.z, **{"orientation.x": q.x, "orientation.y": q.y,
                                     "orientation.z": q.z, "orientation.w": q.w})
-    norm = math.sqrt(q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w)
+    norm = math.hypot(q.x, q.y, q.z, q.w)  # no overflow: components near 1e200 gave inf, so theta 0
     if norm < 1e-6:
         raise CommandError("orientation is a zero quaternion")
     x, y, z, w = q.x / norm, q.y / norm, q.z / norm, q.w / norm
