@@ -96,6 +96,20 @@ def test_channels_outside_the_contract_are_refused(topic: str, encoding: str, sc
     assert text in str(err.value)
 
 
+def test_a_client_chosen_encoding_or_schema_name_is_cut_in_the_refusal() -> None:
+    for encoding, schema in (("x" * 100_000, "geometry_msgs/msg/Twist"), ("json", "y" * 100_000)):
+        with pytest.raises(PayloadError) as err:
+            inputs.check_channel("/cmd_vel", encoding, schema)
+        assert len(str(err.value)) < 300, len(str(err.value))
+    from types import SimpleNamespace
+
+    from robotd.foxglove.callbacks import service_reason
+
+    with pytest.raises(PayloadError) as err:
+        service_reason(SimpleNamespace(encoding="z" * 100_000, payload=b""))  # type: ignore[arg-type]
+    assert len(str(err.value)) < 300
+
+
 def test_a_service_request_nested_too_deeply_is_refused_by_name() -> None:
     from types import SimpleNamespace
 

@@ -62,10 +62,10 @@ def check_channel(topic: str, encoding: str, schema_name: str) -> Kind:
         )
     kind, names = entry
     if encoding != "json":
-        raise PayloadError(f"{topic}: encoding {encoding!r} is not accepted (only 'json')")
+        raise PayloadError(f"{topic}: encoding {encoding[:64]!r} is not accepted (only 'json')")
     if schema_name not in names:
         raise PayloadError(
-            f"{topic}: schema {schema_name!r} is not accepted (expected one of "
+            f"{topic}: schema {schema_name[:64]!r} is not accepted (expected one of "
             f"{', '.join(sorted(names))})"
         )
     return kind
