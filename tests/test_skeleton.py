@@ -39,6 +39,35 @@ def test_the_launcher_imports_with_the_collector_paused_then_runs_the_daemon(mon
         gc.enable()
 
 
+LAUNCH_CHECK = """
+import gc, sys
+seen = {}
+class Spy:
+    def find_spec(self, name, path=None, target=None):
+        if name in ("asyncio", "pydantic.main", "robotd.main"):
+            seen[name] = gc.isenabled()
+        return None
+sys.meta_path.insert(0, Spy())
+from robotd import launch
+sys.argv = ["robotd", "--version"]
+try:
+    launch.main()
+except SystemExit:
+    pass
+print(seen, gc.isenabled(), gc.get_freeze_count() > 0)
+"""
+
+
+def test_the_launcher_pauses_the_collector_only_for_the_daemons_own_import() -> None:
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-c", LAUNCH_CHECK], capture_output=True, text=True,
+                         timeout=60, check=True)
+    seen = "{'asyncio': True, 'pydantic.main': True, 'robotd.main': False}"
+    assert out.stdout.splitlines()[-1] == f"{seen} True True", out.stdout + out.stderr
+
+
 def test_python_dash_m_robotd_is_the_launcher() -> None:
     import subprocess
     import sys

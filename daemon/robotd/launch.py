@@ -2,9 +2,10 @@
 
 Importing the daemon builds ~100,000 objects (modules, classes, functions, pydantic
 validators) that live as long as the process. With the cycle collector on, the import ran ~100
-collections over them and freed almost nothing. So robotd's own modules are imported with the
-collector paused (6 % fewer instructions for the whole import, under callgrind), and
-:func:`gc.freeze` then moves what the import built out of every later collection.
+collections over them and freed almost nothing. So ``robotd.main`` and what it brings (robotd's
+modules, Zenoh, mcap, pyserial) are imported with the collector paused (6 % fewer instructions
+for the whole import, under callgrind), and :func:`gc.freeze` then moves what the import built
+out of every later collection.
 
 A few libraries are imported first, with the collector on: their imports discard classes
 (ssl's and socket's enum conversions, datetime's pure-Python twins, pydantic's slotted
@@ -26,7 +27,7 @@ def main() -> int:
 
     gc.disable()
     try:
-        from robotd.main import main as run  # robotd's own modules, collector paused
+        from robotd.main import main as run  # the rest of the daemon, collector paused
     finally:
         gc.freeze()
         gc.enable()

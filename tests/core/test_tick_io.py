@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -46,3 +47,12 @@ def test_to_dict_is_its_own_json_round_trip(steps: list[tuple[int, int, str, flo
         assert list(plain["left"]) == list(WheelOutput._fields)
         assert plain["left"] == out.left._asdict() and plain["dt"] == out.dt
         assert isinstance(plain["events"], list) and isinstance(plain["left"], dict)
+
+
+def test_commands_must_be_commands() -> None:
+    # A record is a tuple: one command passed alone would have become a tuple of its fields
+    with pytest.raises(ValueError, match="commands must hold commands"):
+        TickInput(now=1.0, commands=CmdVel(0.1, 0.0, 1.0))  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="commands must hold commands"):
+        TickInput(now=1.0, commands=(("cmd_vel", 0.1),))  # type: ignore[arg-type]
+    assert TickInput(now=1.0, commands=[Stop(1.0)]).commands == (Stop(1.0),)

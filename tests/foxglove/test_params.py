@@ -47,6 +47,14 @@ def test_bad_sets_are_refused(name: str, value: object, text: str) -> None:
     assert text in str(err.value)
 
 
+def test_a_client_chosen_name_or_value_is_cut_in_the_refusal() -> None:
+    for name, value in (("x" * 100_000, 1.0), ("controller.pid_left.kp", "7" * 100_000),
+                        ("controller.goal.method", [0] * 10_000)):
+        with pytest.raises(PayloadError) as err:
+            params.change_from(current(), [(name, value)])
+        assert len(str(err.value)) < 300, len(str(err.value))
+
+
 def test_an_unset_leaf_takes_a_number() -> None:
     change = params.change_from(current(), [("controller.max_wheel_speed", 12.0)])
     assert change == {"controller": {"max_wheel_speed": 12.0}}

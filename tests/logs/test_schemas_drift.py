@@ -75,7 +75,8 @@ def test_the_daemon_imports_no_output_model() -> None:
     import subprocess
     import sys
 
-    check = ("import sys, robotd.main, robotd.service, robotd.startup\n"
+    check = ("import sys, robotd.main, robotd.service, robotd.startup, robotd.sim\n"
+             "import robotd.foxglove.server, robotd.web.server, robotd.ros2.bridge\n"
              "from robotd.logs.schemas import log_schemas\n"
              "assert log_schemas()['/odom'][0] == 'robotd.Odom'\n"
              "assert 'robotd.output_messages' not in sys.modules, 'output models imported'\n")

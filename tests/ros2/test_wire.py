@@ -146,8 +146,12 @@ def test_goal_conversion() -> None:
     assert convert.goal_command(_pose("odom", 0, (0, 0, 2.0, 2.0)), "odom")[2] == pytest.approx(
         math.pi / 2)
     # ... however large or small its components (squared, 1e200 overflowed: the yaw came out 0)
-    for scale in (1e200, 1e-3):
+    for scale in (1e308, 1e200, 1e-3):
         assert convert.goal_command(_pose("odom", 0, (0, 0, scale, scale)), "odom")[2] == \
+            pytest.approx(math.pi / 2)
+        # (s, s, s, s) normalises to (1/2, 1/2, 1/2, 1/2): a yaw of pi/2 too (its norm, 2e308,
+        # is beyond a float even for math.hypot)
+        assert convert.goal_command(_pose("odom", 0, (scale,) * 4), "odom")[2] == \
             pytest.approx(math.pi / 2)
     with pytest.raises(convert.CommandError, match="unknown"):
         convert.goal_command(_pose("map", 0.0), "odom")

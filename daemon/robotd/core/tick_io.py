@@ -230,6 +230,9 @@ class TickInput:
             raise ValueError("TickInput.earlier needs the newest sample in telemetry")
         if not all(isinstance(e, Telemetry) for e in self.earlier):
             raise ValueError("TickInput.earlier must hold Telemetry samples")
+        if not all(isinstance(c, CmdVel | Goal | Stop | Tune) for c in self.commands):
+            # a record is a tuple itself: one command passed alone would become its fields
+            raise ValueError("TickInput.commands must hold commands (CmdVel, Goal, Stop, Tune)")
         if isinstance(self.epoch, bool) or not isinstance(self.epoch, int) or self.epoch < 0:
             raise ValueError(f"TickInput.epoch must be an int >= 0, got {self.epoch!r}")
 

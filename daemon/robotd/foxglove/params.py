@@ -44,17 +44,17 @@ def change_from(
     errors: list[str] = []
     for name, value in updates:
         if name not in current:
-            errors.append(f"{name}: no such parameter")
+            errors.append(f"{name[:64]}: no such parameter")
             continue
         if isinstance(value, float) and not math.isfinite(value):
             errors.append(f"{name}: must be a finite number, got {value}")
             continue
         if not isinstance(value, bool | int | float | str):
-            errors.append(f"{name}: unsupported value {value!r}")
+            errors.append(f"{name}: unsupported value {repr(value)[:64]}")
             continue
         expected = _kind(current[name])
         if expected is not None and _kind(value) != expected:
-            errors.append(f"{name}: expected a {expected}, got {value!r}")
+            errors.append(f"{name}: expected a {expected}, got {repr(value)[:64]}")
             continue
         node = change
         *path, leaf = name.split(".")[1:]

@@ -187,9 +187,15 @@ def goal_command(message: Any, odom_frame: str) -> tuple[float, float, float]:
     p, q = message.pose.position, message.pose.orientation
     _finite(x=p.x, y=p.y, z=p.z, **{"orientation.x": q.x, "orientation.y": q.y,
                                     "orientation.z": q.z, "orientation.w": q.w})
-    norm = math.hypot(q.x, q.y, q.z, q.w)  # no overflow: components near 1e200 gave inf, so theta 0
-    if norm < 1e-6:
+    # Scaled by the largest component first: squared, components near 1e200 overflowed (and
+    # near 1.8e308 even math.hypot does), and the goal was taken with heading 0.
+    largest = max(abs(q.x), abs(q.y), abs(q.z), abs(q.w))
+    if largest == 0.0:
         raise CommandError("orientation is a zero quaternion")
-    x, y, z, w = q.x / norm, q.y / norm, q.z / norm, q.w / norm
+    x, y, z, w = q.x / largest, q.y / largest, q.z / largest, q.w / largest
+    scaled = math.hypot(x, y, z, w)  # in [1, 2]
+    if largest * scaled < 1e-6:
+        raise CommandError("orientation is a zero quaternion")
+    x, y, z, w = x / scaled, y / scaled, z / scaled, w / scaled
     theta = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
     return float(p.x), float(p.y), theta
