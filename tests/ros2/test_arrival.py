@@ -48,3 +48,24 @@ def test_a_cmd_vel_that_arrived_while_latched_is_refused_after_a_release() -> No
     assert any("sent while the e-stop was latched" in text for _kind, text in events), events
     bridge._handle(_cmd_vel(bridge, time.monotonic()))  # one sent after the release: taken
     assert bridge.stats.accepted == 1
+
+
+def test_a_sample_whose_handling_raises_loses_none_after_it(caplog) -> None:
+    bridge, _events = _bridge()
+    calls = []
+    real = bridge.commands.cmd_vel
+
+    def flaky(*args: object, **kwargs: object) -> object:
+        calls.append(args)
+        if len(calls) == 1:
+            raise RuntimeError("a bug in the first sample's handling")
+        return real(*args, **kwargs)  # type: ignore[arg-type]
+
+    bridge.commands.cmd_vel = flaky  # type: ignore[method-assign]
+    now = time.monotonic()
+    bridge._queue.extend([_cmd_vel(bridge, now), _cmd_vel(bridge, now)])
+    with caplog.at_level(logging.ERROR, logger="test"):
+        bridge._drain()
+    assert len(calls) == 2 and bridge.stats.accepted == 1  # the second still went through
+    assert bridge.stats.handler_errors == 1
+    assert "handling a cmd_vel sample failed" in caplog.text

@@ -70,6 +70,8 @@ class BridgeStats:
     rejected: int = 0
     queue_dropped: int = 0
     router_losses: int = 0
+    handler_errors: int = 0
+    """Samples whose handling raised (a bug): counted and logged, the next ones still handled."""
 
 
 def client_config(router: str) -> zenoh.Config:
@@ -263,7 +265,11 @@ class Bridge:
         if dropped and self.graph is not None:
             self.commands.reject(SOURCE, "ros2", f"{dropped} samples dropped: queue full")
         for item in items:
-            self._handle(item)
+            try:
+                self._handle(item)
+            except Exception:  # a bug in one sample's handling must not lose the rest
+                self.stats.handler_errors += 1
+                self.log.exception("ros2: handling a %s sample failed", item.role)
 
     def _reject(self, item: Received, reason: str) -> None:
         assert self.graph is not None
