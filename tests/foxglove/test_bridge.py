@@ -153,3 +153,42 @@ def test_a_clients_own_topic_names_never_become_status_keys() -> None:
     port = serve(body)
     assert set(port.port.rejected) == {"advertise", "message"}  # not 40 keys of the client's
     assert all(len(text) < 400 for kind, text, _ in port.events if kind == "rejected")
+
+
+def test_a_parameter_set_is_answered_without_waiting_for_the_loop() -> None:
+    """The SDK's thread gets its answer at once (it used to wait for the loop, up to 2 s, and a
+    client setting parameters in a loop starved another client's e-stop call)."""
+    import threading
+    import time
+
+    from foxglove import Parameter
+
+    port = Port()
+    loop = asyncio.new_event_loop()
+    try:
+        bridge = FoxgloveBridge(port.settings, port.port, loop, logging.getLogger("test"))
+        bridge.control = True
+        answers: list[Any] = []
+
+        def sdk_thread() -> None:  # the loop is not running: nothing on it can answer
+            answers.append(bridge.set_parameters(1, [Parameter("controller.pid_left.kp",
+                                                               value=7.5)]))
+            answers.append(bridge.set_parameters(1, [Parameter("controller.pid_left.kd",
+                                                               value=-3.0)]))
+
+        thread = threading.Thread(target=sdk_thread)
+        thread.start()
+        thread.join(5.0)
+        assert not thread.is_alive(), "set_parameters waited for the loop"
+        assert answers[0][0].get_value() == 7.5  # the value the next tick applies
+        assert answers[1][0].get_value() == 0.0  # refused: the live value
+        assert port.port.revision == 0  # nothing applied yet: the loop has not run
+        deadline = time.monotonic() + 5.0
+        while port.port.revision == 0 and time.monotonic() < deadline:
+            loop.run_until_complete(asyncio.sleep(0.01))  # the loop takes the hand-over
+        assert port.port.revision == 1
+        assert port.port.live_params().pid_left.kp == 7.5
+        kinds = [e[0] for e in port.events]
+        assert kinds.count("config_changed") == 1 and kinds.count("config_rejected") == 1
+    finally:
+        loop.close()

@@ -11,7 +11,7 @@ from __future__ import annotations
 import json
 import logging
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Any, Protocol
 
 from foxglove import MessageSchema, Parameter, Schema, ServiceRequest, ServiceSchema
 from foxglove.channels import LogChannel
@@ -62,7 +62,14 @@ class Refusal:
     text: str
 
 
-Item = Advertised | Unadvertised | Data | Call | Refusal
+@dataclass(slots=True)
+class ParameterSet:
+    client: int
+    change: dict[str, Any]
+    """``{"controller": {...}}``, its names and types checked on the SDK's thread."""
+
+
+Item = Advertised | Unadvertised | Data | Call | Refusal | ParameterSet
 
 
 class ServiceRefused(Exception):

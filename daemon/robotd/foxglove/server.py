@@ -9,8 +9,9 @@ inside the SDK (``backlog``), never a tick.
 In: a client's ``/cmd_vel`` (Twist), ``/goal_pose`` (PoseStamped), ``/goal_point``
 (PointStamped), parameter sets and the ``stop`` / ``estop`` / ``release`` services, all through
 the daemon's :class:`~robotd.commands.CommandPort` as source ``foxglove``. The SDK calls back on
-its own threads: everything is handed to the loop (:mod:`robotd.foxglove.handover`); only a
-parameter set waits for the loop, bounded by :data:`SET_TIMEOUT`. The SDK checks neither the
+its own threads: everything is handed to the loop (:mod:`robotd.foxglove.handover`), and no
+callback waits for it (a parameter set is answered with the values it will have, checked on the
+SDK's thread as the command port checks them). The SDK checks neither the
 encoding nor the schema of what a client publishes, so :mod:`robotd.foxglove.inputs` does, and
 every refusal is an event (``rejected``, source foxglove) plus a status message to the clients
 that names the client (the SDK's status messages go to every client).
@@ -19,7 +20,6 @@ that names the client (the SDK's status messages go to every client).
 from __future__ import annotations
 
 import asyncio
-import concurrent.futures
 import json
 import logging
 import time
@@ -43,6 +43,7 @@ from foxglove.channels import (
     SceneUpdateChannel,
 )
 
+from robotd.config_change import merge_controller_change
 from robotd.foxglove import inputs, params, scene
 from robotd.foxglove.callbacks import (
     Advertised,
@@ -51,6 +52,7 @@ from robotd.foxglove.callbacks import (
     Item,
     Listener,
     LogHandler,
+    ParameterSet,
     Refusal,
     ServiceRefused,
     Unadvertised,
@@ -69,8 +71,6 @@ if TYPE_CHECKING:
     from robotd.snapshot import Snapshot
 
 SOURCE = "foxglove"
-SET_TIMEOUT = 2.0
-"""A parameter set waits this long for the loop to apply it (one tick, normally)."""
 QUEUE_LIMIT = 512
 """Client messages waiting for the loop; beyond this they are dropped (and announced)."""
 STATUS_PER_SECOND = 5
@@ -112,6 +112,7 @@ class FoxgloveBridge:
         self._told: dict[tuple[int, str], list[float]] = {}
         # Read by the SDK's threads, replaced whole on the loop: never mutated in place.
         self._params = params.flatten(commands.live_config()["config"])
+        self._live_params = commands.live_params()  # replaced on the loop, read by the SDK's
         self.handover: Handover[Item] = Handover(loop, self._on_items, QUEUE_LIMIT)
         self.context = foxglove.Context()
         self.tf = FrameTransformsChannel("/tf", context=self.context)
@@ -207,6 +208,7 @@ class FoxgloveBridge:
         self._log_json("/events", event)
         if event.get("kind") == "config_changed":
             self._params = params.flatten(self.commands.live_config()["config"])
+            self._live_params = self.commands.live_params()
             if self.server is not None:
                 self.server.publish_parameter_values(self.parameters(list(self._params)))
 
@@ -233,6 +235,8 @@ class FoxgloveBridge:
             self._topics.pop((item.client, item.channel), None)
         elif isinstance(item, Call):
             self._on_call(item)
+        elif isinstance(item, ParameterSet):
+            self._on_parameter_set(item)
         else:
             self._refuse(item.client, item.key, item.text)
 
@@ -288,6 +292,14 @@ class FoxgloveBridge:
         else:
             self.commands.release(SOURCE, item.reason or f"foxglove client {item.client}")
 
+    def _on_parameter_set(self, item: ParameterSet) -> None:
+        try:  # the port checks it again against what is live now, announces and applies it
+            self.commands.propose_config(SOURCE, item.change, lambda _reply, _error: None)
+        except PayloadError as exc:  # announced by the port (config_rejected)
+            self._tell(item.client, "parameters", str(exc))
+            if self.server is not None:  # the client was answered otherwise: set it right
+                self.server.publish_parameter_values(self.parameters(list(self._params)))
+
     def _refuse(self, client: int, key: str, text: str) -> None:
         self.commands.reject(SOURCE, key, f"client {client}: {text}")
         self._tell(client, key, text)
@@ -321,28 +333,16 @@ class FoxgloveBridge:
         except PayloadError as exc:
             self.handover.put_always(Refusal(client, "parameters", str(exc)))
             return self.parameters(names)
-        future = asyncio.run_coroutine_threadsafe(self._change(change), self.loop)
+        # Answered at once: waiting here for the loop held an SDK thread up to a tick, or
+        # seconds, and a client setting parameters in a loop starved another's e-stop call.
+        if not self.handover.put(ParameterSet(client, change)):  # dropped and announced
+            return self.parameters(names)
         try:
-            reply = future.result(SET_TIMEOUT)
-        except PayloadError as exc:  # the port announced it (config_rejected)
-            self._tell_from_thread(client, "parameters", str(exc))
+            merged = merge_controller_change(self._live_params, change["controller"])
+        except PayloadError:  # the loop's check refuses it too, and tells the client why
             return self.parameters(names)
-        except concurrent.futures.TimeoutError:
-            future.cancel()
-            self._tell_from_thread(client, "parameters",
-                                   f"not applied within {SET_TIMEOUT} s")
-            return self.parameters(names)
-        self._params = params.flatten(reply["config"])
-        return self.parameters(names)
-
-    async def _change(self, change: dict[str, Any]) -> dict[str, Any]:
-        return await self.commands.change_config(SOURCE, change)
-
-    def _tell_from_thread(self, client: int, key: str, text: str) -> None:
-        server = self.server
-        if server is not None:
-            server.publish_status(f"client {client}: {key}: {text}", StatusLevel.Error,
-                                  id=f"robotd/client-{client}/{key}")
+        will = params.flatten({"controller": merged.model_dump(mode="json")})
+        return [_parameter(n, will[n]) for n in names if n in will]
 
     def call(self, request: ServiceRequest) -> bytes:
         name, client = request.service_name, request.client_id
