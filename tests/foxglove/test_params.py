@@ -6,13 +6,13 @@ import math
 
 import pytest
 
-from robotd.config import Settings, as_plain
+from robotd.config import Settings
 from robotd.foxglove import params
 from robotd.messages import PayloadError
 
 
 def current() -> dict[str, params.Scalar]:
-    return params.flatten(as_plain(Settings()))
+    return params.flatten(Settings().controller)
 
 
 def test_every_controller_leaf_is_a_parameter() -> None:

@@ -10,9 +10,12 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable, Mapping
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from robotd.messages import PayloadError
+
+if TYPE_CHECKING:
+    from robotd.core.params import ControllerParams
 
 ROOT = "controller"
 """The section the Parameters panel shows and changes (the rest needs a restart)."""
@@ -20,8 +23,8 @@ ROOT = "controller"
 Scalar = bool | int | float | str | None
 
 
-def flatten(config: Mapping[str, Any]) -> dict[str, Scalar]:
-    """Whole settings (``live_config()["config"]``) -> {"controller.a.b": leaf}."""
+def flatten(live: ControllerParams) -> dict[str, Scalar]:
+    """The controller's parameters -> {"controller.a.b": leaf}, leaves as JSON gives them."""
     out: dict[str, Scalar] = {}
 
     def walk(prefix: str, value: Any) -> None:
@@ -31,7 +34,7 @@ def flatten(config: Mapping[str, Any]) -> dict[str, Scalar]:
         else:
             out[prefix] = value
 
-    walk(ROOT, config[ROOT])
+    walk(ROOT, live.model_dump(mode="json"))
     return out
 
 

@@ -111,8 +111,8 @@ class FoxgloveBridge:
         self._topics: dict[tuple[int, int], _ClientTopic] = {}
         self._told: dict[tuple[int, str], list[float]] = {}
         # Read by the SDK's threads, replaced whole on the loop: never mutated in place.
-        self._params = params.flatten(commands.live_config()["config"])
-        self._live_params = commands.live_params()  # replaced on the loop, read by the SDK's
+        self._live_params = commands.live_params()
+        self._params = params.flatten(self._live_params)
         self.handover: Handover[Item] = Handover(loop, self._on_items, QUEUE_LIMIT)
         self.context = foxglove.Context()
         self.tf = FrameTransformsChannel("/tf", context=self.context)
@@ -207,8 +207,8 @@ class FoxgloveBridge:
     def on_event(self, event: dict[str, Any]) -> None:
         self._log_json("/events", event)
         if event.get("kind") == "config_changed":
-            self._params = params.flatten(self.commands.live_config()["config"])
             self._live_params = self.commands.live_params()
+            self._params = params.flatten(self._live_params)
             if self.server is not None:
                 self.server.publish_parameter_values(self.parameters(list(self._params)))
 
@@ -341,7 +341,7 @@ class FoxgloveBridge:
             merged = merge_controller_change(self._live_params, change["controller"])
         except PayloadError:  # the loop's check refuses it too, and tells the client why
             return self.parameters(names)
-        will = params.flatten({"controller": merged.model_dump(mode="json")})
+        will = params.flatten(merged)
         return [_parameter(n, will[n]) for n in names if n in will]
 
     def call(self, request: ServiceRequest) -> bytes:
