@@ -97,7 +97,8 @@ def service_schema(name: str) -> ServiceSchema:
 def service_reason(request: ServiceRequest) -> str | None:
     """The optional ``{"reason": "..."}`` of a service call; PayloadError if malformed."""
     if request.encoding != "json":
-        raise PayloadError(f"encoding {request.encoding[:64]!r} is not accepted (only 'json')")
+        raise PayloadError(f"encoding {inputs.cut(request.encoding)!r} is not accepted "
+                           "(only 'json')")
     raw = bytes(request.payload)
     if not raw.strip():
         return None

@@ -21,6 +21,15 @@ from robotd.messages import PayloadError, describe
 MAX_MESSAGE_BYTES = 4096
 """A Twist or a PoseStamped in JSON is under 300 bytes; anything much larger is not one."""
 
+QUOTED_CHARS = 64
+"""Characters of a client's own text (a topic, an encoding, a schema or parameter name, a
+value) that a refusal quotes: refusals go to the events, the log and every client's status."""
+
+
+def cut(text: str) -> str:
+    """A client's text as a refusal quotes it: its first :data:`QUOTED_CHARS` characters."""
+    return text[:QUOTED_CHARS]
+
 Kind = Literal["twist", "pose", "point"]
 
 CONTROL_TOPICS: dict[str, tuple[Kind, frozenset[str]]] = {
@@ -57,15 +66,15 @@ def check_channel(topic: str, encoding: str, schema_name: str) -> Kind:
     entry = CONTROL_TOPICS.get(topic)
     if entry is None:
         raise PayloadError(
-            f"topic {topic[:64]!r} is not accepted (clients may publish on "
+            f"topic {cut(topic)!r} is not accepted (clients may publish on "
             f"{', '.join(sorted(CONTROL_TOPICS))})"
         )
     kind, names = entry
     if encoding != "json":
-        raise PayloadError(f"{topic}: encoding {encoding[:64]!r} is not accepted (only 'json')")
+        raise PayloadError(f"{topic}: encoding {cut(encoding)!r} is not accepted (only 'json')")
     if schema_name not in names:
         raise PayloadError(
-            f"{topic}: schema {schema_name[:64]!r} is not accepted (expected one of "
+            f"{topic}: schema {cut(schema_name)!r} is not accepted (expected one of "
             f"{', '.join(sorted(names))})"
         )
     return kind

@@ -12,6 +12,7 @@ import math
 from collections.abc import Iterable, Mapping
 from typing import TYPE_CHECKING, Any
 
+from robotd.foxglove.inputs import cut
 from robotd.messages import PayloadError
 
 if TYPE_CHECKING:
@@ -47,17 +48,17 @@ def change_from(
     errors: list[str] = []
     for name, value in updates:
         if name not in current:
-            errors.append(f"{name[:64]}: no such parameter")
+            errors.append(f"{cut(name)}: no such parameter")
             continue
         if isinstance(value, float) and not math.isfinite(value):
             errors.append(f"{name}: must be a finite number, got {value}")
             continue
         if not isinstance(value, bool | int | float | str):
-            errors.append(f"{name}: unsupported value {repr(value)[:64]}")
+            errors.append(f"{name}: unsupported value {cut(repr(value))}")
             continue
         expected = _kind(current[name])
         if expected is not None and _kind(value) != expected:
-            errors.append(f"{name}: expected a {expected}, got {repr(value)[:64]}")
+            errors.append(f"{name}: expected a {expected}, got {cut(repr(value))}")
             continue
         node = change
         *path, leaf = name.split(".")[1:]
