@@ -54,18 +54,27 @@ try:
     launch.main()
 except SystemExit:
     pass
+import asyncio.base_events
 print(seen, gc.isenabled(), gc.get_freeze_count() > 0)
+print("ssl" in sys.modules, asyncio.base_events.ssl)
+import ssl
+print(ssl.PROTOCOL_TLS_CLIENT is not None)
 """
 
 
-def test_the_launcher_pauses_the_collector_only_for_the_daemons_own_import() -> None:
+def test_the_launcher_pauses_the_collector_only_for_the_daemons_own_import_and_skips_tls(
+) -> None:
     import subprocess
     import sys
 
     out = subprocess.run([sys.executable, "-c", LAUNCH_CHECK], capture_output=True, text=True,
                          timeout=60, check=True)
     seen = "{'asyncio': True, 'pydantic.main': True, 'robotd.main': False}"
-    assert out.stdout.splitlines()[-1] == f"{seen} True True", out.stdout + out.stderr
+    lines = out.stdout.splitlines()
+    assert lines[-3] == f"{seen} True True", out.stdout + out.stderr
+    # asyncio went without TLS and the daemon's import brought no ssl (1.3 MB of RSS); a
+    # bridge importing it afterwards still gets it
+    assert lines[-2:] == ["False None", "True"], out.stdout + out.stderr
 
 
 def test_python_dash_m_robotd_is_the_launcher() -> None:
