@@ -17,6 +17,7 @@ from pydantic import (
     field_validator,
     model_validator,
 )
+from pydantic_core import PydanticCustomError
 
 from robotd.listen import is_loopback, parse_listen
 
@@ -103,6 +104,9 @@ WebToken = Secret[Annotated[str, StringConstraints(min_length=16, max_length=256
                                                    pattern=r"^[\x21-\x7e]+$")]]
 """The web console's token: 16-256 printable ASCII characters, kept out of every dump."""
 
+TOKEN_MASK = str(Secret("token"))
+"""What every dump shows in place of a set token ("**********")."""
+
 
 class WebSettings(BaseModel):
     """The web console (``--web [HOST:]PORT``): a page to drive and watch the robot."""
@@ -123,4 +127,15 @@ class WebSettings(BaseModel):
     @classmethod
     def _listen(cls, value: str) -> str:
         parse_listen(value)
+        return value
+
+    @field_validator("token", mode="before")
+    @classmethod
+    def _not_the_mask(cls, value: object) -> object:
+        # `robotd --print-config > robotd.toml` writes the mask: say so, not "too short"
+        if value == TOKEN_MASK:
+            raise PydanticCustomError(
+                "masked_token", "this is the mask a dump of the settings shows in place of "
+                "the token (robotd --print-config), not a token: put the real one here, or "
+                "leave web.token out for one generated per run")
         return value

@@ -146,6 +146,23 @@ def test_print_config_round_trips(capsys: pytest.CaptureFixture[str]) -> None:
     assert json.loads(capsys.readouterr().out)["zenoh"]["listen"] == ["tcp/127.0.0.1:7447"]
 
 
+def test_a_printed_config_with_a_token_says_the_mask_is_no_token(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    cfg = _write(tmp_path, '[web]\nenabled = true\ntoken = "abcdefghijklmnopqrstu"\n')
+    assert main(["--config", str(cfg), "--print-config"]) == 0
+    (tmp_path / "printed").mkdir()
+    printed = _write(tmp_path / "printed", capsys.readouterr().out)
+    assert 'token = "**********"' in printed.read_text()  # the token itself never shown
+    with pytest.raises(ConfigError) as info:
+        load_settings(printed)
+    message = str(info.value)
+    assert "web.token: this is the mask a dump of the settings shows" in message, message
+    assert "put the real one here" in message, message
+    # a real token that merely contains asterisks is still a token
+    assert load_settings(_write(tmp_path, '[web]\ntoken = "***********x*****"\n')).web.token
+
+
 def test_to_toml_round_trip_of_defaults() -> None:
     s = Settings()
     assert validate(tomllib.loads(to_toml(s)), "x", {}) == s
