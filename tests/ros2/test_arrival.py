@@ -33,9 +33,9 @@ def _cmd_vel(bridge: Bridge, arrival: float) -> Received:
     twist = rt.T[rt.TWIST](linear=rt.T["geometry_msgs/msg/Vector3"](x=0.2, y=0.0, z=0.0),
                            angular=rt.T["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0))
     payload = rt.encode(twist, rt.TWIST)
+    attachment = encode_attachment(1, time.time_ns(), bytes(16))
     return Received("cmd_vel", f"{ep.topic_prefix}/{ep.ros_type.dds}/{ep.ros_type.hash}",
-                    payload, len(payload), encode_attachment(1, time.time_ns(), bytes(16)),
-                    arrival)
+                    payload, len(payload), attachment, len(attachment), arrival)
 
 
 def test_a_cmd_vel_that_arrived_while_latched_is_refused_after_a_release() -> None:
@@ -69,3 +69,43 @@ def test_a_sample_whose_handling_raises_loses_none_after_it(caplog) -> None:
     assert len(calls) == 2 and bridge.stats.accepted == 1  # the second still went through
     assert bridge.stats.handler_errors == 1
     assert "handling a cmd_vel sample failed" in caplog.text
+
+
+
+class _Bytes:
+    """A ZBytes stand-in: ``data`` if it may be copied, None if copying it fails the test."""
+
+    def __init__(self, size: int, data: bytes | None) -> None:
+        self.size, self.data = size, data
+
+    def __len__(self) -> int:
+        return self.size
+
+    def to_bytes(self) -> bytes:
+        assert self.data is not None, f"a {self.size}-byte value was copied"
+        return self.data
+
+
+class _Sample:
+    def __init__(self, key: str, payload: _Bytes, attachment: _Bytes) -> None:
+        self.key_expr, self.payload, self.attachment = key, payload, attachment
+
+
+class _Loop:
+    def call_soon_threadsafe(self, callback: object) -> None:
+        """The test drains by hand."""
+
+
+def test_an_oversized_attachment_is_refused_by_its_size_without_a_copy() -> None:
+    bridge, events = _bridge()
+    bridge.loop = _Loop()  # type: ignore[assignment]
+    good = _cmd_vel(bridge, time.monotonic())
+    assert good.payload is not None and good.attachment is not None
+    payload = _Bytes(good.size, good.payload)
+    bridge._on_sample("cmd_vel", _Sample(good.key, payload, _Bytes(1 << 20, None)))
+    bridge._on_sample("cmd_vel", _Sample(good.key, payload,
+                                         _Bytes(len(good.attachment), good.attachment)))
+    bridge._drain()
+    assert bridge.stats.accepted == 1  # the second, with rmw_zenoh's attachment
+    texts = [text for _kind, text in events]
+    assert any("attachment of 1048576 bytes, expected 33" in t for t in texts), texts

@@ -30,7 +30,13 @@ import zenoh
 
 from robotd.ros2 import convert, graph
 from robotd.ros2 import types as rt
-from robotd.ros2.wire import WireError, decode_attachment, encode_attachment
+from robotd.ros2.wire import (
+    ATTACHMENT_SIZE,
+    WireError,
+    check_attachment_size,
+    decode_attachment,
+    encode_attachment,
+)
 
 if TYPE_CHECKING:
     import logging
@@ -58,6 +64,9 @@ class Received:
     """None when larger than MAX_SAMPLE_BYTES (not copied)."""
     size: int
     attachment: bytes | None
+    """None when there was none, or it was not rmw_zenoh's size (not copied)."""
+    attachment_size: int | None
+    """None: no attachment."""
     arrival: float
     """time.monotonic() on arrival."""
 
@@ -242,8 +251,15 @@ class Bridge:
         """Zenoh thread: copy and hand over, nothing else."""
         size = len(sample.payload)
         payload = sample.payload.to_bytes() if size <= MAX_SAMPLE_BYTES else None
-        attachment = sample.attachment.to_bytes() if sample.attachment is not None else None
-        item = Received(role, str(sample.key_expr), payload, size, attachment, time.monotonic())
+        # Like the payload, an attachment is copied only if it can be taken (it is a fixed
+        # ATTACHMENT_SIZE bytes): a client's 1 MB attachment is refused by its size alone.
+        attachment, attachment_size = None, None
+        if sample.attachment is not None:
+            attachment_size = len(sample.attachment)
+            if attachment_size == ATTACHMENT_SIZE:
+                attachment = sample.attachment.to_bytes()
+        item = Received(role, str(sample.key_expr), payload, size, attachment, attachment_size,
+                        time.monotonic())
         with self._lock:
             if len(self._queue) >= QUEUE_LIMIT:
                 self.stats.queue_dropped += 1
@@ -305,6 +321,7 @@ class Bridge:
                          f"{ep.ros_type.hash} (another definition of the message)")
             return
         try:
+            check_attachment_size(item.attachment_size)
             decode_attachment(item.attachment)
             message = rt.decode(item.payload, ep.ros_type.name)
             if item.role == "goal_pose":

@@ -217,11 +217,17 @@ def encode_attachment(sequence: int, source_time_ns: int, source_gid: bytes) -> 
     return _ATTACHMENT.pack(sequence, source_time_ns, GID_SIZE, source_gid)
 
 
-def decode_attachment(data: bytes | None) -> Attachment:
-    if data is None:
+def check_attachment_size(size: int | None) -> None:
+    """WireError unless an attachment of `size` bytes (None: none) can be rmw_zenoh's."""
+    if size is None:
         raise WireError("no attachment (rmw_zenoh sends sequence number, time and GID)")
-    if len(data) != ATTACHMENT_SIZE:
-        raise WireError(f"attachment of {len(data)} bytes, expected {ATTACHMENT_SIZE}")
+    if size != ATTACHMENT_SIZE:
+        raise WireError(f"attachment of {size} bytes, expected {ATTACHMENT_SIZE}")
+
+
+def decode_attachment(data: bytes | None) -> Attachment:
+    check_attachment_size(None if data is None else len(data))
+    assert data is not None
     sequence, stamp, length, source_gid = _ATTACHMENT.unpack(data)
     if length != GID_SIZE:
         raise WireError(f"attachment GID length {length}, expected {GID_SIZE}")
