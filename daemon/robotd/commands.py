@@ -93,9 +93,12 @@ class CommandPort:
         return verdict
 
     def stop(self, source: Source, size: int = 0) -> None:
-        """A soft stop: never refused; cleared by the next motion command."""
+        """A soft stop: never refused; cleared by the next motion command. Logged once per
+        tick: the stops after the first are merged into it (see ``Inbox.submit``)."""
+        merged = self.inbox.stop_queued
         self.inbox.submit(source, core.Stop(t=self._clock()))
-        self._record("/stop", {"size": size})
+        if not merged:
+            self._record("/stop", {"size": size})
 
     def estop(self, source: Source, reason: str | None = None) -> None:
         self.inbox.estop(source, reason, self._clock(), time.time())

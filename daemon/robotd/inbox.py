@@ -112,6 +112,7 @@ class Inbox:
         self._pending: list[Command] = []
         self._notices: list[Notice] = []
         self._stop_pending = False
+        self._stop_queued = False
         self._last_cmd_vel: dict[str, float] = {}
         self._released_at = float("-inf")
         self.counters = InboxCounters()
@@ -120,12 +121,21 @@ class Inbox:
     def estop_state(self) -> EstopState:
         return self._estop
 
+    @property
+    def stop_queued(self) -> bool:
+        """A Stop waits for the next tick (another one submitted now is merged into it)."""
+        return self._stop_queued
+
     def submit(self, source: str, command: Command) -> Verdict:
         """Queue one command for the next tick, or say why not. ``command.t`` is its arrival
         time (host monotonic s), which the priorities compare against."""
         if isinstance(command, Stop):
             self._stop_pending = True
-            self._pending.append(command)
+            # The tick's stops all act at its end (take): after the first, one more changes
+            # nothing, and a client's flood of them must not grow the tick's batch.
+            if not self.stop_queued:
+                self._stop_queued = True
+                self._pending.append(command)
             return ACCEPTED
         if self._estop.latched:
             self.counters.discarded_latched += 1
@@ -188,6 +198,7 @@ class Inbox:
         self._pending = []
         self._notices = []
         self._stop_pending = False
+        self._stop_queued = False
         self._forget_expired(now)
         return batch
 

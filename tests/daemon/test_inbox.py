@@ -16,6 +16,21 @@ def test_stops_come_last_whatever_the_arrival_order() -> None:
     assert inbox.take(0.2).commands == ()
 
 
+def test_the_stops_of_a_tick_are_one_stop_however_many_come() -> None:
+    inbox = Inbox()
+    inbox.submit("web", CmdVel(0.2, 0.0, t=0.0))
+    for k in range(60_000):  # a client calling its stop service in a loop
+        assert inbox.submit("foxglove", Stop(t=0.001 + k * 1e-7)).accepted
+        assert inbox.stop_queued
+    inbox.submit("web", CmdVel(0.3, 0.0, t=0.02))
+    batch = inbox.take(0.1)
+    # the first stop, after every motion command of the tick, as before: the same effect
+    assert batch.commands == (CmdVel(0.2, 0.0, t=0.0), CmdVel(0.3, 0.0, t=0.02), Stop(t=0.001))
+    assert not inbox.stop_queued
+    inbox.submit("zenoh", Stop(t=0.15))  # the next tick has its own
+    assert inbox.take(0.2).commands == (Stop(t=0.15),)
+
+
 def test_the_flood_cap_counts_and_never_drops_a_stop() -> None:
     inbox = Inbox(InboxParams(max_commands_per_tick=3))
     verdicts = [inbox.submit("zenoh", CmdVel(0.1, 0.0, t=0.0)) for _ in range(5)]
@@ -103,3 +118,21 @@ def test_equal_priorities_let_the_newest_command_win() -> None:
     inbox = Inbox()
     assert inbox.submit("web", CmdVel(0.1, 0.0, t=0.0)).accepted
     assert inbox.submit("ros2", CmdVel(0.2, 0.0, t=0.01)).accepted
+
+
+def test_a_flood_of_stops_is_one_stop_record_a_tick() -> None:
+    from robotd.commands import CommandPort
+    from robotd.config import Settings
+
+    settings = Settings()
+    records: list[tuple[str, object]] = []
+    inbox = Inbox()
+    port = CommandPort(inbox, settings, lambda: settings.controller,
+                       lambda kind, text, **_kw: None,
+                       lambda topic, payload: records.append((topic, payload)))
+    for _ in range(1000):
+        port.stop("foxglove", 2)
+    assert records == [("/stop", {"size": 2})]  # not 1000 records pushing ticks out of the log
+    assert [type(c).__name__ for c in inbox.take(0.1).commands] == ["Stop"]
+    port.stop("zenoh")
+    assert records[-1] == ("/stop", {"size": 0}) and len(records) == 2  # the next tick's own
