@@ -246,6 +246,28 @@ def test_sockets_that_never_say_hello_cannot_keep_a_page_with_the_token_out() ->
         page.close()
 
 
+def _socket_from(served: Served, source: str) -> ClientConnection:
+    """A socket from another loopback address: another peer, as another machine would be."""
+    raw = socket.create_connection(("127.0.0.1", served.http_port), timeout=5,
+                                   source_address=(source, 0))
+    return open_socket(served, sock=raw)
+
+
+def test_a_peer_opening_sockets_in_a_loop_closes_its_own_not_anothers_page() -> None:
+    with serve_console(make_settings(TOKEN, max_pages=2)) as served:
+        flood = [_socket_from(served, "127.0.0.2") for _ in range(server.MAX_WAITING)]
+        page = open_socket(served)  # the operator's page, its hello not sent yet
+        flood += [_socket_from(served, "127.0.0.2") for _ in range(2 * server.MAX_WAITING)]
+        page.send(json.dumps({"type": "hello", "token": TOKEN}))
+        assert json.loads(page.recv(5))["type"] == "welcome"  # before: closed as the oldest
+        for ws in flood[:2 * server.MAX_WAITING]:  # the flooding peer's oldest made the room
+            with pytest.raises(ConnectionClosed):
+                ws.recv(5)
+        rejected = [c[3] for c in served.port.calls if c[0] == "reject"]
+        assert sum("the oldest of 127.0.0.2's closed" in r for r in rejected) >= 16, rejected
+        page.close()
+
+
 def test_another_sites_script_cannot_open_the_socket(console: Served) -> None:
     with pytest.raises(InvalidStatus) as info:
         open_socket(console, origin="http://evil.example")

@@ -48,10 +48,11 @@ SLOW_PAGE_BYTES = 256 * 1024
 the control loop); one that stops answering pings is closed by the library."""
 GENERATED_TOKEN_BYTES = 18
 MAX_WAITING = 8
-"""Sockets waiting for their hello at once; one more closes the oldest. They do not count
-against ``max_pages``, so sockets that sit silent cannot keep a page with the token (its
-E-STOP included) out: a real page says hello as soon as its socket opens. (A peer that opens
-more than 8 sockets within a page's round trip still can: per-peer caps are not done.)"""
+"""Sockets waiting for their hello at once; one more closes the oldest of the peer (address)
+with the most waiting. They do not count against ``max_pages``, so sockets that sit silent
+cannot keep a page with the token (its E-STOP included) out: a real page says hello as soon
+as its socket opens, and a peer opening sockets in a loop closes its own, not another
+peer's page that is still saying hello."""
 
 
 @dataclass(eq=False)
@@ -126,9 +127,9 @@ class Console:
     async def handle(self, ws: ServerConnection) -> None:
         page = Page(ws)
         if len(self._waiting) >= MAX_WAITING:
-            oldest = next(iter(self._waiting))
+            oldest = _oldest_of_busiest_peer(self._waiting)
             self.commands.reject(SOURCE, "web", f"more than {MAX_WAITING} sockets without a "
-                                 f"hello: the oldest ({_peer(oldest.ws)}) closed")
+                                 f"hello: the oldest of {_peer(oldest.ws)}'s closed")
             del self._waiting[oldest]
             if oldest.ws.transport is not None:
                 oldest.ws.transport.abort()  # its handler's recv() ends with ConnectionClosed
@@ -236,6 +237,15 @@ def _send(page: Page, message: dict[str, Any]) -> None:
 def _peer(ws: ServerConnection) -> str:
     address = ws.remote_address
     return str(address[0]) if address else "?"
+
+
+def _oldest_of_busiest_peer(waiting: dict[Page, None]) -> Page:
+    """The socket to close for a new one: the oldest of the peer with the most waiting
+    (`waiting` is oldest first; among peers with as many, the one waiting longest)."""
+    by_peer: dict[str, list[Page]] = {}
+    for page in waiting:
+        by_peer.setdefault(_peer(page.ws), []).append(page)
+    return max(by_peer.values(), key=len)[0]
 
 
 def _short(reason: str) -> str:
