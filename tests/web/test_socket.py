@@ -354,3 +354,30 @@ def test_a_page_that_vanishes_mid_goal_is_stopped_once_it_misses_its_pings(
         # from here the page reads nothing and answers no ping, its socket left open
         wait_for(lambda: console.port.calls[-1] == ("stop", "web"),
                  timeout=3 * (server.PING_INTERVAL_S + server.PING_TIMEOUT_S))
+
+
+class _Transport:
+    def __init__(self, unsent: int) -> None:
+        self.unsent = unsent
+
+    def get_write_buffer_size(self) -> int:
+        return self.unsent
+
+
+class _Connection:
+    def __init__(self, unsent: int) -> None:
+        self.transport = _Transport(unsent)
+
+
+def test_a_page_that_does_not_read_gets_no_replies_either(monkeypatch: pytest.MonkeyPatch
+                                                           ) -> None:
+    """Its verdicts and errors are skipped like its ticks: a page sending bad messages and
+    reading none cannot grow the daemon's buffers with the replies."""
+    sent: list[tuple[list[Any], str]] = []
+    monkeypatch.setattr(server, "broadcast", lambda targets, text: sent.append((targets, text)))
+    slow = server.Page(_Connection(server.SLOW_PAGE_BYTES))  # type: ignore[arg-type]
+    keeping_up = server.Page(_Connection(server.SLOW_PAGE_BYTES - 1))  # type: ignore[arg-type]
+    server._send(slow, {"type": "error", "text": "x"})
+    assert sent == []
+    server._send(keeping_up, {"type": "error", "text": "x"})
+    assert [targets for targets, _text in sent] == [[keeping_up.ws]]

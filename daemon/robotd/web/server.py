@@ -95,13 +95,7 @@ class Console:
             self._broadcast(wire.encode({"type": "event", "event": event}))
 
     def _broadcast(self, text: str) -> None:
-        targets = []
-        for page in self.pages:
-            transport = page.ws.transport
-            if page.ready and transport is not None and (
-                    transport.get_write_buffer_size() < SLOW_PAGE_BYTES):
-                targets.append(page.ws)
-        broadcast(targets, text)
+        broadcast([page.ws for page in self.pages if page.ready and _keeps_up(page)], text)
 
     # ------------------------------------------------------------ HTTP
 
@@ -230,8 +224,16 @@ def _verdict(command: str, verdict: Any) -> dict[str, Any]:
             "reason": verdict.reason}
 
 
+def _keeps_up(page: Page) -> bool:
+    """Its unsent data is under SLOW_PAGE_BYTES (a page that does not read misses messages)."""
+    transport = page.ws.transport
+    return transport is not None and transport.get_write_buffer_size() < SLOW_PAGE_BYTES
+
+
 def _send(page: Page, message: dict[str, Any]) -> None:
-    broadcast([page.ws], wire.encode(message))
+    """A reply to this page alone (a verdict, an error), unless it is not keeping up."""
+    if _keeps_up(page):
+        broadcast([page.ws], wire.encode(message))
 
 
 def _peer(ws: ServerConnection) -> str:
