@@ -280,7 +280,11 @@ def test_a_stick_held_through_a_dropped_socket_drives_only_after_it_was_centred(
     n = len(port.calls)
     page.evaluate("new Promise(r => setTimeout(r, 400))")  # four polls of the gamepad
     assert [c for c in since(port, n) if c[0] == "cmd_vel"] == []
-    page.evaluate("window.__pad.axes[1] = 0")  # centred: the next push is a new gesture
+    for wobble in (-0.12, -0.6, -0.14, -0.6):  # about the dead zone's edge: no gesture
+        page.evaluate(f"window.__pad.axes[1] = {wobble}")
+        page.evaluate("new Promise(r => setTimeout(r, 250))")
+    assert [c for c in since(port, n) if c[0] == "cmd_vel"] == []
+    page.evaluate("window.__pad.axes[1] = -0.05")  # centred: the next push is a new gesture
     page.evaluate("new Promise(r => setTimeout(r, 250))")
     page.evaluate("window.__pad.axes[1] = -0.6")
     wait_for(lambda: port.calls[-1][:3] == ("cmd_vel", "web", 0.3))

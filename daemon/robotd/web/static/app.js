@@ -11,7 +11,9 @@ const TOKEN_KEY = "robotd-web-token";
 const CLOSE_TOKEN = 4401;
 const EVENTS_SHOWN = 8;
 const KEY_SPEED = 0.5;   // arrow keys: half of the joystick's full scale
-const STICK_DEAD = 0.15;
+const STICK_DEAD = 0.15;  // a gamepad stick drives beyond this deflection
+const STICK_REARM = 0.1;  // and, after a stop, again only once back under this: a stick
+                          // wobbling about STICK_DEAD is no new gesture
 
 const $ = (id) => document.getElementById(id);
 const field = (k) => document.querySelector(`#status [data-k="${k}"]`);
@@ -226,8 +228,8 @@ function main() {
         if (pad.buttons[1]?.pressed) estop();
         if (document.visibilityState === "hidden") return;  // hidden: only its E-STOP goes out
         const x = pad.axes[0] ?? 0, y = -(pad.axes[1] ?? 0);
-        const deflected = Math.hypot(x, y) > STICK_DEAD;
-        if (!deflected) stickArmed = true;
+        const deflection = Math.hypot(x, y), deflected = deflection > STICK_DEAD;
+        if (deflection < STICK_REARM) stickArmed = true;
         driver.set("gamepad", deflected && stickArmed ? { x, y } : null);
       }, 100);
     });
