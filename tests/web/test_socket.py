@@ -381,3 +381,29 @@ def test_a_page_that_does_not_read_gets_no_replies_either(monkeypatch: pytest.Mo
     assert sent == []
     server._send(keeping_up, {"type": "error", "text": "x"})
     assert [targets for targets, _text in sent] == [[keeping_up.ws]]
+
+
+
+def test_a_cmd_vel_verdict_a_slow_page_missed_is_sent_once_it_keeps_up(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    from robotd.inbox import Verdict
+
+    sent: list[str] = []
+    monkeypatch.setattr(server, "broadcast", lambda targets, text: sent.append(text))
+    refused = Verdict(False, "e-stop latched by zenoh: release it first")
+
+    class Port:
+        def cmd_vel(self, source: str, linear: float, angular: float) -> Verdict:
+            return refused
+
+    console = server.Console.__new__(server.Console)
+    console.commands = Port()  # type: ignore[assignment]
+    page = server.Page(_Connection(server.SLOW_PAGE_BYTES))  # type: ignore[arg-type]
+    message = json.dumps({"type": "cmd_vel", "linear": 0.2, "angular": 0.0})
+    console._dispatch(page, message)  # refused while the page is behind: not sent
+    assert sent == []
+    page.ws.transport.unsent = 0  # caught up
+    console._dispatch(page, message)  # the same refusal: sent now, not taken as told
+    assert [json.loads(t)["accepted"] for t in sent] == [False]
+    console._dispatch(page, message)  # and then only changes, as before
+    assert len(sent) == 1

@@ -44,15 +44,18 @@ half-open connection): its socket is closed, and if it was moving the robot, sto
 have no deadman, so this bounds how long a vanished page's goal runs on (~4 s with the
 close timeout)."""
 SLOW_PAGE_BYTES = 256 * 1024
-"""A page whose unsent data exceeds this misses ticks until it catches up (no backpressure on
-the control loop); one that stops answering pings is closed by the library."""
+"""A page whose unsent data exceeds this misses ticks, status, events and the replies to its
+own messages until it catches up (no backpressure on the control loop; a cmd_vel verdict it
+missed is sent again with the next cmd_vel); one that stops answering pings is closed by the
+library."""
 GENERATED_TOKEN_BYTES = 18
 MAX_WAITING = 8
 """Sockets waiting for their hello at once; one more closes the oldest of the peer (address)
 with the most waiting. They do not count against ``max_pages``, so sockets that sit silent
 cannot keep a page with the token (its E-STOP included) out: a real page says hello as soon
 as its socket opens, and a peer opening sockets in a loop closes its own, not another
-peer's page that is still saying hello."""
+peer's page that is still saying hello. (Peers are told apart by address only: behind a
+reverse proxy every socket is the proxy's, and a client with many addresses is many peers.)"""
 
 
 @dataclass(eq=False)
@@ -200,9 +203,9 @@ class Console:
             verdict = commands.cmd_vel(SOURCE, msg.linear, msg.angular)
             page.moving = page.moving or verdict.accepted
             seen = (verdict.accepted, verdict.reason)
-            if seen != page.last_cmd_verdict:  # the stream is 10 Hz: report changes only
+            # the stream is 10 Hz: changes only, and one a slow page missed is sent again
+            if seen != page.last_cmd_verdict and _send(page, _verdict("cmd_vel", verdict)):
                 page.last_cmd_verdict = seen
-                _send(page, _verdict("cmd_vel", verdict))
         elif isinstance(msg, wire.Goal):
             verdict = commands.goal(SOURCE, msg.x, msg.y, msg.theta)
             page.moving = page.moving or verdict.accepted
@@ -230,10 +233,13 @@ def _keeps_up(page: Page) -> bool:
     return transport is not None and transport.get_write_buffer_size() < SLOW_PAGE_BYTES
 
 
-def _send(page: Page, message: dict[str, Any]) -> None:
-    """A reply to this page alone (a verdict, an error), unless it is not keeping up."""
-    if _keeps_up(page):
-        broadcast([page.ws], wire.encode(message))
+def _send(page: Page, message: dict[str, Any]) -> bool:
+    """A reply to this page alone (a verdict, an error), unless it is not keeping up; whether
+    it went out."""
+    if not _keeps_up(page):
+        return False
+    broadcast([page.ws], wire.encode(message))
+    return True
 
 
 def _peer(ws: ServerConnection) -> str:
