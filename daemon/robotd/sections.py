@@ -137,5 +137,6 @@ class WebSettings(BaseModel):
             raise PydanticCustomError(
                 "masked_token", "this is the mask a dump of the settings shows in place of "
                 "the token (robotd --print-config), not a token: put the real one here, or "
-                "leave web.token out for one generated per run")
+                "leave web.token out (none is needed on loopback; beyond it one is generated "
+                "per run)")
         return value

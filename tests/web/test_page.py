@@ -288,6 +288,15 @@ def test_a_stick_held_through_a_dropped_socket_drives_only_after_it_was_centred(
     page.evaluate("new Promise(r => setTimeout(r, 250))")
     page.evaluate("window.__pad.axes[1] = -0.6")
     wait_for(lambda: port.calls[-1][:3] == ("cmd_vel", "web", 0.3))
+    page.evaluate("window.__sockets.at(-1).close()")  # again, and a worn stick's centre
+    wait_for(lambda: field(page, "socket").inner_text().startswith("closed"))
+    connected(page)
+    n = len(port.calls)
+    page.evaluate("window.__pad.axes[1] = -0.13")  # beyond STICK_REARM, but at rest there
+    page.evaluate("new Promise(r => setTimeout(r, 800))")  # for more than 5 polls
+    assert [c for c in since(port, n) if c[0] == "cmd_vel"] == []
+    page.evaluate("window.__pad.axes[1] = -0.6")
+    wait_for(lambda: port.calls[-1][:3] == ("cmd_vel", "web", 0.3))
     page.context.close()
 
 

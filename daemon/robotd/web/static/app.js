@@ -12,8 +12,10 @@ const CLOSE_TOKEN = 4401;
 const EVENTS_SHOWN = 8;
 const KEY_SPEED = 0.5;   // arrow keys: half of the joystick's full scale
 const STICK_DEAD = 0.15;  // a gamepad stick drives beyond this deflection
-const STICK_REARM = 0.1;  // and, after a stop, again only once back under this: a stick
-                          // wobbling about STICK_DEAD is no new gesture
+const STICK_REARM = 0.1;  // and, after a stop, again only once back under this, or at rest
+const STICK_REST_POLLS = 5;  // inside STICK_DEAD for this many polls (0.5 s: a worn stick's
+                             // centre may lie beyond STICK_REARM); a stick wobbling about
+                             // STICK_DEAD is no new gesture
 
 const $ = (id) => document.getElementById(id);
 const field = (k) => document.querySelector(`#status [data-k="${k}"]`);
@@ -117,9 +119,10 @@ function main() {
   const plot = new WheelPlot($("plot"));
   const keys = new Set();
   // After a stop of the page's own (released, hidden, disconnected, latched) a gamepad stick
-  // drives again only once it has been back in its dead zone: a new gesture, as for the
-  // joystick and the keys.
+  // drives again only once it has been back at its centre (STICK_REARM, STICK_REST_POLLS): a
+  // new gesture, as for the joystick and the keys.
   let stickArmed = true;
+  let stickResting = 0;  // polls in a row inside STICK_DEAD
 
   function onUp(welcome) {
     driver.maxLinear = welcome.max_linear ?? driver.maxLinear;
@@ -229,7 +232,8 @@ function main() {
         if (document.visibilityState === "hidden") return;  // hidden: only its E-STOP goes out
         const x = pad.axes[0] ?? 0, y = -(pad.axes[1] ?? 0);
         const deflection = Math.hypot(x, y), deflected = deflection > STICK_DEAD;
-        if (deflection < STICK_REARM) stickArmed = true;
+        stickResting = deflected ? 0 : stickResting + 1;
+        if (deflection < STICK_REARM || stickResting >= STICK_REST_POLLS) stickArmed = true;
         driver.set("gamepad", deflected && stickArmed ? { x, y } : null);
       }, 100);
     });
