@@ -8,14 +8,15 @@ for the whole import, under callgrind), and :func:`gc.freeze` then moves what th
 out of every later collection.
 
 A few libraries are imported first, with the collector on: their imports discard classes
-(ssl's and socket's enum conversions, datetime's pure-Python twins, pydantic's slotted
-dataclasses), ~0.3 MB that only the collector frees. Paused, it stayed resident for good.
+(socket's enum conversions, datetime's pure-Python twins, pydantic's slotted dataclasses), which
+only the collector frees. Paused, they stayed resident for good.
 
 asyncio is imported with ``ssl`` unavailable (``sys.modules["ssl"] = None``), so it goes without
-TLS, as on a Python built without ssl: robotd serves nothing over TLS from Python (Zenoh's TLS is
-its own, in Rust; the web console and the Foxglove server are plain on the robot's network),
-and ssl with OpenSSL's libssl cost 1.3 MB of RSS and 8 ms of start-up. The entry is removed
-again at once, so a bridge that imports ssl gets it as usual.
+TLS for the whole process, as on a Python built without ssl: its TLS (``start_tls``, the ``ssl=``
+of ``create_connection`` and ``create_server``) raises. robotd uses none: Zenoh's TLS is its
+own, in Rust, and the web console and the Foxglove server are plain (behind a TLS proxy if need
+be). ssl with OpenSSL's libssl cost 1.3 MB of RSS and 8 ms of start-up. The entry is removed
+again at once: ``import ssl`` itself still works afterwards.
 """
 
 from __future__ import annotations
@@ -25,12 +26,14 @@ import sys
 
 
 def main() -> int:
-    blocked = sys.modules.setdefault("ssl", None) is None  # asyncio without TLS: see above
+    blocked = "ssl" not in sys.modules  # asyncio without TLS: see above
+    if blocked:
+        sys.modules["ssl"] = None  # type: ignore[assignment]
     try:
         import asyncio  # noqa: F401  (the libraries that leave garbage: see above)
     finally:
         if blocked:
-            del sys.modules["ssl"]  # a bridge that wants ssl imports it as usual
+            del sys.modules["ssl"]  # `import ssl` itself works again
     import datetime  # noqa: F401
 
     import pydantic.fields
