@@ -240,7 +240,8 @@ class SerialMotor(BaseModel):
 
 
 class StopRecord(BaseModel):
-    """``/stop`` (log only): a stop arrived; its payload is not parsed."""
+    """``/stop`` (log only): a tick's first stop arrived (the others of that tick are merged
+    into it); its payload is not parsed."""
 
     model_config = OUTPUT
     size: int

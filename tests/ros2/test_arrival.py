@@ -71,7 +71,6 @@ def test_a_sample_whose_handling_raises_loses_none_after_it(caplog) -> None:
     assert "handling a cmd_vel sample failed" in caplog.text
 
 
-
 class _Bytes:
     """A ZBytes stand-in: ``data`` if it may be copied, None if copying it fails the test."""
 
