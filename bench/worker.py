@@ -24,12 +24,16 @@ Each prints ``ready`` once it is set up, then, when done, one JSON line with its
 from __future__ import annotations
 
 import argparse
-import asyncio
 import json
 import math
 import sys
 import time
 from typing import Any
+
+from robotd.launch import import_asyncio_without_tls
+
+import_asyncio_without_tls()  # as the daemon does: the floors carry the libraries it carries
+import asyncio  # noqa: E402
 
 
 def _ready() -> None:

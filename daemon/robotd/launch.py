@@ -25,15 +25,20 @@ import gc
 import sys
 
 
-def main() -> int:
-    blocked = "ssl" not in sys.modules  # asyncio without TLS: see above
+def import_asyncio_without_tls() -> None:
+    """Import asyncio with ``ssl`` unavailable (see above); nothing if asyncio is imported."""
+    blocked = "ssl" not in sys.modules
     if blocked:
         sys.modules["ssl"] = None  # type: ignore[assignment]
     try:
-        import asyncio  # noqa: F401  (the libraries that leave garbage: see above)
+        import asyncio  # noqa: F401
     finally:
         if blocked:
             del sys.modules["ssl"]  # `import ssl` itself works again
+
+
+def main() -> int:
+    import_asyncio_without_tls()  # the first of the libraries that leave garbage: see above
     import datetime  # noqa: F401
 
     import pydantic.fields
