@@ -252,6 +252,62 @@ def test_goal_reached_event_once(method: str, theta: float | None) -> None:
     assert not events(out, "goal_aborted")
 
 
+def test_a_goal_that_moves_nothing_is_aborted_after_progress_timeout() -> None:
+    """Both wheels blocked (no speed whatever the PWM): the goal pushes for progress_timeout,
+    then gives up, instead of taking full PWM for ever as it did."""
+    params = ControllerParams(goal=GoalParams(progress_timeout=2.0))
+    blocked = Robot(left=Motor(gain=0.0), right=Motor(gain=0.0))
+
+    def script(k: int, now: float) -> list[Command]:
+        return [Goal(1.0, 0.0, None, now)] if k == 0 else []
+
+    _, _, out = run(script, 40, params, blocked)
+    assert abs(out[15].pwm_left) == 255  # pushing against the block, the integrators wound up
+    (aborted,) = events(out, "goal_aborted")
+    assert aborted == (21, "no progress: moved less than 0.02 m and turned less than 0.1 rad "
+                       "in 2.0 s (a wheel blocked?)")
+    assert all(o.mode == "idle" for o in out[21:])
+    # the limiter ramps the demand down (0.2 s), as after any goal's end; then PWM 0 is held
+    assert all(o.pwm_left == o.pwm_right == 0 for o in out[23:])
+
+
+def test_a_goal_that_moves_the_robot_slowly_keeps_going() -> None:
+    """Progress is any move of progress_distance (or turn of progress_angle) within the
+    timeout: a weak motor reaching the goal slowly is not aborted."""
+    params = ControllerParams(goal=GoalParams(progress_timeout=1.0))
+    weak = Robot(left=Motor(gain=0.01), right=Motor(gain=0.01))
+
+    def script(k: int, now: float) -> list[Command]:
+        return [Goal(0.3, 0.0, None, now)] if k == 0 else []
+
+    _, _, out = run(script, 300, params, weak)
+    assert not events(out, "goal_aborted")
+    assert events(out, "goal_reached")
+
+
+def test_goal_progress_survives_export_and_restore() -> None:
+    params = ControllerParams(goal=GoalParams(progress_timeout=2.0))
+    blocked = Robot(left=Motor(gain=0.0), right=Motor(gain=0.0))
+    ctl = Controller(params)
+    ctl.tick(TickInput(0.0, blocked.telemetry(), True, (Goal(1.0, 0.0, None, 0.0),)))
+    for k in range(1, 10):
+        ctl.tick(TickInput(k * T, blocked.telemetry()))
+    state = json.loads(json.dumps(ctl.export_state()))
+    assert state["goal_progress"] == {"x": 0.0, "y": 0.0, "theta": 0.0, "since": 0.0}
+    again = Controller.restore(params, state)
+    for k in range(10, 25):
+        a = ctl.tick(TickInput(k * T, blocked.telemetry()))
+        b = again.tick(TickInput(k * T, blocked.telemetry()))
+        assert a == b
+    assert again.state.goal is None  # aborted at the same tick as the original
+    # a state written before the check restores with none, which the next tick starts
+    old = {k: v for k, v in state.items() if k != "goal_progress"}
+    older = Controller.restore(params, old)
+    assert older.state.goal_progress is None
+    older.tick(TickInput(1.0, blocked.telemetry()))
+    assert older.state.goal_progress == (0.0, 0.0, 0.0, 1.0)
+
+
 def test_cmd_vel_replaces_goal_and_goal_replaces_velocity() -> None:
     def script(k: int, now: float) -> list[Command]:
         return {

@@ -11,11 +11,13 @@ from hypothesis import strategies as st
 from robotd.core.goto import (
     CourseGoToParams,
     Goal,
+    GoalProgress,
     PolarGoToParams,
     braking_speed,
     go_to_pose,
     go_to_pose_course,
     limit_rotation,
+    progress_step,
     scale_to_limits,
 )
 from robotd.core.kinematics import wheel_speeds
@@ -284,3 +286,17 @@ def test_turning_state_never_chatters_on_a_drifting_pivot() -> None:
         switches += r.turning != turning
         turning = r.turning
     assert switches <= 1
+
+
+def test_progress_is_a_move_or_a_turn_within_the_timeout() -> None:
+    start = GoalProgress(0.0, 0.0, 3.1, 0.0)
+
+    def step(pose: Pose, now: float) -> tuple[GoalProgress, bool]:
+        return progress_step(start, pose, now, distance=0.02, angle=0.1, timeout=10.0)
+
+    assert step(Pose(0.019, 0.0, 3.1), 10.0) == (start, False)  # not yet over the timeout
+    assert step(Pose(0.019, 0.0, 3.1), 10.01) == (start, True)  # 1.9 cm in 10 s: stalled
+    assert step(Pose(0.0, 0.02, 3.1), 10.01) == (GoalProgress(0.0, 0.02, 3.1, 10.01), False)
+    # a turn on the spot is progress, across the +-pi seam too (3.1 -> -3.07 is 0.11 rad)
+    turned = Pose(0.0, 0.0, 3.1 + 0.11 - 2 * math.pi)
+    assert step(turned, 5.0) == (GoalProgress(0.0, 0.0, turned.theta, 5.0), False)

@@ -111,6 +111,7 @@ class _Mutable:
     goal: Goal | None = None
     goal_direction: int | None = None
     goal_turning: bool = False
+    goal_progress: goto.GoalProgress | None = None
     stopped: bool = False
     last_now: float | None = None
     last_telemetry_now: float | None = None
@@ -278,7 +279,25 @@ class Controller(InputSteps):
             if s.velocity.linear != 0.0 or s.velocity.angular != 0.0:
                 events.append(Event("cmd_timeout", f"no cmd_vel for {p.cmd_timeout!r} s"))
             s.velocity = None
+        # and a goal only lives while it moves the robot
+        if s.goal is not None:
+            self._goal_progress(inp.now, events)
         return dt
+
+    def _goal_progress(self, now: float, events: list[Event]) -> None:
+        s, g = self._s, self._params.goal
+        pose = self._odometry.pose
+        if s.goal_progress is None:  # a goal restored from a state written before the check
+            s.goal_progress = goto.GoalProgress(pose.x, pose.y, pose.theta, now)
+            return
+        s.goal_progress, stalled = goto.progress_step(
+            s.goal_progress, pose, now, g.progress_distance, g.progress_angle,
+            g.progress_timeout)
+        if stalled:
+            self._abort_goal(
+                f"no progress: moved less than {g.progress_distance!r} m and turned less than "
+                f"{g.progress_angle!r} rad in {g.progress_timeout!r} s (a wheel blocked?)",
+                events)
 
     def _apply_params(self, params: ControllerParams, events: list[Event]) -> None:
         old = self._params
@@ -333,6 +352,7 @@ class Controller(InputSteps):
             s.goal = None
             s.goal_direction = None
             s.goal_turning = False
+            s.goal_progress = None
             return _Demand("goal", 0.0, 0.0, status)
         return _Demand("goal", v, w, status)
 

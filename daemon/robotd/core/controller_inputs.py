@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-from robotd.core import experiments
+from robotd.core import experiments, goto
 from robotd.core.tick_io import CmdVel, Command, Event, Goal, Stop, TickInput, Tune, all_finite
 
 if TYPE_CHECKING:
@@ -48,6 +48,7 @@ class InputSteps:
         self._s.goal = None
         self._s.goal_direction = None
         self._s.goal_turning = False
+        self._s.goal_progress = None
 
     def _end_tune(self, kind: str, reason: str, events: list[Event]) -> None:
         """End the running experiment (if any) with a ``tune_done``/``tune_aborted`` event."""
@@ -84,6 +85,8 @@ class InputSteps:
             s.goal = c
             s.goal_direction = None
             s.goal_turning = False
+            pose = self._odometry.pose
+            s.goal_progress = goto.GoalProgress(pose.x, pose.y, pose.theta, now)
             events.append(Event("goal_accepted", f"x={c.x!r} y={c.y!r} theta={c.theta!r}"))
         elif isinstance(c, Stop):
             if not all_finite(c.t):

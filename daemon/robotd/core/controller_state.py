@@ -16,6 +16,7 @@ from collections.abc import Callable, Mapping
 from typing import Any, NamedTuple, get_args
 
 from robotd.core.experiments import TUNE_EXPERIMENTS, WHEELS, TuneState, pid_params
+from robotd.core.goto import GoalProgress
 from robotd.core.limits import BodyLimiterState
 from robotd.core.odometry import OdometryState, Pose
 from robotd.core.pid import PidParams, PidState
@@ -53,6 +54,8 @@ class ControllerState(NamedTuple):
     """Device reboots seen (TickInput.epoch of the previous tick)."""
     goal_turning: bool = False
     """The go-to law's final turn on the spot (its hysteresis)."""
+    goal_progress: GoalProgress | None = None
+    """Where and when the goal last moved the robot (its progress check)."""
 
 
 # --- one value each way -------------------------------------------------------------------
@@ -175,6 +178,7 @@ _PID_PARAMS = {
 }
 _CMD_VEL = {"linear": "num", "angular": "num", "t": "num"}
 _GOAL = {"x": "num", "y": "num", "theta": "num?", "t": "num"}
+_GOAL_PROGRESS = {"x": "num", "y": "num", "theta": "num", "since": "num"}
 _TUNE = {
     "wheel": "str",
     "experiment": "str",
@@ -336,6 +340,7 @@ def to_dict(s: ControllerState) -> dict[str, Any]:
         "tune": None if s.tune is None else _tune_out(s.tune),
         "epoch": s.epoch,
         "goal_turning": s.goal_turning,
+        "goal_progress": _opt_record_out(s.goal_progress, _GOAL_PROGRESS),
     }
 
 
@@ -357,6 +362,8 @@ def _from_dict(d: object) -> ControllerState:
         raise ValueError(f"schema version {version!r} is not {SCHEMA_VERSION} (this robotd's)")
     if "epoch" not in d:  # written before reboots were tracked: none seen
         d = {**d, "epoch": 0}
+    if "goal_progress" not in d:  # written before goals had a progress check: from now on
+        d = {**d, "goal_progress": None}
     m = _keys(d, "state", _TOP_KEYS)
     epoch = m["epoch"]
     if type(epoch) is not int or epoch < 0:
@@ -384,4 +391,6 @@ def _from_dict(d: object) -> ControllerState:
         tune=None if m["tune"] is None else _tune_in(m["tune"], "state.tune"),
         epoch=epoch,
         goal_turning=_bool_in(m["goal_turning"], "state.goal_turning"),
+        goal_progress=None if m["goal_progress"] is None else GoalProgress(
+            **_record_in(m["goal_progress"], "state.goal_progress", _GOAL_PROGRESS)),
     )

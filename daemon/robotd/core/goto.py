@@ -306,3 +306,29 @@ def go_to_pose(
     w = (params.k_alpha * alpha + params.k_beta * beta) * (speed / law_v)  # same curvature
     v, w = scale_to_limits(v, w, params.max_linear, params.max_angular)
     return GoToResult(False, v, w, rho, heading_error, direction, rho, alpha, beta)
+
+
+# --- 3. progress: a goal lives while it moves the robot ---------------------------------------
+
+
+class GoalProgress(NamedTuple):
+    """Where a goal last moved the robot: the pose then, and when (host monotonic s)."""
+
+    x: float
+    y: float
+    theta: float
+    since: float
+
+
+def progress_step(
+    progress: GoalProgress, pose: Pose, now: float, distance: float, angle: float,
+    timeout: float,
+) -> tuple[GoalProgress, bool]:
+    """The goal's progress after this tick's pose, and whether the goal has stalled: the
+    robot has neither moved ``distance`` nor turned ``angle`` for longer than ``timeout``. A
+    move or a turn re-anchors the progress at this pose and time (as ROS 2 Nav2's progress
+    checker does). Odometry is what moves: a wheel blocked or a motor stalled shows none."""
+    moved = math.hypot(pose.x - progress.x, pose.y - progress.y) >= distance
+    if moved or abs(angle_diff(pose.theta, progress.theta)) >= angle:
+        return GoalProgress(pose.x, pose.y, pose.theta, now), False
+    return progress, now - progress.since > timeout

@@ -122,6 +122,14 @@ class GoalParams(BaseModel):
     """"polar": reaches the goal heading too; "course": the course's algorithm (position)."""
     polar: PolarGoToParams = PolarGoToParams()
     course: CourseGoalParams = CourseGoalParams()
+    progress_timeout: float = Field(default=10.0, gt=0, le=600.0)
+    """s: a goal is aborted ("no progress") once the robot has neither moved
+    ``progress_distance`` nor turned ``progress_angle`` for this long, so a blocked wheel or a
+    stalled motor does not take the goal's PWM for ever (a cmd_vel has its deadman)."""
+    progress_distance: float = Field(default=0.02, gt=0, le=1.0)
+    """m the robot must move within ``progress_timeout`` (or turn ``progress_angle``)."""
+    progress_angle: float = Field(default=0.1, gt=0, le=3.14)
+    """rad the robot must turn within ``progress_timeout`` (or move ``progress_distance``)."""
 
 
 def default_limits() -> BodyLimiter:

@@ -41,8 +41,8 @@ PING_INTERVAL_S = 1.0
 PING_TIMEOUT_S = 2.0
 """A page that answers no ping for this long after one is gone (a phone out of range, a
 half-open connection): its socket is closed, and if it was moving the robot, stopped. Goals
-have no deadman, so this bounds how long a vanished page's goal runs on (~4 s with the
-close timeout)."""
+have no deadman (only a progress check), so this bounds how long a vanished page's goal runs
+on (~4 s with the close timeout)."""
 SLOW_PAGE_BYTES = 256 * 1024
 """A page whose unsent data exceeds this misses ticks, status, events and the replies to its
 own messages until it catches up (no backpressure on the control loop; a cmd_vel verdict it
