@@ -264,11 +264,45 @@ def test_a_goal_that_moves_nothing_is_aborted_after_progress_timeout() -> None:
     _, _, out = run(script, 40, params, blocked)
     assert abs(out[15].pwm_left) == 255  # pushing against the block, the integrators wound up
     (aborted,) = events(out, "goal_aborted")
-    assert aborted == (21, "no progress: moved less than 0.02 m and turned less than 0.1 rad "
-                       "in 2.0 s (a wheel blocked?)")
+    assert aborted == (21, "no progress: came less than 0.02 m and 0.1 rad closer in 2.0 s "
+                       "(a wheel blocked?)")
     assert all(o.mode == "idle" for o in out[21:])
     # the limiter ramps the demand down (0.2 s), as after any goal's end; then PWM 0 is held
     assert all(o.pwm_left == o.pwm_right == 0 for o in out[23:])
+
+
+@pytest.mark.parametrize("method", ["polar", "course"])
+def test_a_goal_circling_around_one_blocked_wheel_is_aborted(method: str) -> None:
+    """The free wheel pivots the robot about the blocked one: it moves, but comes no closer."""
+    params = ControllerParams(goal=GoalParams(method=method, progress_timeout=2.0))
+    one_blocked = Robot(left=Motor(gain=0.0))
+
+    def script(k: int, now: float) -> list[Command]:
+        return [Goal(1.0, 0.0, None, now)] if k == 0 else []
+
+    _, _, out = run(script, 200, params, one_blocked)
+    (aborted,) = events(out, "goal_aborted")
+    assert aborted[1].startswith("no progress") and aborted[0] < 40  # ~1 s past the timeout
+    # no more pushing: the limiter's ramp down, the free wheel braked to rest, then PWM 0
+    assert all(o.pwm_left == 0 and abs(o.pwm_right) <= 5 for o in out[aborted[0] + 2:])
+    assert all(o.pwm_left == o.pwm_right == 0 for o in out[100:])
+
+
+def test_a_goal_waits_while_the_firmware_does_not_apply_commands() -> None:
+    """Held at PWM 0 (the firmware is not applying the host's commands): the goal waits,
+    and so does its progress check; once applied again, the goal goes on."""
+    params = ControllerParams(goal=GoalParams(progress_timeout=2.0))
+    ctl, robot = Controller(params), Robot()
+    outs = []
+    for k in range(120):
+        now = k * T
+        applying = not 5 <= k < 60  # 5.5 s of not applying: longer than the timeout
+        cmds = (Goal(0.5, 0.0, None, now),) if k == 0 else ()
+        out = ctl.tick(TickInput(now, robot.telemetry(), True, cmds, firmware_applying=applying))
+        outs.append(out)
+        robot.step(out.pwm_left, out.pwm_right) if applying else robot.step(0, 0)
+    assert not events(outs, "goal_aborted")
+    assert events(outs, "goal_reached")
 
 
 def test_a_goal_that_moves_the_robot_slowly_keeps_going() -> None:
@@ -293,7 +327,7 @@ def test_goal_progress_survives_export_and_restore() -> None:
     for k in range(1, 10):
         ctl.tick(TickInput(k * T, blocked.telemetry()))
     state = json.loads(json.dumps(ctl.export_state()))
-    assert state["goal_progress"] == {"x": 0.0, "y": 0.0, "theta": 0.0, "since": 0.0}
+    assert state["goal_progress"] == {"distance": 1.0, "heading_error": None, "since": 0.0}
     again = Controller.restore(params, state)
     for k in range(10, 25):
         a = ctl.tick(TickInput(k * T, blocked.telemetry()))
@@ -305,7 +339,7 @@ def test_goal_progress_survives_export_and_restore() -> None:
     older = Controller.restore(params, old)
     assert older.state.goal_progress is None
     older.tick(TickInput(1.0, blocked.telemetry()))
-    assert older.state.goal_progress == (0.0, 0.0, 0.0, 1.0)
+    assert older.state.goal_progress == (1.0, None, 1.0)
 
 
 def test_cmd_vel_replaces_goal_and_goal_replaces_velocity() -> None:

@@ -288,15 +288,19 @@ def test_turning_state_never_chatters_on_a_drifting_pivot() -> None:
     assert switches <= 1
 
 
-def test_progress_is_a_move_or_a_turn_within_the_timeout() -> None:
-    start = GoalProgress(0.0, 0.0, 3.1, 0.0)
+def test_progress_is_coming_closer_within_the_timeout() -> None:
+    def step(progress: GoalProgress | None, distance: float, heading: float | None,
+             now: float) -> tuple[GoalProgress, bool]:
+        return progress_step(progress, distance, heading, now, min_distance=0.02,
+                             min_angle=0.1, timeout=10.0)
 
-    def step(pose: Pose, now: float) -> tuple[GoalProgress, bool]:
-        return progress_step(start, pose, now, distance=0.02, angle=0.1, timeout=10.0)
-
-    assert step(Pose(0.019, 0.0, 3.1), 10.0) == (start, False)  # not yet over the timeout
-    assert step(Pose(0.019, 0.0, 3.1), 10.01) == (start, True)  # 1.9 cm in 10 s: stalled
-    assert step(Pose(0.0, 0.02, 3.1), 10.01) == (GoalProgress(0.0, 0.02, 3.1, 10.01), False)
-    # a turn on the spot is progress, across the +-pi seam too (3.1 -> -3.07 is 0.11 rad)
-    turned = Pose(0.0, 0.0, 3.1 + 0.11 - 2 * math.pi)
-    assert step(turned, 5.0) == (GoalProgress(0.0, 0.0, turned.theta, 5.0), False)
+    start, stalled = step(None, 1.0, -0.5, 0.0)  # the goal's first tick
+    assert (start, stalled) == (GoalProgress(1.0, 0.5, 0.0), False)
+    assert step(start, 0.99, 0.45, 10.0) == (start, False)  # not yet over the timeout
+    assert step(start, 0.99, 0.45, 10.01) == (start, True)  # 1 cm and 0.05 rad: stalled
+    assert step(start, 1.5, 0.5, 10.01) == (start, True)  # moving away is no progress
+    assert step(start, 0.98, 0.5, 10.01) == (GoalProgress(0.98, 0.5, 10.01), False)
+    # the final turn on the spot: no closer, but the heading error shrinks
+    assert step(start, 1.0, -0.4, 5.0) == (GoalProgress(1.0, 0.4, 5.0), False)
+    course, _ = step(None, 1.0, None, 0.0)  # no goal heading: distance only
+    assert step(course, 1.0, None, 10.01) == (course, True)

@@ -383,7 +383,6 @@ def test_a_page_that_does_not_read_gets_no_replies_either(monkeypatch: pytest.Mo
     assert [targets for targets, _text in sent] == [[keeping_up.ws]]
 
 
-
 def test_a_cmd_vel_verdict_a_slow_page_missed_is_sent_once_it_keeps_up(
         monkeypatch: pytest.MonkeyPatch) -> None:
     from robotd.inbox import Verdict

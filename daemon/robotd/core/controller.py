@@ -205,7 +205,7 @@ class Controller(InputSteps):
         """One control period: see the module docstring for the order of the steps."""
         events: list[Event] = []
         dt = self._take_inputs(inp, events)
-        demand = self._select_mode(events)
+        demand = self._select_mode(inp.now, events)
         hold = demand.mode in _HOLD or not inp.firmware_applying
         targets = self._wheel_targets(demand, dt, hold)
         left, right, tune = self._drive_wheels(demand.mode, targets, inp.now, dt, hold, events)
@@ -279,25 +279,9 @@ class Controller(InputSteps):
             if s.velocity.linear != 0.0 or s.velocity.angular != 0.0:
                 events.append(Event("cmd_timeout", f"no cmd_vel for {p.cmd_timeout!r} s"))
             s.velocity = None
-        # and a goal only lives while it moves the robot
-        if s.goal is not None:
-            self._goal_progress(inp.now, events)
+        if not inp.firmware_applying:  # a goal waits (held): its progress check starts again
+            s.goal_progress = None
         return dt
-
-    def _goal_progress(self, now: float, events: list[Event]) -> None:
-        s, g = self._s, self._params.goal
-        pose = self._odometry.pose
-        if s.goal_progress is None:  # a goal restored from a state written before the check
-            s.goal_progress = goto.GoalProgress(pose.x, pose.y, pose.theta, now)
-            return
-        s.goal_progress, stalled = goto.progress_step(
-            s.goal_progress, pose, now, g.progress_distance, g.progress_angle,
-            g.progress_timeout)
-        if stalled:
-            self._abort_goal(
-                f"no progress: moved less than {g.progress_distance!r} m and turned less than "
-                f"{g.progress_angle!r} rad in {g.progress_timeout!r} s (a wheel blocked?)",
-                events)
 
     def _apply_params(self, params: ControllerParams, events: list[Event]) -> None:
         old = self._params
@@ -311,7 +295,7 @@ class Controller(InputSteps):
 
     # -- 4. which command rules ------------------------------------------------------------------
 
-    def _select_mode(self, events: list[Event]) -> _Demand:
+    def _select_mode(self, now: float, events: list[Event]) -> _Demand:
         """The mode, highest first, and the body velocity it asks for."""
         s = self._s
         if s.stopped:
@@ -321,7 +305,7 @@ class Controller(InputSteps):
         elif s.tune is not None:
             demand = _Demand("tuning")
         elif s.goal is not None:
-            demand = self._goal_demand(events)
+            demand = self._goal_demand(now, events)
         elif s.velocity is not None:
             demand = _Demand("velocity", s.velocity.linear, s.velocity.angular)
         else:
@@ -329,7 +313,7 @@ class Controller(InputSteps):
         s.mode = demand.mode
         return demand
 
-    def _goal_demand(self, events: list[Event]) -> _Demand:
+    def _goal_demand(self, now: float, events: list[Event]) -> _Demand:
         s, p = self._s, self._params
         goal = s.goal
         assert goal is not None
@@ -347,6 +331,17 @@ class Controller(InputSteps):
             v, w, reached, distance = res.v, res.w, res.reached, res.distance
             heading_error = res.heading_error
         status = GoalStatus(goal.x, goal.y, goal.theta, distance, heading_error)
+        if not reached:  # and a goal only lives while it brings the robot closer
+            g = p.goal
+            s.goal_progress, stalled = goto.progress_step(
+                s.goal_progress, distance, heading_error, now, g.progress_distance,
+                g.progress_angle, g.progress_timeout)
+            if stalled:
+                self._abort_goal(
+                    f"no progress: came less than {g.progress_distance!r} m and "
+                    f"{g.progress_angle!r} rad closer in {g.progress_timeout!r} s "
+                    "(a wheel blocked?)", events)
+                return _Demand("idle", 0.0, 0.0)
         if reached:
             events.append(Event("goal_reached", f"x={goal.x!r} y={goal.y!r} theta={goal.theta!r}"))
             s.goal = None

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-from robotd.core import experiments, goto
+from robotd.core import experiments
 from robotd.core.tick_io import CmdVel, Command, Event, Goal, Stop, TickInput, Tune, all_finite
 
 if TYPE_CHECKING:
@@ -85,8 +85,7 @@ class InputSteps:
             s.goal = c
             s.goal_direction = None
             s.goal_turning = False
-            pose = self._odometry.pose
-            s.goal_progress = goto.GoalProgress(pose.x, pose.y, pose.theta, now)
+            s.goal_progress = None  # starts at the goal's first tick
             events.append(Event("goal_accepted", f"x={c.x!r} y={c.y!r} theta={c.theta!r}"))
         elif isinstance(c, Stop):
             if not all_finite(c.t):

@@ -25,7 +25,8 @@ from robotd.core.tick_io import CmdVel, Goal, Mode, Tune, _enc
 __all__ = ["SCHEMA_VERSION", "ControllerState", "from_dict", "to_dict"]
 
 SCHEMA_VERSION = 1
-"""Bumped whenever the dict's layout or meaning changes; other versions are refused."""
+"""Bumped whenever the dict's layout or meaning changes incompatibly; other versions are
+refused. Keys added since (``epoch``, ``goal_progress``) may be missing, as in older logs."""
 
 MODES: tuple[str, ...] = get_args(Mode)
 _U32 = 1 << 32
@@ -55,7 +56,7 @@ class ControllerState(NamedTuple):
     goal_turning: bool = False
     """The go-to law's final turn on the spot (its hysteresis)."""
     goal_progress: GoalProgress | None = None
-    """Where and when the goal last moved the robot (its progress check)."""
+    """The goal's best errors so far and since when (its progress check)."""
 
 
 # --- one value each way -------------------------------------------------------------------
@@ -178,7 +179,7 @@ _PID_PARAMS = {
 }
 _CMD_VEL = {"linear": "num", "angular": "num", "t": "num"}
 _GOAL = {"x": "num", "y": "num", "theta": "num?", "t": "num"}
-_GOAL_PROGRESS = {"x": "num", "y": "num", "theta": "num", "since": "num"}
+_GOAL_PROGRESS = {"distance": "num", "heading_error": "num?", "since": "num"}
 _TUNE = {
     "wheel": "str",
     "experiment": "str",

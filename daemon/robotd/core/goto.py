@@ -308,27 +308,33 @@ def go_to_pose(
     return GoToResult(False, v, w, rho, heading_error, direction, rho, alpha, beta)
 
 
-# --- 3. progress: a goal lives while it moves the robot ---------------------------------------
+# --- 3. progress: a goal lives while it brings the robot closer --------------------------------
 
 
 class GoalProgress(NamedTuple):
-    """Where a goal last moved the robot: the pose then, and when (host monotonic s)."""
+    """The goal's best so far: the least distance to it and |heading error| (None without a
+    goal heading, as the law gives them), and since when (host monotonic s)."""
 
-    x: float
-    y: float
-    theta: float
+    distance: float
+    heading_error: float | None
     since: float
 
 
 def progress_step(
-    progress: GoalProgress, pose: Pose, now: float, distance: float, angle: float,
-    timeout: float,
+    progress: GoalProgress | None, distance: float, heading_error: float | None, now: float,
+    min_distance: float, min_angle: float, timeout: float,
 ) -> tuple[GoalProgress, bool]:
-    """The goal's progress after this tick's pose, and whether the goal has stalled: the
-    robot has neither moved ``distance`` nor turned ``angle`` for longer than ``timeout``. A
-    move or a turn re-anchors the progress at this pose and time (as ROS 2 Nav2's progress
-    checker does). Odometry is what moves: a wheel blocked or a motor stalled shows none."""
-    moved = math.hypot(pose.x - progress.x, pose.y - progress.y) >= distance
-    if moved or abs(angle_diff(pose.theta, progress.theta)) >= angle:
-        return GoalProgress(pose.x, pose.y, pose.theta, now), False
+    """The goal's progress after this tick's errors, and whether the goal has stalled: it
+    came neither ``min_distance`` closer than its best distance nor ``min_angle`` closer than
+    its best heading error for longer than ``timeout``. Coming that much closer re-anchors the
+    progress here (ROS 2 Nav2's progress checker, measured toward the goal: a robot circling
+    around a blocked wheel moves, but gets no closer). None starts it here."""
+    heading = None if heading_error is None else abs(heading_error)
+    if progress is None:
+        return GoalProgress(distance, heading, now), False
+    closer = distance <= progress.distance - min_distance
+    turned = (heading is not None and progress.heading_error is not None
+              and heading <= progress.heading_error - min_angle)
+    if closer or turned:
+        return GoalProgress(distance, heading, now), False
     return progress, now - progress.since > timeout

@@ -123,13 +123,14 @@ class GoalParams(BaseModel):
     polar: PolarGoToParams = PolarGoToParams()
     course: CourseGoalParams = CourseGoalParams()
     progress_timeout: float = Field(default=10.0, gt=0, le=600.0)
-    """s: a goal is aborted ("no progress") once the robot has neither moved
-    ``progress_distance`` nor turned ``progress_angle`` for this long, so a blocked wheel or a
-    stalled motor does not take the goal's PWM for ever (a cmd_vel has its deadman)."""
+    """s: a goal is aborted ("no progress") once it has come neither ``progress_distance``
+    closer to the goal nor ``progress_angle`` closer to its heading for this long, so a blocked
+    wheel or a stalled motor does not take the goal's PWM for ever (a cmd_vel has its
+    deadman; see ``goto.progress_step``)."""
     progress_distance: float = Field(default=0.02, gt=0, le=1.0)
-    """m the robot must move within ``progress_timeout`` (or turn ``progress_angle``)."""
+    """m closer than its best so far a goal must come within ``progress_timeout``."""
     progress_angle: float = Field(default=0.1, gt=0, le=3.14)
-    """rad the robot must turn within ``progress_timeout`` (or move ``progress_distance``)."""
+    """rad closer to its heading than its best so far (or ``progress_distance`` closer)."""
 
 
 def default_limits() -> BodyLimiter:
