@@ -264,28 +264,32 @@ def test_a_goal_that_moves_nothing_is_aborted_after_progress_timeout() -> None:
     _, _, out = run(script, 40, params, blocked)
     assert abs(out[15].pwm_left) == 255  # pushing against the block, the integrators wound up
     (aborted,) = events(out, "goal_aborted")
-    assert aborted == (21, "no progress: came less than 0.02 m and 0.1 rad closer in 2.0 s "
-                       "(a wheel blocked?)")
+    assert aborted == (21, "no progress: came less than 0.02 m closer in 2.0 s")
     assert all(o.mode == "idle" for o in out[21:])
     # the limiter ramps the demand down (0.2 s), as after any goal's end; then PWM 0 is held
     assert all(o.pwm_left == o.pwm_right == 0 for o in out[23:])
 
 
-@pytest.mark.parametrize("method", ["polar", "course"])
-def test_a_goal_circling_around_one_blocked_wheel_is_aborted(method: str) -> None:
-    """The free wheel pivots the robot about the blocked one: it moves, but comes no closer."""
+@pytest.mark.parametrize(("method", "theta"), [
+    ("course", None), ("polar", None), ("polar", 0.0), ("polar", math.pi / 2), ("polar", -2.5)])
+@pytest.mark.parametrize("goal", [(1.0, 0.0), (-0.5, 0.8), (0.3, -1.2)])
+@pytest.mark.parametrize("blocked", ["left", "right"])
+def test_a_goal_circling_around_one_blocked_wheel_is_aborted(
+        method: str, theta: float | None, goal: tuple[float, float], blocked: str) -> None:
+    """The free wheel pivots the robot about the blocked one: it moves, and its distance and
+    heading errors take turns at improving, but neither beats its best for long."""
     params = ControllerParams(goal=GoalParams(method=method, progress_timeout=2.0))
-    one_blocked = Robot(left=Motor(gain=0.0))
+    robot = Robot(**{blocked: Motor(gain=0.0)})
 
     def script(k: int, now: float) -> list[Command]:
-        return [Goal(1.0, 0.0, None, now)] if k == 0 else []
+        return [Goal(*goal, theta, now)] if k == 0 else []
 
-    _, _, out = run(script, 200, params, one_blocked)
+    _, _, out = run(script, 300, params, robot)
     (aborted,) = events(out, "goal_aborted")
-    assert aborted[1].startswith("no progress") and aborted[0] < 40  # ~1 s past the timeout
+    assert aborted[1].startswith("no progress") and aborted[0] < 150, aborted
+    assert not events(out, "goal_reached")
     # no more pushing: the limiter's ramp down, the free wheel braked to rest, then PWM 0
-    assert all(o.pwm_left == 0 and abs(o.pwm_right) <= 5 for o in out[aborted[0] + 2:])
-    assert all(o.pwm_left == o.pwm_right == 0 for o in out[100:])
+    assert all(o.pwm_left == o.pwm_right == 0 for o in out[aborted[0] + 30:])
 
 
 def test_a_goal_waits_while_the_firmware_does_not_apply_commands() -> None:
@@ -305,9 +309,26 @@ def test_a_goal_waits_while_the_firmware_does_not_apply_commands() -> None:
     assert events(outs, "goal_reached")
 
 
+def test_a_blocked_goal_is_aborted_even_if_the_firmware_verdict_flaps() -> None:
+    """The check pauses while the firmware does not apply the commands: stretches of applied
+    commands shorter than the timeout still add up to it."""
+    params = ControllerParams(goal=GoalParams(progress_timeout=2.0))
+    ctl, blocked = Controller(params), Robot(left=Motor(gain=0.0), right=Motor(gain=0.0))
+    aborted = None
+    for k in range(200):
+        applying = k % 30 < 15  # 1.5 s applied, 1.5 s not, ...
+        cmds = (Goal(1.0, 0.0, None, k * T),) if k == 0 else ()
+        out = ctl.tick(TickInput(k * T, blocked.telemetry(), True, cmds,
+                                 firmware_applying=applying))
+        if any(e.kind == "goal_aborted" for e in out.events):
+            aborted = k
+            break
+    assert aborted is not None and 35 <= aborted <= 50  # 2 s of applied time: the 2nd stretch
+
+
 def test_a_goal_that_moves_the_robot_slowly_keeps_going() -> None:
-    """Progress is any move of progress_distance (or turn of progress_angle) within the
-    timeout: a weak motor reaching the goal slowly is not aborted."""
+    """Progress is coming progress_distance closer (or progress_angle) within the timeout: a
+    weak motor reaching the goal slowly is not aborted."""
     params = ControllerParams(goal=GoalParams(progress_timeout=1.0))
     weak = Robot(left=Motor(gain=0.01), right=Motor(gain=0.01))
 

@@ -279,8 +279,9 @@ class Controller(InputSteps):
             if s.velocity.linear != 0.0 or s.velocity.angular != 0.0:
                 events.append(Event("cmd_timeout", f"no cmd_vel for {p.cmd_timeout!r} s"))
             s.velocity = None
-        if not inp.firmware_applying:  # a goal waits (held): its progress check starts again
-            s.goal_progress = None
+        if not inp.firmware_applying and s.goal_progress is not None:
+            # a goal waits (held), its progress check paused: the held time does not count
+            s.goal_progress = s.goal_progress._replace(since=s.goal_progress.since + dt)
         return dt
 
     def _apply_params(self, params: ControllerParams, events: list[Event]) -> None:
@@ -337,10 +338,9 @@ class Controller(InputSteps):
                 s.goal_progress, distance, heading_error, now, g.progress_distance,
                 g.progress_angle, g.progress_timeout)
             if stalled:
-                self._abort_goal(
-                    f"no progress: came less than {g.progress_distance!r} m and "
-                    f"{g.progress_angle!r} rad closer in {g.progress_timeout!r} s "
-                    "(a wheel blocked?)", events)
+                angle = "" if heading_error is None else f" and {g.progress_angle!r} rad"
+                self._abort_goal(f"no progress: came less than {g.progress_distance!r} m"
+                                 f"{angle} closer in {g.progress_timeout!r} s", events)
                 return _Demand("idle", 0.0, 0.0)
         if reached:
             events.append(Event("goal_reached", f"x={goal.x!r} y={goal.y!r} theta={goal.theta!r}"))

@@ -312,8 +312,9 @@ def go_to_pose(
 
 
 class GoalProgress(NamedTuple):
-    """The goal's best so far: the least distance to it and |heading error| (None without a
-    goal heading, as the law gives them), and since when (host monotonic s)."""
+    """The goal's best so far: the least distance to it, the least |heading error| since that
+    distance (None without a goal heading, as the law gives them), and since when either last
+    improved (host monotonic s)."""
 
     distance: float
     heading_error: float | None
@@ -326,15 +327,17 @@ def progress_step(
 ) -> tuple[GoalProgress, bool]:
     """The goal's progress after this tick's errors, and whether the goal has stalled: it
     came neither ``min_distance`` closer than its best distance nor ``min_angle`` closer than
-    its best heading error for longer than ``timeout``. Coming that much closer re-anchors the
-    progress here (ROS 2 Nav2's progress checker, measured toward the goal: a robot circling
-    around a blocked wheel moves, but gets no closer). None starts it here."""
+    its best heading error for longer than ``timeout``. Coming that much closer is progress
+    (ROS 2 Nav2's progress checker, measured toward the goal: a robot circling about a blocked
+    wheel moves, but beats neither best for long). None starts it here."""
     heading = None if heading_error is None else abs(heading_error)
     if progress is None:
         return GoalProgress(distance, heading, now), False
-    closer = distance <= progress.distance - min_distance
-    turned = (heading is not None and progress.heading_error is not None
-              and heading <= progress.heading_error - min_angle)
-    if closer or turned:
+    if distance <= progress.distance - min_distance:
+        # closer: the heading's best starts again here, so the final turn counts
         return GoalProgress(distance, heading, now), False
+    if (heading is not None and progress.heading_error is not None
+            and heading <= progress.heading_error - min_angle):
+        # the distance's best is kept: circling, the two errors take turns at improving
+        return GoalProgress(progress.distance, heading, now), False
     return progress, now - progress.since > timeout
