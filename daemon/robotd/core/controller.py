@@ -344,10 +344,7 @@ class Controller(InputSteps):
                 return _Demand("idle", 0.0, 0.0)
         if reached:
             events.append(Event("goal_reached", f"x={goal.x!r} y={goal.y!r} theta={goal.theta!r}"))
-            s.goal = None
-            s.goal_direction = None
-            s.goal_turning = False
-            s.goal_progress = None
+            self._drop_goal()
             return _Demand("goal", 0.0, 0.0, status)
         return _Demand("goal", v, w, status)
 

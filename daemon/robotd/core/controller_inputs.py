@@ -45,6 +45,10 @@ class InputSteps:
     def _abort_goal(self, reason: str, events: list[Event]) -> None:
         if self._s.goal is not None:
             events.append(Event("goal_aborted", reason))
+        self._drop_goal()
+
+    def _drop_goal(self) -> None:
+        """Forget the goal and what its law and progress check remembered of it."""
         self._s.goal = None
         self._s.goal_direction = None
         self._s.goal_turning = False
