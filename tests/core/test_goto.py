@@ -272,9 +272,38 @@ def test_hysteresis_at_the_tolerance_boundary() -> None:
     assert go_to_pose(just_out, goal, POLAR, turning=True).turning  # turning: stays turning
     far = Pose(-2.5 * tol, 0.0, 0.0)
     assert not go_to_pose(far, goal, POLAR, turning=True).turning  # beyond the band: drives
-    # reached needs the position within the tolerance itself, not the band
-    assert not go_to_pose(Pose(-1.5 * tol, 0.0, 1.0), goal, POLAR, turning=True).reached
+    # reached needs the offset along the heading within the tolerance itself, not the band
+    ahead = go_to_pose(Pose(-1.5 * tol, 0.0, 0.0), Goal(0.0, 0.0, 0.0), POLAR, turning=True)
+    assert not ahead.reached and ahead.v > 0.0 and ahead.w == 0.0
     assert go_to_pose(Pose(-0.5 * tol, 0.0, 1.0), goal, POLAR, turning=True).reached
+    # sideways the turn can do nothing: within the band, with the heading, it is reached
+    beside = go_to_pose(Pose(0.0, 1.5 * tol, 0.0), Goal(0.0, 0.0, 0.0), POLAR, turning=True)
+    assert beside.reached and (beside.v, beside.w) == (0.0, 0.0)
+    assert beside.distance == pytest.approx(1.5 * tol)
+
+
+@pytest.mark.parametrize("weak", [0.5, 0.6, 0.7, 0.8, 0.9])
+def test_a_pivot_that_drifts_sideways_still_reaches(weak: float) -> None:
+    """A weak left wheel (it turns `weak` of what it is asked): the turn on the spot drifts.
+    Every goal is reached, within the band; before, 11 of these 120 stopped short with
+    v = w = 0 (drifted sideways beyond the tolerance, the heading in its own)."""
+    band = POLAR.position_tolerance * (1.0 + POLAR.hysteresis)
+    dt = 0.05
+    for k in range(24):
+        goal = Goal(0.5, 0.2, -PI + k * 2.0 * PI / 24)
+        pose, direction, turning, t = Pose(), None, False, 0.0
+        while True:
+            res = go_to_pose(pose, goal, POLAR, direction, turning)
+            direction, turning = res.direction, res.turning
+            if res.reached:
+                break
+            assert t < 30.0, (weak, goal, pose, res)
+            w_left, w_right = wheel_speeds(res.v, res.w, R_WHEEL, TRACK)
+            pose = integrate(pose, weak * w_left * R_WHEEL * dt, w_right * R_WHEEL * dt,
+                             TRACK, "exact")
+            t += dt
+        assert math.dist((pose.x, pose.y), (goal.x, goal.y)) <= band
+        assert abs(math.remainder(goal.theta - pose.theta, 2 * PI)) <= POLAR.heading_tolerance
 
 
 def test_turning_state_never_chatters_on_a_drifting_pivot() -> None:

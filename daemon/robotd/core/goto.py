@@ -32,6 +32,12 @@
    rho > position_tolerance * (1 + hysteresis) (a pivot drifting at the boundary does not
    switch the robot between driving and turning every tick); the caller feeds ``turning``
    back as it does ``direction``.
+
+   Reached: the turn on the spot controls the heading and the offset along the heading, not
+   the offset sideways. The goal is reached once both are within their tolerances, so a pivot
+   that drifted sideways ends with a position error of up to position_tolerance *
+   (1 + hysteresis), never stuck short of it (ROS 2 Nav2's goal checker, ``stateful``, is
+   laxer: once the position is reached only the heading counts).
 """
 
 from __future__ import annotations
@@ -178,7 +184,8 @@ class PolarGoToParams:
     brake_linear: float = 0.8  # m/s^2: the speed profile toward the goal (below the limiter's)
     brake_angular: float = 6.0  # rad/s^2: the final turn's profile
     brake_lag: float = 0.15  # s the robot goes on at its speed before it brakes (tick, PID)
-    hysteresis: float = 1.0  # the turn on the spot ends beyond tolerance * (1 + this)
+    hysteresis: float = 1.0  # the turn on the spot ends beyond tolerance * (1 + this); within
+    # it, a turn that drifted sideways is reached (see the module docstring)
 
     def __post_init__(self) -> None:
         _check_fields(
@@ -257,7 +264,8 @@ def go_to_pose(
     ``direction`` None picks forward or backwards from alpha at this step; pass the previous
     result's ``direction`` to keep it for the whole goal (Siegwart's choice at t = 0).
     Phases: within ``position_tolerance`` the robot turns on the spot toward the goal heading
-    (w = k_heading * heading_error, v = 0); ``reached`` once both tolerances hold (v = w = 0).
+    (w = k_heading * heading_error, v holding the position along the heading); ``reached``
+    once the heading and the offset along it are within their tolerances (v = w = 0).
     """
     if direction not in (None, 1, -1):
         raise ValueError(f"direction must be None, 1 or -1, got {direction!r}")
@@ -282,11 +290,14 @@ def go_to_pose(
     tol = params.position_tolerance
     if rho <= tol or (turning and rho <= tol * (1.0 + params.hysteresis)):
         heading_ok = heading_error is None or abs(heading_error) <= params.heading_tolerance
-        if heading_ok and rho <= tol:
-            return GoToResult(True, 0.0, 0.0, rho, heading_error, direction, rho, alpha, beta)
         # The turn on the spot holds the position along the heading (the robot arrives still
-        # moving, and a pivot drifts): v from the goal's offset along the heading.
+        # moving, and a pivot drifts): v from the goal's offset along the heading. Sideways
+        # it can do nothing, so it is done when the two errors it controls are within
+        # tolerance: a pivot that drifted sideways beyond the tolerance (within the band)
+        # would otherwise stop with v = w = 0 short of "reached" for ever.
         along = dx * math.cos(pose.theta) + dy * math.sin(pose.theta)
+        if heading_ok and abs(along) <= tol:
+            return GoToResult(True, 0.0, 0.0, rho, heading_error, direction, rho, alpha, beta)
         v = math.copysign(min(params.k_rho * abs(along),
                               braking_speed(abs(along), params.brake_linear, params.brake_lag)),
                           along)
