@@ -9,6 +9,7 @@ from robotd.protocol import (
     PROTOCOL_VERSION,
     Ack,
     Configure,
+    ConfigureBatch,
     Decoder,
     Error,
     ErrorCode,
@@ -22,6 +23,7 @@ from robotd.protocol import (
     Pong,
     ResetCounts,
     Telemetry,
+    TelemetryBatch,
     TelemetryFlags,
     encode,
     encode_raw,
@@ -226,6 +228,20 @@ def test_stalled_telemetry_still_answers() -> None:
     msgs = w.messages(0.5)
     assert not of(Telemetry, msgs)
     assert of(Pong, msgs) == [Pong(1)]
+
+
+def test_stalled_telemetry_with_batches_lets_time_pass_and_resumes() -> None:
+    """A batch falls due while stalled: the clock goes on (it had stood still at the due
+    time, and advance() never returned), and the stall's end sends telemetry again."""
+    w = Wire()
+    w.send(ConfigureBatch(100, 25))
+    assert of(TelemetryBatch, w.messages(0.5))
+    w.device.stall_telemetry = True
+    start = w.device.sim_us
+    assert not of(TelemetryBatch, w.messages(0.3))
+    assert w.device.sim_us == start + 300_000
+    w.device.stall_telemetry = False
+    assert of(TelemetryBatch, w.messages(0.2))
 
 
 @settings(max_examples=100, deadline=None)

@@ -199,7 +199,9 @@ class SimDevice:
             return
         while self.sim_us < end_us:
             next_us = min(end_us, self.next_telemetry_us)
-            batch_due = self.batcher.due_us()
+            # A stalled MCU sends no batch: its due time stays behind and must not hold the
+            # clock there (it is sent once the stall ends).
+            batch_due = None if self.stall_telemetry else self.batcher.due_us()
             if batch_due is not None:
                 next_us = min(next_us, max(batch_due, self.sim_us))
             if not self.watchdog_tripped:
