@@ -17,13 +17,14 @@ import math
 import tomllib
 from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, Self
 
 from pydantic import (
     BaseModel,
     ConfigDict,
     Field,
     ValidationError,
+    model_validator,
 )
 
 from robotd.core.params import ControllerParams
@@ -71,6 +72,27 @@ class Settings(BaseModel):
     web: WebSettings = WebSettings()
     foxglove: FoxgloveSettings = FoxgloveSettings()
     ros2: Ros2Settings = Ros2Settings()
+
+    @model_validator(mode="after")
+    def _timeouts_span_the_periods(self) -> Self:
+        # Each section's own ranges cannot see these: a watchdog shorter than two command
+        # periods stops the motors between commands, and a telemetry timeout shorter than two
+        # telemetry intervals drops the link (and the travel between samples) between frames.
+        period_ms = self.controller.period * 1000.0
+        if self.serial.watchdog_ms < 2.0 * period_ms:
+            raise ValueError(
+                f"serial.watchdog_ms ({self.serial.watchdog_ms} ms) must be at least two "
+                f"control periods ({2.0 * period_ms:g} ms at controller.period = "
+                f"{self.controller.period:g} s): the firmware would stop the motors whenever "
+                "one command is late or lost; raise it or shorten the period")
+        interval = max(self.serial.telemetry_period_ms / 1000.0, self.controller.period)
+        if self.controller.telemetry_timeout < 2.0 * interval:
+            raise ValueError(
+                f"controller.telemetry_timeout ({self.controller.telemetry_timeout:g} s) must "
+                f"be at least two telemetry intervals ({2.0 * interval:g} s: the longer of "
+                "serial.telemetry_period_ms and controller.period): the link would be judged "
+                "down between samples; raise it or shorten the periods")
+        return self
 
 
 class ConfigError(Exception):
@@ -219,7 +241,11 @@ def validate(
             )
             got = err.get("input")
             shown = f" (got {got!r})" if not isinstance(got, dict | list) else ""
-            if err["type"] in ("extra_forbidden", "unexpected_keyword_argument"):
+            if not loc and err["type"] == "value_error":  # across sections: names its fields
+                named = "".join(f" (from --{k.replace('_', '-')})" for k, p in
+                                _FLAG_PATHS.items() if p in flags and ".".join(p) in err["msg"])
+                problems.append(err["msg"].removeprefix("Value error, ") + named)
+            elif err["type"] in ("extra_forbidden", "unexpected_keyword_argument"):
                 problems.append(f"{where}: unknown key{origin}")
             else:
                 problems.append(f"{where}: {err['msg']}{shown}{origin}")

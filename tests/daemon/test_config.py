@@ -64,11 +64,11 @@ port = "/dev/ttyUSB0"
     s = _settings(["--config", str(cfg)])
     assert (s.name, s.controller.period, s.serial.port) == ("rover", 0.05, "/dev/ttyUSB0")
     assert s.controller.pid_left.kp == 9.0 and s.controller.pid_right.kp == 6.0
-    s = _settings(["--config", str(cfg), "--name", "r2", "--period", "0.2", "--port", "/dev/x",
+    s = _settings(["--config", str(cfg), "--name", "r2", "--period", "0.02", "--port", "/dev/x",
                    "--listen", "tcp/127.0.0.1:9000", "--listen", "tcp/127.0.0.1:9001",
                    "--connect", "tcp/127.0.0.1:7000", "--log-dir", "/tmp/l", "--sim",
                    "--zenoh-config", "/etc/z.json5"])
-    assert (s.name, s.controller.period, s.serial.port) == ("r2", 0.2, "/dev/x")
+    assert (s.name, s.controller.period, s.serial.port) == ("r2", 0.02, "/dev/x")
     assert s.zenoh.listen == ("tcp/127.0.0.1:9000", "tcp/127.0.0.1:9001")
     assert s.zenoh.connect == ("tcp/127.0.0.1:7000",)
     assert s.zenoh.config_file == "/etc/z.json5"
@@ -245,7 +245,9 @@ def test_serial_ranges_are_the_protocols(tmp_path: Path, field: str, value: int,
     settings = {"telemetry_period_ms": wire.DEFAULT_TELEMETRY_PERIOD_MS,
                 "watchdog_ms": wire.DEFAULT_WATCHDOG_MS, field: value}
     assert (wire.configure_problem(wire.Configure(**settings)) is None) is ok
-    cfg = _write(tmp_path, f"[serial]\n{field} = {value}\n")
+    # a fast loop and a long telemetry timeout, so that both ends fit the periods (below)
+    cfg = _write(tmp_path, f"[controller]\nperiod = 0.02\ntelemetry_timeout = 2.0\n"
+                           f"[serial]\n{field} = {value}\n")
     if ok:
         assert getattr(load_settings(cfg).serial, field) == value
         return
@@ -256,3 +258,33 @@ def test_serial_ranges_are_the_protocols(tmp_path: Path, field: str, value: int,
 def test_serial_defaults_are_the_firmwares() -> None:
     assert Settings().serial.telemetry_period_ms == wire.DEFAULT_TELEMETRY_PERIOD_MS
     assert Settings().serial.watchdog_ms == wire.DEFAULT_WATCHDOG_MS
+
+
+@pytest.mark.parametrize(("text", "flags", "expected"), [
+    ("", ["--period", "0.2"], r"serial\.watchdog_ms \(300 ms\) must be at least two control "
+     r"periods \(400 ms at controller\.period = 0\.2 s\).*\(from --period\)"),
+    ("[serial]\nwatchdog_ms = 60\n", [], r"serial\.watchdog_ms \(60 ms\) must be at least two"),
+    ("[serial]\ntelemetry_period_ms = 400\n", [],
+     r"controller\.telemetry_timeout \(0\.3 s\) must be at least two telemetry intervals "
+     r"\(0\.8 s"),
+    ("[controller]\nperiod = 0.2\n[serial]\nwatchdog_ms = 400\n", [],
+     r"controller\.telemetry_timeout \(0\.3 s\).*\(0\.4 s"),
+])
+def test_timeouts_must_span_two_periods(tmp_path: Path, text: str, flags: list[str],
+                                        expected: str,
+                                        capsys: pytest.CaptureFixture[str]) -> None:
+    """A watchdog shorter than two control periods stopped the motors between commands (0.8 s
+    of 2 s at PWM 0 with the firmware judged "applying"); a telemetry timeout shorter than two
+    telemetry intervals dropped the link between samples and lost the travel between them."""
+    cfg = _write(tmp_path, text)
+    assert main(["--config", str(cfg), *flags]) == 2
+    err = capsys.readouterr().err
+    assert re.search(expected, err), err
+    assert "Value error" not in err and "(top level)" not in err
+
+
+def test_timeouts_at_two_periods_are_accepted(tmp_path: Path) -> None:
+    cfg = _write(tmp_path, "[controller]\nperiod = 0.2\ntelemetry_timeout = 0.4\n"
+                           "[serial]\nwatchdog_ms = 400\n")
+    s = load_settings(cfg)
+    assert (s.controller.period, s.serial.watchdog_ms) == (0.2, 400)
