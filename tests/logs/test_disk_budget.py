@@ -59,6 +59,26 @@ def test_enforce_deletes_oldest_first_never_others(tmp_path: Path) -> None:
     assert enforce(tmp_path, Budget(1, 0), keep_prefixes=("robotd-20200103",)).deleted == ()
 
 
+def test_links_under_log_names_are_neither_counted_nor_followed(tmp_path: Path) -> None:
+    """A symlink loop under a log's name had turned logging off for good (stat raised), and a
+    link to a big file elsewhere counted towards the total and got real logs deleted."""
+    outside = tmp_path / "elsewhere"
+    outside.mkdir()
+    big = outside / "big.bin"
+    big.write_bytes(b"z" * 500_000)
+    logs_dir = tmp_path / "logs"
+    logs_dir.mkdir()
+    kept = old_log(logs_dir, "20200102T000000Z", 100_000)
+    (logs_dir / "robotd-20200101T000000Z.mcap").symlink_to(big)
+    loop = logs_dir / "robotd-20200103T000000Z.mcap"
+    loop.symlink_to(loop.name)
+    (logs_dir / "robotd-20200104T000000Z.mcap.active").symlink_to(big)
+    usage = enforce(logs_dir, Budget(200_000, 0))
+    assert usage.deleted == () and kept.exists() and big.exists()
+    assert usage.total_bytes == kept.stat().st_size
+    assert finished_logs(logs_dir) == [kept]
+
+
 def test_budget_full_disk_and_recovery_without_stopping_control(
     tmp_path: Path, small_disk: Path
 ) -> None:

@@ -4,7 +4,8 @@ Two limits (``[log] max_total_bytes`` and ``min_free_bytes``): the daemon's logs
 at most ``max_total_bytes``, and the file system keeps at least ``min_free_bytes`` free. When
 either is crossed, finished ``robotd-*.mcap`` files go, oldest first (by the UTC time in their
 name), until both hold again or none is left. The file being written is never deleted (it
-counts towards the total); nor is anything else in the directory, nor a file being salvaged.
+counts towards the total); nor is anything else in the directory (a symlink under a log's
+name included: it is neither counted nor followed), nor a file being salvaged.
 Only the writer thread of :class:`robotd.logs.sink.McapLogSink` calls this.
 """
 
@@ -13,6 +14,7 @@ from __future__ import annotations
 import os
 import re
 import shutil
+import stat
 from collections.abc import Callable, Collection
 from pathlib import Path
 from typing import NamedTuple
@@ -49,15 +51,20 @@ def _age(path: Path) -> tuple[str, int, str]:
 
 
 def finished_logs(directory: Path) -> list[Path]:
-    """The daemon's finished log files in `directory`, oldest first."""
-    return sorted((p for p in directory.glob("robotd-*.mcap") if _NAME.match(p.name)), key=_age)
+    """The daemon's finished log files in `directory`, oldest first: regular files only (a
+    symlink under a log's name is not ours to count or delete)."""
+    return sorted((p for p in directory.glob("robotd-*.mcap")
+                   if _NAME.match(p.name) and _size(p) is not None), key=_age)
 
 
-def _size(path: Path) -> int:
+def _size(path: Path) -> int | None:
+    """The size of a regular file, not followed through a link; None for anything else or a
+    file that cannot be looked at (gone, a symlink loop, no permission)."""
     try:
-        return path.stat().st_size
-    except FileNotFoundError:
-        return 0
+        st = os.lstat(path)
+    except OSError:
+        return None
+    return st.st_size if stat.S_ISREG(st.st_mode) else None
 
 
 def enforce(directory: Path, budget: Budget, *, keep_prefixes: Collection[str] = (),
@@ -67,8 +74,8 @@ def enforce(directory: Path, budget: Budget, *, keep_prefixes: Collection[str] =
     listing the directory or reading its free space goes up; a file that cannot be deleted
     is skipped."""
     files = finished_logs(directory)
-    sizes = {p: _size(p) for p in files}
-    active = sum(_size(p) for p in directory.glob(f"robotd-*{ACTIVE_SUFFIX}"))
+    sizes = {p: _size(p) or 0 for p in files}
+    active = sum(_size(p) or 0 for p in directory.glob(f"robotd-*{ACTIVE_SUFFIX}"))
     total = active + sum(sizes.values())
     free = shutil.disk_usage(directory).free
     deleted: list[tuple[Path, int]] = []
