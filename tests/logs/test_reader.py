@@ -3,14 +3,15 @@ named, never raised as something else; robotctl plot over the files of a run."""
 
 from __future__ import annotations
 
+import os
 import shutil
 from pathlib import Path
 
 import pytest
-from mcap.writer import Writer
+from mcap.writer import CompressionType, Writer
 
 from robotctl.cli import main
-from robotd.logs import STATE_TOPIC
+from robotd.logs import STATE_TOPIC, reader
 from robotd.logs.reader import LogError, iter_messages, iter_records, iter_run, open_log, open_run
 
 from .synthetic import T0_NS, controller_metadata, controller_run, write_run
@@ -95,6 +96,7 @@ def records_file(path: Path, data: bytes) -> Path:
     (b'{"x": ', "not valid JSON"),
     (b"\xff\xfe\x00", "not valid JSON"),
     (b"[1, 2]", "not a JSON object but list"),
+    (b"[" * 100_000, "nested too deeply"),  # was a RecursionError
 ])
 def test_a_record_that_does_not_parse_is_named(tmp_path: Path, data: bytes, reason: str) -> None:
     path = records_file(tmp_path / "bad.mcap", data)
@@ -129,3 +131,41 @@ def test_plot_of_a_record_that_does_not_parse(
     err = capsys.readouterr().err
     assert f"robotctl: {path}: /odom at " in err and "not valid JSON" in err
     assert "Traceback" not in err
+
+
+def test_a_changed_byte_in_a_chunk_is_caught_by_its_crc(tmp_path: Path) -> None:
+    """Uncompressed (or a zstd flip that still decodes), a changed byte gave other data and
+    no error: `recompute` of such a file said "every output reproduced exactly"."""
+    path = tmp_path / "flipped.mcap"
+    with path.open("wb") as f:
+        w = Writer(f, compression=CompressionType.NONE)
+        w.start()
+        ch = w.register_channel("/odom", "json", w.register_schema("x", "jsonschema", b"{}"))
+        w.add_message(ch, T0_NS, b'{"x": 1, "y": 0, "theta": 0}', T0_NS, 1)
+        w.finish()
+    data = path.read_bytes()
+    assert data.count(b'"x": 1') == 1
+    path.write_bytes(data.replace(b'"x": 1', b'"x": 7'))
+    with pytest.raises(LogError, match="CRC"):
+        list(iter_messages(open_log(path)))
+
+
+def test_a_chunk_larger_than_a_log_holds_is_refused_before_it_is_read(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A 33 KB file declaring a huge chunk had been expanded in memory whole (2.1 GB)."""
+    path = records_file(tmp_path / "big.mcap", b'{"x": 2}')
+    monkeypatch.setattr(reader, "MAX_CHUNK_BYTES", 10)
+    with pytest.raises(LogError, match=r"declares \d+ bytes uncompressed, over the 0 MiB"):
+        open_log(path)
+
+
+def test_a_file_that_cannot_be_looked_at_is_named(tmp_path: Path) -> None:
+    loop = tmp_path / "loop.mcap"
+    loop.symlink_to(loop.name)
+    with pytest.raises(LogError, match=r"loop\.mcap: cannot read: Too many levels"):
+        open_log(loop)
+    fifo = tmp_path / "fifo.mcap"
+    os.mkfifo(fifo)
+    with pytest.raises(LogError, match="not a regular file"):
+        open_log(fifo)

@@ -249,6 +249,36 @@ def test_a_record_that_does_not_parse_fails_clearly(
     assert "Traceback" not in out + err
 
 
+@pytest.mark.parametrize(("field", "value"), [
+    ("commands", [5]), ("commands", "ab"), ("now", 10**400), ("telemetry", [1, 2]),
+], ids=["commands-of-ints", "commands-a-string", "now-401-digits", "telemetry-a-list"])
+def test_a_tick_input_of_the_wrong_shape_fails_clearly(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path, field: str, value: Any
+) -> None:
+    """Well-formed JSON, hostile values: an AttributeError or OverflowError came out as a
+    traceback."""
+    def edit(r: Record) -> Record:
+        if r[0] == "/control/input" and r[1]["tick"] == 4:
+            return r[0], {**r[1], field: value}, r[2]
+        return r
+
+    path = raw_file(tmp_path / "shape.mcap", edited(controller_run(10), edit))
+    rc, out, err = run(capsys, "recompute", str(path))
+    assert rc == 1, out
+    assert "not a TickInput" in err and "(sequence 4)" in err
+    assert "Traceback" not in out + err
+
+
+def test_a_file_with_nothing_to_compare_is_no_verification(tmp_path: Path) -> None:
+    """Inputs and state but no /odom or /wheels: it had said "every output reproduced
+    exactly", having compared nothing."""
+    records = [r for r in controller_run(10) if r[0] in (STATE_TOPIC, "/control/input")]
+    path = raw_file(tmp_path / "inputs.mcap", edited(records, lambda r: r))
+    report = recompute_file(path)
+    assert report.ticks == 10 and not report.ok
+    assert "no logged output (/wheels, /odom, /serial/motor) to compare" in str(report.error)
+
+
 def test_one_bad_file_fails_the_command_and_the_others_are_reported(
     capsys: pytest.CaptureFixture[str], rotated: list[Path], tmp_path: Path
 ) -> None:

@@ -9,6 +9,7 @@ what it could not read in ``Run.damaged``.
 from __future__ import annotations
 
 import json
+import stat
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
@@ -29,12 +30,16 @@ def iso(ns: int) -> str:
 
 def check_file(path: Path, *, finished: bool = True) -> int:
     """Raise LogError unless `path` looks like an MCAP file (finished, if asked). -> size"""
-    if not path.exists():
-        raise LogError(f"{path}: no such file")
-    if not path.is_file():
+    try:
+        st = path.stat()
+    except FileNotFoundError:
+        raise LogError(f"{path}: no such file") from None
+    except OSError as exc:  # a symlink loop, a directory without search permission
+        raise LogError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    if not stat.S_ISREG(st.st_mode):
         raise LogError(f"{path}: not a regular file")
     try:
-        size = path.stat().st_size
+        size = st.st_size
         with path.open("rb") as f:
             head = f.read(len(MCAP_MAGIC))
             tail = b""
@@ -93,6 +98,22 @@ class LogFile:
         return counts
 
 
+MAX_CHUNK_BYTES = 64 * 2**20
+"""The largest uncompressed chunk a log may declare: robotd writes chunks of at most 4 MiB
+(``robotd.logs.mcapfile.CHUNK_SIZE_CAP``); a larger one is damage or a decompression bomb,
+which would be expanded in memory whole."""
+
+
+def _check_chunk_sizes(path: Path, indexes: Iterable[Any]) -> None:
+    for index in indexes:
+        if index.uncompressed_size > MAX_CHUNK_BYTES:
+            raise LogError(
+                f"{path}: a chunk at byte {index.chunk_start_offset} declares "
+                f"{index.uncompressed_size} bytes uncompressed, over the "
+                f"{MAX_CHUNK_BYTES // 2**20} MiB a log's chunk may hold (damaged, or not a "
+                "robotd log)")
+
+
 def open_log(path: Path | str) -> LogFile:
     """Check and open a finished MCAP file: header, summary, metadata."""
     from mcap.reader import make_reader
@@ -101,11 +122,12 @@ def open_log(path: Path | str) -> LogFile:
     size = check_file(path)
     try:
         with path.open("rb") as f:
-            reader = make_reader(f)
+            reader = make_reader(f, validate_crcs=True)
             header = reader.get_header()
             summary = reader.get_summary()
             if summary is None:
                 raise LogError(f"{path}: MCAP file without a summary section (no index)")
+            _check_chunk_sizes(path, summary.chunk_indexes)
             metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
     except LogError:
         raise
@@ -173,6 +195,8 @@ class Message:
             return json.loads(self.data)
         except ValueError as exc:  # also bad UTF-8
             raise LogError(f"{self.where()}: not valid JSON: {exc}") from None
+        except RecursionError:
+            raise LogError(f"{self.where()}: JSON nested too deeply to read") from None
 
     def record(self) -> dict[str, Any]:
         """The payload, which must be a JSON object."""
@@ -192,7 +216,7 @@ def iter_messages(
     wanted = None if topics is None else list(topics)
     try:
         with log.path.open("rb") as f:
-            reader = make_reader(f)
+            reader = make_reader(f, validate_crcs=True)
             for _schema, channel, message in reader.iter_messages(
                 topics=wanted, log_time_order=log_time_order
             ):

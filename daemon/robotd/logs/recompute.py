@@ -146,9 +146,15 @@ def _restore(m: Message) -> tuple[Any, int]:
     try:
         params = ControllerParams.model_validate(value.get("params"))
         return Controller.restore(params, state), tick
-    except (KeyError, TypeError, ValueError) as exc:  # ValidationError is a ValueError
+    except _MALFORMED as exc:
         raise LogError(f"{m.where()}: not a controller state: {type(exc).__name__}: {exc}") \
             from None
+
+
+_MALFORMED = (KeyError, TypeError, ValueError, AttributeError, ArithmeticError, RecursionError)
+"""What reading a hostile record into the controller's values can raise (ValidationError is a
+ValueError; a 401-digit integer an OverflowError; a list where a dict belongs an
+AttributeError): each is the record's fault, named as such."""
 
 
 def _compare(topic: str, payload: dict[str, Any], out: Any, tick: int, log_time_ns: int) \
@@ -207,7 +213,7 @@ def recompute(log: LogFile) -> RecomputeReport:
                     return report
                 try:
                     inp = TickInput.from_dict(value)
-                except (KeyError, TypeError, ValueError) as exc:
+                except _MALFORMED as exc:
                     raise LogError(f"{m.where()}: not a TickInput: {type(exc).__name__}: {exc}") \
                         from None
                 out = controller.tick(inp)
@@ -234,6 +240,9 @@ def recompute(log: LogFile) -> RecomputeReport:
         )
     elif report.ticks == 0:
         report.error = f"{log.path}: no {INPUT} records after the state: nothing to recompute"
+    elif not any(report.compared.values()):
+        report.error = (f"{log.path}: {report.ticks} ticks recomputed but no logged output "
+                        f"({', '.join(COMPARED[1:])}) to compare them with: nothing verified")
     return report
 
 
