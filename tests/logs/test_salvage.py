@@ -6,6 +6,7 @@ import json
 import os
 import shutil
 import signal
+import struct
 import subprocess
 import sys
 import textwrap
@@ -16,7 +17,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from mcap.reader import make_reader
 
-from robotd.logs import ACTIVE_SUFFIX
+from robotd.logs import ACTIVE_SUFFIX, DAMAGED_SUFFIX, MCAP_MAGIC
 from robotd.logs.salvage import salvage
 from robotd.logs.sink import McapLogSink
 
@@ -231,3 +232,79 @@ def test_sigkill_keeps_everything_flushed(tmp_path: Path) -> None:
     assert_prefix_of(read_all(report.output), all_logged)
     assert events.kinds() == ["log_salvaged"]
     assert logged >= flushed > 0
+
+
+def _records_at(data: bytes) -> list[tuple[int, int, int]]:
+    """(offset, opcode, length) of each top-level record of an MCAP file's bytes."""
+    out, pos = [], len(MCAP_MAGIC)
+    while pos + 9 <= len(data):
+        opcode, length = struct.unpack_from("<BQ", data, pos)
+        out.append((pos, opcode, length))
+        pos += 9 + length
+    return out
+
+
+def _damaged_variants(data: bytes) -> dict[str, bytes]:
+    chunks = [(at, n) for at, op, n in _records_at(data) if op == 0x06]
+    assert len(chunks) >= 4
+    second, _ = chunks[1]
+    crc_field = second + 9 + 8 + 8 + 8  # start, end, uncompressed size, then the crc
+    (name_len,) = struct.unpack_from("<I", data, crc_field + 4)
+    records_length = crc_field + 4 + 4 + name_len
+    flip_crc = bytearray(data)
+    flip_crc[crc_field] ^= 0x01
+    overrun = bytearray(data)
+    struct.pack_into("<Q", overrun, records_length,
+                     struct.unpack_from("<Q", data, records_length)[0] + 10_000)
+    bad_header = bytearray(data)
+    bad_header[len(MCAP_MAGIC) + 9] ^= 0xFF  # inside the Header record's profile length
+    return {"crc": bytes(flip_crc), "overrun": bytes(overrun), "header": bytes(bad_header)}
+
+
+def test_damage_before_the_torn_end_keeps_the_source(tmp_path: Path) -> None:
+    """A bad chunk mid-file ends the salvage there: the chunks after it were deleted with the
+    source, and a chunk whose records length overran it was read as if whole ("0 torn bytes
+    dropped", no error). Now each is damage: reported, and the source kept as .damaged."""
+    data, logged = _reference_file(tmp_path)
+    for case, damaged in _damaged_variants(data).items():
+        report, messages = _salvage_bytes(tmp_path, damaged)
+        assert report.damaged, case
+        assert report.error and "at byte" in report.error, (case, report.error)
+        assert_prefix_of(messages, logged)
+        assert len(messages) < len(logged), case
+        directory = tmp_path / case
+        directory.mkdir()
+        leftover = directory / f"robotd-20200101T000000Z{ACTIVE_SUFFIX}"
+        leftover.write_bytes(damaged)
+        events = Events()
+        sink = make_sink(directory, on_event=events)
+        (started,) = sink.start()
+        sink.close()
+        kept = directory / f"robotd-20200101T000000Z{DAMAGED_SUFFIX}"
+        assert started.damaged and kept.read_bytes() == damaged and not leftover.exists()
+        assert events.kinds() == ["log_salvaged"] and "kept as" in events.got[0][1]
+    report, _ = _salvage_bytes(tmp_path, data[: len(data) - 100])  # a torn end is no damage
+    assert not report.damaged
+
+
+def test_a_fifo_or_a_live_file_is_not_salvaged(tmp_path: Path) -> None:
+    fifo = tmp_path / f"robotd-20200101T000000Z{ACTIVE_SUFFIX}"
+    os.mkfifo(fifo)
+    assert salvage(fifo).error == "not a regular file"  # it had hung in open()
+    fifo.unlink()
+    live_dir = tmp_path / "shared"
+    writing = make_sink(live_dir)
+    writing.start()
+    writing.log("/odom", {"x": 1}, T0_NS)
+    wait_for(lambda: writing.status()["written"] == 1, "the first record written")
+    live = next(live_dir.glob(f"*{ACTIVE_SUFFIX}"))
+    events = Events()
+    second = make_sink(live_dir, on_event=events)  # another robotd on the same directory
+    (report,) = second.start()
+    second.close()
+    assert report.output is None and "another process" in str(report.error)
+    assert live.exists() and events.kinds() == ["log_salvage_failed"]
+    writing.log("/odom", {"x": 2}, T0_NS + 1)
+    writing.close()
+    finished = live.with_name(live.name[: -len(ACTIVE_SUFFIX)] + ".mcap")
+    assert [p for _t, _lt, _s, _c, p in read_all(finished)] == [{"x": 1}, {"x": 2}]

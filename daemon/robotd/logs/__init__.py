@@ -7,6 +7,8 @@ See docs/logs.md for the file layout and the tools built on these modules.
 
 ACTIVE_SUFFIX = ".mcap.active"
 """A file being written; renamed to ``.mcap`` when finished."""
+DAMAGED_SUFFIX = ".mcap.damaged"
+"""A leftover whose salvage stopped at damage, not at its torn end: kept as it was."""
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 """What an MCAP file starts with, and a finished one ends with."""
 METADATA_NAME = "robotd"

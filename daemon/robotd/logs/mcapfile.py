@@ -7,6 +7,7 @@ every OSError goes up to it (it turns logging off).
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import itertools
 import json
 import os
@@ -74,6 +75,9 @@ class OpenFile:
         self._fsync = fsync
         self.profile = profile
         self.stream = self.active.open("xb")
+        # Held while the file is written (the descriptor's, released when it closes): salvage
+        # skips a locked .active, another robotd's live file in a shared directory.
+        fcntl.flock(self.stream.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
         try:
             indexes = IndexType.CHUNK | IndexType.ATTACHMENT | IndexType.METADATA
             self.writer = Writer(

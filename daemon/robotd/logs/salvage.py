@@ -8,10 +8,13 @@ the summary an unfinished file lacks; a torn or corrupt tail ends the reading, i
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import itertools
 import os
+import stat
 import struct
-from dataclasses import dataclass, field
+from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
@@ -37,6 +40,9 @@ class SalvageReport:
     error: str | None = None  # why reading stopped early, or why nothing was written
     first_time_ns: int | None = None
     last_time_ns: int | None = None
+    damaged: bool = False
+    """Reading stopped before the torn end, at damage (a bad CRC, a record that overruns its
+    length, an unknown record): the bytes after it may hold more, so the source is kept."""
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -47,6 +53,7 @@ class SalvageReport:
             "bytes_read": self.bytes_read,
             "bytes_dropped": self.bytes_dropped,
             "error": self.error,
+            "damaged": self.damaged,
             "first_time_ns": self.first_time_ns,
             "last_time_ns": self.last_time_ns,
         }
@@ -75,72 +82,95 @@ file this sink wrote, one is a corrupted header (a chunk's opcode flipped), and 
 would drop that chunk silently and keep what follows: not a prefix of what was logged."""
 
 
-def _framing_end(raw: IO[bytes], size: int) -> tuple[int, str | None]:
-    """Where the well-framed records end (known opcodes, whole lengths), and why if early."""
+IN_USE = "being written by another process (it holds the file's lock)"
+
+MAX_CHUNK_BYTES = 64 * 2**20
+"""The largest uncompressed chunk salvage expands (robotd writes at most 4 MiB): a larger
+declared size is damage, or a bomb that would be expanded in memory whole."""
+
+
+def _framing(raw: IO[bytes], size: int) -> tuple[set[int], int, str | None]:
+    """The ends of the well-framed records (known opcodes, whole lengths), where they stop,
+    and why if that is before the torn end."""
+    ends: set[int] = set()
     pos = len(MCAP_MAGIC)
     while pos + _RECORD_HEADER.size <= size:
         raw.seek(pos)
         opcode, length = _RECORD_HEADER.unpack(raw.read(_RECORD_HEADER.size))
         if opcode not in _KNOWN_OPCODES:
-            return pos, f"unknown record opcode 0x{opcode:02x} at byte {pos}"
+            return ends, pos, f"unknown record opcode 0x{opcode:02x} at byte {pos}"
         end = pos + _RECORD_HEADER.size + length
         if end > size:
             break
         pos = end
+        ends.add(pos)
         if opcode == 0x02:  # Footer: the closing magic follows
-            return min(size, pos + len(MCAP_MAGIC)), None
-    return pos, None
+            return ends, min(size, pos + len(MCAP_MAGIC)), None
+    return ends, pos, None
+
+
+Record = Schema | Channel | Message | Metadata | Attachment
 
 
 @dataclass
-class _Salvaged:
-    records: list[Schema | Channel | Message | Metadata | Attachment] = field(default_factory=list)
+class _Reading:
+    """The state of one pass over a source; :meth:`records` yields as it reads."""
+
+    raw: IO[bytes]
+    size: int
     chunks: int = 0
     good_bytes: int = 0
     error: str | None = None
-    profile: str = ""
-    """The header's profile ("ros2" for the ros2 log profile), kept by the rewrite."""
+    damaged: bool = False
 
-
-def _read_whole_records(path: Path) -> _Salvaged:
-    """Every record up to the last whole (CRC-checked) chunk or record; never raises on a
-    torn or corrupt tail, it stops there and says why."""
-    out = _Salvaged()
-    size = path.stat().st_size
-    with path.open("rb") as raw:
-        head = raw.read(len(MCAP_MAGIC))
-        if head != MCAP_MAGIC:
-            out.error = "not an MCAP file (bad magic)" if head else "empty file"
-            return out
-        limit, framing_error = _framing_end(raw, size)
-        raw.seek(0)
-        counting = _CountingReader(raw, limit)
+    def records(self) -> Iterator[Record | Header]:
+        """Every record up to the last whole (CRC-checked) chunk or record, one at a time (a
+        killed 256 MiB file is never held in memory); never raises on a torn or damaged
+        file: it stops there and says why."""
+        try:
+            ends, limit, framing_error = _framing(self.raw, self.size)
+        except OSError as exc:  # the disk, not the file: kept, and said
+            self.damaged, self.error = True, f"cannot read: {exc.strerror or exc}"
+            return
+        self.raw.seek(0)
+        counting = _CountingReader(self.raw, limit)
         reader = StreamReader(counting, emit_chunks=True, record_size_limit=2**31)  # type: ignore[arg-type]
         try:
             for record in reader.records:
+                if counting.position not in ends:
+                    # A length inside the record (a chunk's records length) ran past the end
+                    # its own header gave: whatever was read is not what was written.
+                    raise _Damage(f"a record ending at byte {counting.position} overruns "
+                                  "its declared length")
                 if isinstance(record, Chunk):
+                    if record.uncompressed_size > MAX_CHUNK_BYTES:
+                        raise _Damage(f"a chunk declares {record.uncompressed_size} bytes "
+                                      f"uncompressed, over {MAX_CHUNK_BYTES // 2**20} MiB")
                     inner = breakup_chunk(record, validate_crc=True)
-                    kept = Schema | Channel | Message
-                    out.records.extend(r for r in inner if isinstance(r, kept))
-                    out.chunks += 1
-                elif isinstance(record, Schema | Channel | Message | Metadata | Attachment):
-                    out.records.append(record)
-                elif isinstance(record, Header):
-                    out.profile = record.profile
-                out.good_bytes = counting.position
+                    self.chunks += 1
+                    yield from (r for r in inner if isinstance(r, Schema | Channel | Message))
+                elif isinstance(record, Record | Header):
+                    yield record
+                self.good_bytes = counting.position
         except Exception as exc:  # a torn tail shows up as any parse error
-            if out.good_bytes < size:
-                where = f"at byte {out.good_bytes} of {size}"
-                out.error = (
-                    f"torn record {where}"
-                    if isinstance(exc, EndOfFile | struct.error)
+            at_tail = self.good_bytes == limit and isinstance(exc, EndOfFile | struct.error)
+            if not at_tail:
+                where = f"at byte {self.good_bytes} of {self.size}"
+                self.damaged = True
+                self.error = (
+                    f"torn record {where}" if isinstance(exc, EndOfFile | struct.error)
+                    else f"damaged record {where}: {exc}" if isinstance(exc, _Damage)
                     else f"unreadable record {where}: {type(exc).__name__}: {exc}"
                 )
         else:
-            out.good_bytes = counting.position
-        if framing_error is not None and out.error is None:
-            out.error = framing_error
-    return out
+            self.good_bytes = counting.position
+        if framing_error is not None and self.error is None:
+            self.damaged = True
+            self.error = framing_error
+
+
+class _Damage(Exception):
+    """What was read is not what was written (found by a check of our own)."""
 
 
 def _recovered_path(source: Path) -> Path:
@@ -161,75 +191,106 @@ def _recovered_path(source: Path) -> Path:
 
 
 def salvage(path: Path | str, output: Path | str | None = None) -> SalvageReport:
-    """Rewrite the readable part of an unfinished MCAP file into a finished, indexed one.
+    """Rewrite the readable part of an unfinished MCAP file into a finished, indexed one,
+    record by record as they are read.
 
     Output: ``<name>.mcap`` for ``<name>.mcap.active`` when free, else
     ``<name>.recovered.mcap``. The source is left in place (the sink removes its .active
-    itself once the rewrite succeeded). Never raises for bad input: see ``report.error``.
+    itself once the rewrite succeeded, and keeps it if ``report.damaged``). Never raises for
+    bad input: see ``report.error``.
     """
     source = Path(path)
     try:
-        size = source.stat().st_size
-        found = _read_whole_records(source)
+        # Not blocking: a FIFO under a leftover's name would hang the open.
+        raw = os.fdopen(os.open(source, os.O_RDONLY | os.O_NONBLOCK), "rb")
     except OSError as exc:
         return SalvageReport(source, None, 0, 0, 0, 0, f"cannot read: {exc.strerror or exc}")
-    if not found.records and found.error in ("empty file", "not an MCAP file (bad magic)"):
-        return SalvageReport(source, None, 0, 0, 0, size, found.error)
-    target = Path(output) if output is not None else _recovered_path(source)
-    messages, first, last = 0, None, None
-    try:
-        with target.open("wb") as stream:
-            writer = Writer(stream, compression=CompressionType.ZSTD)
-            writer.start(profile=found.profile, library=f"robotd/{__version__} salvage")
-            schema_ids: dict[int, int] = {}
-            channel_ids: dict[int, int] = {}
-            for record in found.records:
-                if isinstance(record, Schema) and record.id not in schema_ids:
-                    schema_ids[record.id] = writer.register_schema(
-                        record.name, record.encoding, record.data
-                    )
-                elif isinstance(record, Channel) and record.id not in channel_ids:
-                    channel_ids[record.id] = writer.register_channel(
-                        record.topic,
-                        record.message_encoding,
-                        schema_ids.get(record.schema_id, 0),
-                        dict(record.metadata),
-                    )
-                elif isinstance(record, Message) and record.channel_id in channel_ids:
-                    writer.add_message(
-                        channel_ids[record.channel_id],
-                        log_time=record.log_time,
-                        data=record.data,
-                        publish_time=record.publish_time,
-                        sequence=record.sequence,
-                    )
-                    messages += 1
-                    first = record.log_time if first is None else min(first, record.log_time)
-                    last = record.log_time if last is None else max(last, record.log_time)
-                elif isinstance(record, Metadata):
-                    writer.add_metadata(record.name, dict(record.metadata))
-                elif isinstance(record, Attachment):
-                    writer.add_attachment(
-                        record.create_time, record.log_time, record.name, record.media_type,
-                        record.data,
-                    )
-            writer.add_metadata("robotd.salvage", {
-                "source": source.name,
-                "messages": str(messages),
-                "bytes_dropped": str(size - found.good_bytes),
-                "stopped_because": found.error or "",
-            })
-            writer.finish()
-            stream.flush()
-            os.fsync(stream.fileno())
-    except OSError as exc:
-        with contextlib.suppress(OSError):
-            target.unlink()
-        return SalvageReport(
-            source, None, 0, found.chunks, found.good_bytes, size - found.good_bytes,
-            f"cannot write {target}: {exc.strerror or exc}",
-        )
+    with raw:
+        try:
+            st = os.fstat(raw.fileno())
+            if not stat.S_ISREG(st.st_mode):
+                return SalvageReport(source, None, 0, 0, 0, 0, "not a regular file")
+            # Its writer holds this lock while it writes (robotd.logs.mcapfile.OpenFile): a
+            # live file of another robotd sharing the directory is not a leftover.
+            try:
+                fcntl.flock(raw.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                return SalvageReport(source, None, 0, 0, 0, 0, IN_USE)
+            size = st.st_size
+            head = raw.read(len(MCAP_MAGIC))
+        except OSError as exc:
+            return SalvageReport(source, None, 0, 0, 0, 0, f"cannot read: {exc.strerror or exc}")
+        if head != MCAP_MAGIC:
+            error = "not an MCAP file (bad magic)" if head else "empty file"
+            return SalvageReport(source, None, 0, 0, 0, size, error)
+        target = Path(output) if output is not None else _recovered_path(source)
+        reading = _Reading(raw, size)
+        try:
+            with target.open("wb") as stream:
+                messages, first, last = _rewrite(reading, stream, source.name)
+        except OSError as exc:
+            with contextlib.suppress(OSError):
+                target.unlink()
+            return SalvageReport(
+                source, None, 0, reading.chunks, reading.good_bytes, size - reading.good_bytes,
+                f"cannot write {target}: {exc.strerror or exc}",
+            )
     return SalvageReport(
-        source, target, messages, found.chunks, found.good_bytes, size - found.good_bytes,
-        found.error, first, last,
+        source, target, messages, reading.chunks, reading.good_bytes, size - reading.good_bytes,
+        reading.error, first, last, reading.damaged,
     )
+
+
+def _rewrite(reading: _Reading, stream: IO[bytes], source_name: str
+             ) -> tuple[int, int | None, int | None]:
+    """Write what `reading` yields into a finished file on `stream`: (messages, first and
+    last log time)."""
+    records = reading.records()
+    header = next(records, None)
+    writer = Writer(stream, compression=CompressionType.ZSTD)
+    writer.start(profile=header.profile if isinstance(header, Header) else "",
+                 library=f"robotd/{__version__} salvage")
+    schema_ids: dict[int, int] = {}
+    channel_ids: dict[int, int] = {}
+    messages, first, last = 0, None, None
+    for record in itertools.chain(() if isinstance(header, Header | None) else (header,),
+                                  records):
+        if isinstance(record, Schema) and record.id not in schema_ids:
+            schema_ids[record.id] = writer.register_schema(
+                record.name, record.encoding, record.data
+            )
+        elif isinstance(record, Channel) and record.id not in channel_ids:
+            channel_ids[record.id] = writer.register_channel(
+                record.topic,
+                record.message_encoding,
+                schema_ids.get(record.schema_id, 0),
+                dict(record.metadata),
+            )
+        elif isinstance(record, Message) and record.channel_id in channel_ids:
+            writer.add_message(
+                channel_ids[record.channel_id],
+                log_time=record.log_time,
+                data=record.data,
+                publish_time=record.publish_time,
+                sequence=record.sequence,
+            )
+            messages += 1
+            first = record.log_time if first is None else min(first, record.log_time)
+            last = record.log_time if last is None else max(last, record.log_time)
+        elif isinstance(record, Metadata):
+            writer.add_metadata(record.name, dict(record.metadata))
+        elif isinstance(record, Attachment):
+            writer.add_attachment(
+                record.create_time, record.log_time, record.name, record.media_type,
+                record.data,
+            )
+    writer.add_metadata("robotd.salvage", {
+        "source": source_name,
+        "messages": str(messages),
+        "bytes_dropped": str(reading.size - reading.good_bytes),
+        "stopped_because": reading.error or "",
+    })
+    writer.finish()
+    stream.flush()
+    os.fsync(stream.fileno())
+    return messages, first, last

@@ -37,7 +37,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from robotd.foxglove import FOXGLOVE_SCHEMAS
-from robotd.logs import ACTIVE_SUFFIX
+from robotd.logs import ACTIVE_SUFFIX, DAMAGED_SUFFIX
 from robotd.logs.api import FirstRecords, Payload
 from robotd.logs.budget import Budget
 from robotd.logs.mcapfile import JsonSchema, OpenFile, metadata_strings
@@ -249,7 +249,23 @@ class McapLogSink(LogWriter):
         from robotd.logs.salvage import salvage  # its reader (and lz4) only when needed
 
         report = salvage(leftover)
-        if report.output is not None:
+        if report.output is None and not leftover.exists():
+            return report  # finished by its writer meanwhile (another robotd's)
+        if report.output is None:
+            self._event("log_salvage_failed", f"{leftover.name}: {report.error}")
+        elif report.damaged:
+            # Damage before the torn end: what follows it may still be read by other means,
+            # so the bytes are kept, out of the way of the next start's salvage.
+            kept = leftover.with_name(leftover.name[: -len(ACTIVE_SUFFIX)] + DAMAGED_SUFFIX)
+            with contextlib.suppress(OSError):
+                leftover.rename(kept)
+            self._event(
+                "log_salvaged",
+                f"recovered {report.messages} messages from {leftover.name} into "
+                f"{report.output.name}, up to damage ({report.error}); the file is kept as "
+                f"{kept.name}",
+            )
+        else:
             with contextlib.suppress(OSError):
                 leftover.unlink()
             self._event(
@@ -257,8 +273,6 @@ class McapLogSink(LogWriter):
                 f"recovered {report.messages} messages from {leftover.name} into "
                 f"{report.output.name} ({report.bytes_dropped} torn bytes dropped)",
             )
-        else:
-            self._event("log_salvage_failed", f"{leftover.name}: {report.error}")
         return report
 
     def close(self, timeout: float = 10.0) -> None:
