@@ -312,10 +312,11 @@ def cmd_recover(args: argparse.Namespace) -> int:
         span = ""
         if report.first_time_ns is not None and report.last_time_ns is not None:
             span = f", {iso(report.first_time_ns)} .. {iso(report.last_time_ns)}"
-        print(
-            f"recovered {report.messages} messages ({report.chunks} chunks{span}) from {path} "
-            f"into {report.output}; {report.bytes_dropped} torn bytes at the end dropped"
-        )
+        rest = (f"stopped at damage ({report.error}): the {report.bytes_dropped} bytes after "
+                "it are not in it" if report.damaged
+                else f"{report.bytes_dropped} torn bytes at the end dropped")
+        print(f"recovered {report.messages} messages ({report.chunks} chunks{span}) from {path} "
+              f"into {report.output}; {rest}")
     return EXIT_OK
 
 
