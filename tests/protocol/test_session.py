@@ -176,6 +176,21 @@ def test_boot_hello_without_reply_is_accepted_after_the_wait() -> None:
     assert s.up
 
 
+def test_a_boot_hello_just_before_the_deadline_still_gets_its_wait() -> None:
+    """At 4.8 s of a 5 s deadline: the session had given up at 5.0 with "no Hello", holding
+    a compatible one (docs/link.md: or the boot Hello after one more handshake_timeout)."""
+    s = LinkSession("/dev/robot", handshake_timeout=0.5, handshake_deadline=5.0)
+    s.connected(0.0)
+    for k in range(1, 10):
+        s.on_timer(k * 0.5)
+    assert sent(s.on_frame(Frame(0, hello()), 4.8)) == [HelloRequest(PROTOCOL_VERSION)]
+    actions = s.on_timer(5.0)
+    assert "handshake_timeout" not in kinds(actions) and s.state is LinkState.HANDSHAKE
+    assert s.next_deadline == pytest.approx(5.3)
+    s.on_timer(5.3)
+    assert s.up and s.counters.handshake_failures == 0
+
+
 def test_version_mismatch_is_reported_and_never_driven() -> None:
     s = LinkSession("/dev/robot")
     s.connected(0.0)

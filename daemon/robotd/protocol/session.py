@@ -321,6 +321,9 @@ class LinkSession:
                 # A boot Hello may be stale (buffered before a reflash or a reboot): ask once
                 # more and prefer the reply, which proves what answers now.
                 self._confirm_at = now + self.handshake_timeout
+                # A boot Hello near the deadline still gets its wait: the deadline is for no
+                # Hello at all, and one is held.
+                self._give_up_at = max(self._give_up_at, self._confirm_at)
                 return [self._send(HelloRequest(PROTOCOL_VERSION))]
             return self._decide(now)
         if self.state is not LinkState.UP:
