@@ -341,6 +341,25 @@ def test_sequence_gaps_are_counted_and_a_boot_restarts_numbering() -> None:
     assert not of(actions, Rebooted)
 
 
+def test_a_repeated_or_reordered_frame_is_no_gap_and_a_repeat_is_not_judged_twice() -> None:
+    """A repeated seq had counted 255 frames missing, a swap 256; and a repeated tripped
+    sample counted twice toward the firmware verdict, which needs two."""
+    s, dev, _ = up_session()
+    deliver(s, dev, tel(1000), 0.01)
+    seq = dev.seq
+    dev.seq = seq - 1
+    _, repeat = deliver(s, dev, tel(1000), 0.02)  # the same seq again
+    assert not of(repeat, Deliver)
+    assert (s.counters.frames_missing, s.counters.frames_repeated) == (0, 1)
+    dev.seq = seq + 1
+    deliver(s, dev, tel(3000), 0.03)  # one skipped ...
+    dev.seq = seq
+    deliver(s, dev, tel(2000), 0.04)  # ... arrives late: behind, delivered, no gap
+    dev.seq = seq + 2
+    deliver(s, dev, tel(4000), 0.05)
+    assert s.counters.frames_missing == 2 and s.counters.frames_behind == 1
+
+
 def test_motor_seq_and_int16_check() -> None:
     s, _, _ = up_session()
     a = s.motor(100, -100, 0.1)

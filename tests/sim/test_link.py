@@ -113,7 +113,7 @@ def test_receiver_counts_sequence_gaps_and_restarts_on_hello() -> None:
     receive(receiver, b"\x00".join([chunks[0], chunks[3], chunks[4], b""]))
     assert receiver.counters.frames_missing == 2
     device.reboot()  # new Hello, seq restarts at 0: not a gap
-    assert receiver.track(receive(receiver, device.take_output())[0]) is True
+    assert receiver.track(receive(receiver, device.take_output())[0]) == "boot"
     assert receiver.counters.frames_missing == 2
 
 

@@ -53,6 +53,8 @@ class LinkCounters:
     cobs_errors: int = 0
     decode_errors: int = 0  # bad length, unknown type, oversized
     frames_missing: int = 0  # device frames lost, from gaps in its sequence numbers
+    frames_repeated: int = 0  # a frame with the seq of the one before it: dropped, not judged
+    frames_behind: int = 0  # a seq behind the last one (reordered, or a restart): not a gap
     writes: int = 0  # frames written (shell)
     writes_dropped: int = 0  # send_motor while the link was not up
     connects: int = 0  # handshakes that brought the link up

@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+from typing import Literal
+
 from .actions import LinkCounters
 from .framing import Decoder, Frame
 from .messages import Hello, Telemetry, TelemetryBatch
+
+Seen = Literal["boot", "repeat", "new"]
 
 
 class Receiver:
@@ -35,8 +39,10 @@ class Receiver:
         c.decode_errors += errors[2] - other
         return frames
 
-    def track(self, frame: Frame) -> bool:
-        """Count one good frame and the device frames lost before it; True for a boot Hello."""
+    def track(self, frame: Frame) -> Seen:
+        """Count one good frame and the device frames lost before it: ``"boot"`` for a boot
+        Hello, ``"repeat"`` for the seq of the frame before it (to be dropped: judged twice,
+        one tripped sample would count as two), else ``"new"``."""
         c = self.counters
         c.frames += 1
         if isinstance(frame.message, (Telemetry, TelemetryBatch)):
@@ -44,8 +50,17 @@ class Receiver:
         # The boot Hello has seq 0 (spec §3); a reply numbered 0 follows a 255.
         boot = isinstance(frame.message, Hello) and frame.seq == 0 and self._last_seq != 255
         if boot:
-            self._last_seq = None  # a boot restarts the device's numbering
-        elif self._last_seq is not None:
-            c.frames_missing += (frame.seq - self._last_seq - 1) % 256
-        self._last_seq = frame.seq
-        return boot
+            self._last_seq = frame.seq  # a boot restarts the device's numbering
+            return "boot"
+        last, self._last_seq = self._last_seq, frame.seq
+        if last is None:
+            return "new"
+        step = (frame.seq - last) % 256
+        if step == 0:
+            c.frames_repeated += 1
+            return "repeat"
+        if step < 128:  # more than 127 frames lost in a row is a loss, and a new connection
+            c.frames_missing += step - 1
+        else:  # behind: reordered on the way, or the device restarted without a boot Hello
+            c.frames_behind += 1  # (its next frames follow this one: delivered, not dropped)
+        return "new"

@@ -201,7 +201,10 @@ class LinkSession:
 
     def on_frame(self, frame: Frame, now: float) -> list[Action]:
         """One good frame from the device."""
-        boot = self._receiver.track(frame)
+        seen = self._receiver.track(frame)
+        if seen == "repeat":
+            return []
+        boot = seen == "boot"
         msg = frame.message
         if isinstance(msg, Telemetry):
             return self._telemetry(frame, msg, now)
