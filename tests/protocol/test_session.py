@@ -219,6 +219,23 @@ def test_error_version_mismatch_before_the_hello_reply() -> None:
     assert f"version {PROTOCOL_VERSION + 1}" in s.reason
 
 
+def test_a_mismatch_in_the_firmwares_order_keeps_the_versions_in_last_error() -> None:
+    """The firmware sends its Hello, then the Error (as the simulator now does too): the
+    Error's generic text had overwritten the one naming both versions."""
+    device = SimDevice(protocol_version=PROTOCOL_VERSION + 1)
+    device.take_output()
+    device.receive(encode(HelloRequest(PROTOCOL_VERSION), 0))
+    device.advance(0.001)
+    frames = Decoder().feed(device.take_output())
+    assert [type(f.message) for f in frames] == [Hello, Error]
+    s = LinkSession("/dev/robot")
+    s.connected(0.0)
+    for f in frames:
+        s.on_frame(f, 0.01)
+    assert s.state is LinkState.VERSION_MISMATCH
+    assert f"speaks serial protocol version {PROTOCOL_VERSION + 1}" in str(s.last_error)
+
+
 def test_error_version_mismatch_while_up_drops_the_link() -> None:
     s, dev, _ = up_session()
     err = Error(int(MessageType.HELLO_REQUEST), 0, int(ErrorCode.VERSION_MISMATCH))
@@ -227,6 +244,9 @@ def test_error_version_mismatch_while_up_drops_the_link() -> None:
     assert of(actions, StateChanged) == [StateChanged(False, s.reason)]
     assert of(actions, Close)[0].incompatible
     assert s.counters.losses == 1
+    # the Hello held is the one the link went up on, in our version: it names nothing
+    assert s.reason.endswith(f"rejected protocol {PROTOCOL_VERSION}")
+    assert "speaks serial protocol version" not in s.reason
 
 
 def test_reflashed_while_up_is_a_reboot_and_a_mismatch() -> None:

@@ -396,7 +396,8 @@ class LinkSession:
     def _error(self, msg: Error, now: float) -> list[Action]:
         self.counters.device_errors += 1
         detail = describe.rejected(msg)
-        self.last_error = detail
+        if self.state is not LinkState.VERSION_MISMATCH:  # that one's text names the versions
+            self.last_error = detail
         actions: list[Action] = [Report("device_error", detail)]
         actions += self._answer(msg.rejected_type, msg.rejected_seq, None, detail)
         if (
@@ -406,7 +407,10 @@ class LinkSession:
             self._mismatch_error = True  # in the handshake the Hello decides (it names versions)
             if self.state is LinkState.UP:
                 # We went up on a stale Hello; the device disagrees: drop, handshake again.
-                actions += self._incompatible(self._last_hello)
+                # The Hello held is the one we went up on, in our version: it names nothing.
+                hello = self._last_hello
+                stale = hello is None or hello.protocol_version == PROTOCOL_VERSION
+                actions += self._incompatible(None if stale else hello)
         return actions
 
     def _answer(self, type_: int, seq: int, ack: Ack | None, error: str | None) -> list[Action]:

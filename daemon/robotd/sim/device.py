@@ -360,9 +360,9 @@ class SimDevice:
             self._motor_command(seq, message)
         elif isinstance(message, HelloRequest):
             self.flags &= ~TelemetryFlags.JUST_BOOTED
-            if message.protocol_version != self.protocol_version:
-                self._reject(message, seq, ErrorCode.VERSION_MISMATCH)
             self._send(self._hello())  # always: the host learns what the device speaks
+            if message.protocol_version != self.protocol_version:  # after it, as the firmware
+                self._reject(message, seq, ErrorCode.VERSION_MISMATCH)
         elif isinstance(message, Configure):
             if configure_problem(message) is not None:
                 self._reject(message, seq, ErrorCode.BAD_VALUE)
