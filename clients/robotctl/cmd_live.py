@@ -282,6 +282,10 @@ def cmd_goto(args: argparse.Namespace) -> int:
             if not args.wait:
                 return EXIT_OK
             return _wait_goal(args, goal, events, odoms, session)
+        except KeyboardInterrupt:  # in the confirmation too: the goal may already be driving
+            put_json(session, key(args, "stop"), {})
+            print("\ninterrupted: stop sent")
+            return EXIT_FAILED
         finally:
             for sub in subs:
                 sub.undeclare()
@@ -300,31 +304,34 @@ def _wait_goal(
 ) -> int:
     deadline = time.monotonic() + args.timeout
     last_print = 0.0
-    try:
-        while time.monotonic() < deadline:
-            try:
-                event = events.get(timeout=0.1)
-            except queue.Empty:
-                event = None
-            kind = _event_kind(event)
-            if kind == "goal_reached":
-                print(f"\nreached: {json.dumps(event)}")
-                return EXIT_OK
-            if kind == "goal_aborted":
-                print(f"\naborted: {json.dumps(event)}")
-                return EXIT_FAILED
-            odom = None
-            while not odoms.empty():
-                odom = odoms.get_nowait()
-            if odom and time.monotonic() - last_print > 0.5 and not args.json:
-                dist = math.hypot(goal["x"] - odom.get("x", 0.0), goal["y"] - odom.get("y", 0.0))
-                print(f"\r{_fmt_pose(odom)}  distance {dist:.3f} m   ", end="", flush=True)
-                last_print = time.monotonic()
-    except KeyboardInterrupt:
-        put_json(session, key(args, "stop"), {})
-        print("\ninterrupted: stop sent")
-        return EXIT_FAILED
-    print(f"\ntimed out after {args.timeout} s: goal not reached")
+    # Events of other goals come on the same key (the one ours preempted is aborted just
+    # before ours is accepted): ours begins with its goal_accepted, and the first end after
+    # it is ours (a later goal would abort ours first).
+    accepted = f"x={goal['x']!r} y={goal['y']!r} "
+    ours = False
+    while time.monotonic() < deadline:
+        try:
+            event = events.get(timeout=0.1)
+        except queue.Empty:
+            event = None
+        kind = _event_kind(event)
+        if kind == "goal_accepted" and str(event.get("text", "")).startswith(accepted):
+            ours = True
+        elif ours and kind == "goal_reached":
+            print(f"\nreached: {json.dumps(event)}")
+            return EXIT_OK
+        elif ours and kind == "goal_aborted":
+            print(f"\naborted: {json.dumps(event)}")
+            return EXIT_FAILED
+        odom = None
+        while not odoms.empty():
+            odom = odoms.get_nowait()
+        if odom and time.monotonic() - last_print > 0.5 and not args.json:
+            dist = math.hypot(goal["x"] - odom.get("x", 0.0), goal["y"] - odom.get("y", 0.0))
+            print(f"\r{_fmt_pose(odom)}  distance {dist:.3f} m   ", end="", flush=True)
+            last_print = time.monotonic()
+    put_json(session, key(args, "stop"), {})  # not reached in time: it does not drive on
+    print(f"\ntimed out after {args.timeout} s: goal not reached, stop sent")
     return EXIT_FAILED
 
 

@@ -106,6 +106,26 @@ def test_goto_wait_reaches_and_stop_holds(robot: Robot) -> None:
     assert robot.mode() == "stop"
 
 
+def test_goto_wait_takes_only_its_own_goals_end(robot: Robot) -> None:
+    """A goal sent while another ran: the old one's "preempted by a new goal" abort had ended
+    the wait with exit 1, while the new goal drove on and was reached."""
+    start = wait_for(robot.at_rest, timeout=20)
+    far = robot.ctl("goto", str(start["x"] + 3.0), str(start["y"]))
+    assert far.returncode == 0, far.stderr
+    near = robot.ctl("goto", str(start["x"] - 0.2), str(start["y"]), "--wait", "--timeout", "30")
+    assert near.returncode == 0, near.stdout + near.stderr
+    assert "reached" in near.stdout and "preempted" not in near.stdout
+
+
+def test_goto_wait_timeout_stops_the_robot(robot: Robot) -> None:
+    """It had said "goal not reached" and left the goal driving."""
+    start = wait_for(robot.at_rest, timeout=20)
+    proc = robot.ctl("goto", str(start["x"] + 3.0), str(start["y"]), "--wait", "--timeout", "1")
+    assert proc.returncode == 1 and "stop sent" in proc.stdout, proc.stdout + proc.stderr
+    wait_for(lambda: robot.mode() == "stop", timeout=5)
+    wait_for(robot.at_rest, timeout=20)
+
+
 def test_status_is_also_a_queryable(robot: Robot) -> None:
     """`robotctl status` asks for it rather than waiting for the 1 Hz publication."""
     import zenoh
