@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import argparse
 import math
+import re
+
+from robotd.contract import ROBOT_NAME_PATTERN
 
 
 def finite(text: str) -> float:
@@ -36,3 +39,20 @@ def fraction(text: str) -> float:
     if not 0.0 <= value <= 1.0:
         raise argparse.ArgumentTypeError(f"must be a fraction in [0, 1]: {text!r}")
     return value
+
+
+def robot_name(text: str) -> str:
+    """A robot's name as the daemon accepts it: a wildcard (``*``) or a ``/`` would address
+    other robots' keys, or none."""
+    if not re.fullmatch(ROBOT_NAME_PATTERN, text):
+        raise argparse.ArgumentTypeError(
+            f"not a robot name: {text!r} (1-64 of A-Z a-z 0-9 _ -)")
+    return text
+
+
+def bus_key(text: str) -> str:
+    """A key under robot/<name>/: chunks of A-Z a-z 0-9 _ - separated by ``/``."""
+    if not re.fullmatch(r"[A-Za-z0-9_-]+(/[A-Za-z0-9_-]+)*", text):
+        raise argparse.ArgumentTypeError(
+            f"not a bus key: {text!r} (e.g. odom, sim/truth; no wildcards)")
+    return text

@@ -14,6 +14,8 @@ import argparse
 import sys
 from collections.abc import Sequence
 
+from robotctl.argtypes import robot_name
+
 EXIT_OK = 0
 EXIT_FAILED = 1
 EXIT_USAGE = 2
@@ -33,7 +35,8 @@ def build_parser() -> argparse.ArgumentParser:
         prog="robotctl",
         description="Talk to a robotd daemon over Zenoh, and work with its MCAP logs.",
     )
-    parser.add_argument("--name", default="bot", help="robot name (key prefix robot/<name>/)")
+    parser.add_argument("--name", default="bot", type=robot_name,
+                        help="robot name (key prefix robot/<name>/)")
     parser.add_argument(
         "--connect",
         action="append",

@@ -10,7 +10,7 @@ import sys
 import time
 from typing import Any
 
-from robotctl.argtypes import finite, positive
+from robotctl.argtypes import bus_key, finite, positive
 from robotctl.cli import EXIT_FAILED, EXIT_OK, UsageError
 from robotctl.confirm import CONFIRM_TIMEOUT_S, Watch
 from robotctl.session import (
@@ -403,7 +403,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     p = sub.add_parser("echo", help="print live messages of one bus key")
     echoable = ", ".join(k.name for k in KEYS if k.direction in ("in", "out"))
-    p.add_argument("key", help=f"bus key, e.g. {echoable}")
+    p.add_argument("key", type=bus_key, help=f"bus key, e.g. {echoable}")
     p.add_argument("--json", action="store_true", help="one JSON document per line")
     p.add_argument("--count", type=int, default=None, help="stop after N messages")
     p.add_argument("--timeout", type=positive, default=None, help="stop after S seconds")

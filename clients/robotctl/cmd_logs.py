@@ -12,14 +12,16 @@ import argparse
 import functools
 import json
 import math
+import re
 import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from robotctl.argtypes import positive
+from robotctl.argtypes import positive, robot_name
 from robotctl.cli import EXIT_FAILED, EXIT_OK, CommandFailed
+from robotd.contract import ROBOT_NAME_PATTERN
 from robotd.logs.reader import (
     LogError,
     Run,
@@ -123,6 +125,9 @@ def cmd_replay(args: argparse.Namespace) -> int:
             f"{log.path}: no messages on {', '.join(topics or REPLAY_DEFAULT_TOPICS)} to replay"
         )
     name = args.replay_name or log.robot_name or args.name
+    if not re.fullmatch(ROBOT_NAME_PATTERN, name):  # a "*" would publish as every robot
+        raise CommandFailed(f"{log.path}: the robot name in its metadata, {name!r}, is not a "
+                            "robot name; give --as NAME")
     speed = None if args.fast else args.speed
     sent: dict[str, int] = {}
     try:
@@ -359,7 +364,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     pace.add_argument("--speed", type=positive, default=1.0, help="time scale (2 = twice)")
     pace.add_argument("--fast", action="store_true", help="as fast as possible, in order")
     p.add_argument(
-        "--as", "--name", dest="replay_name", default=None, metavar="NAME",
+        "--as", "--name", dest="replay_name", default=None, metavar="NAME", type=robot_name,
         help="publish as robot/NAME/... (default: the name in the file's metadata); "
         "refused when a robot of that name is live",
     )

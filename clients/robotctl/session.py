@@ -48,7 +48,11 @@ def make_config(args: argparse.Namespace) -> zenoh.Config:
         config.insert_json5("mode", '"client"')
         config.insert_json5("scouting/multicast/enabled", "false")
     if args.connect or not args.zenoh_config:
-        config.insert_json5("connect/endpoints", json.dumps(endpoints(args)))
+        try:
+            config.insert_json5("connect/endpoints", json.dumps(endpoints(args)))
+        except Exception as exc:  # zenoh's ZError names the endpoint it could not parse
+            raise Unreachable(f"not a Zenoh endpoint: {', '.join(endpoints(args))}: {exc}") \
+                from exc
     config.insert_json5("connect/timeout_ms", str(CONNECT_TIMEOUT_MS))
     return config
 

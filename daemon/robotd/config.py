@@ -27,6 +27,7 @@ from pydantic import (
     model_validator,
 )
 
+from robotd.contract import ROBOT_NAME_PATTERN
 from robotd.core.params import ControllerParams
 from robotd.link_sections import (
     LogSettings,
@@ -55,10 +56,8 @@ class Settings(BaseModel):
     model_config = _STRICT
     name: str = Field(
         default="bot",
-        min_length=1,
-        max_length=64,
-        pattern=r"^[A-Za-z0-9_-]+$",
-        description="robot name: key prefix robot/<name>/",
+        pattern=ROBOT_NAME_PATTERN,
+        description="robot name: key prefix robot/<name>/ (1-64 of A-Z a-z 0-9 _ -)",
     )
     sim: bool = Field(default=False, description="run against the simulated base (--sim)")
     controller: ControllerParams = ControllerParams()

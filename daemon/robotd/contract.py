@@ -49,6 +49,11 @@ KEYS: tuple[Key, ...] = (
 """Every key once per direction (``status`` is published at 1 Hz and answers queries)."""
 
 
+ROBOT_NAME_PATTERN = r"^[A-Za-z0-9_-]{1,64}$"
+"""A robot's name: one key chunk, no Zenoh wildcard or separator (``*``, ``$``, ``/``, ``?``,
+``#`` would address other robots' keys or none)."""
+
+
 def names(direction: Direction) -> tuple[str, ...]:
     return tuple(k.name for k in KEYS if k.direction == direction)
 

@@ -290,3 +290,15 @@ def test_replay_due_keeps_original_spacing_scaled() -> None:
 def test_replay_unknown_topic(capsys: pytest.CaptureFixture[str], run_file: Path) -> None:
     rc, _, err = run(capsys, "replay", str(run_file), "--topic", "/nope", "--fast")
     assert rc == 1 and "no topic /nope" in err and str(run_file) in err and "/odom" in err
+
+
+def test_replay_refuses_a_name_from_the_file_that_is_no_robot_name(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    """A file named `*` in its metadata had passed the "robot is live" check and published on
+    robot/*/..., reaching every robot's subscribers (a live `goto --wait` took its
+    goal_reached)."""
+    meta = controller_metadata()
+    path = write_log(tmp_path, controller_run(5), {**meta, "name": "*"})
+    rc, _out, err = run(capsys, "replay", "--fast", str(path))
+    assert rc == 1 and "'*', is not a robot name; give --as NAME" in err

@@ -71,6 +71,13 @@ def test_pid_section_and_change_payload() -> None:
         ["gains", "set", "middle", "kp=1"],
         ["gains", "set", "left", "kp=oops"],
         ["nosuchcommand"],
+        # names and keys that would address other robots' keys, or none (were tracebacks)
+        ["--name", "", "status"],
+        ["--name", "a*", "status"],
+        ["--name", "r1/x", "status"],
+        ["echo", ""],
+        ["echo", "x?y"],
+        ["replay", "run.mcap", "--as", "*"],
     ],
 )
 def test_wrong_usage_exits_2_with_a_message(argv: list[str]) -> None:
