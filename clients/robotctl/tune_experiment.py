@@ -107,8 +107,13 @@ def run_experiment(
                         f"(no tune_started on {key(args, 'events')}: does this robotd "
                         f"subscribe to {key(args, 'tune')}?)"
                     )
-                end = "timeout"
-                break
+                # Started and never ended: the daemon died or stopped answering. The trace is
+                # cut short, and figures from it would pass for a whole experiment's.
+                put_json(session, key(args, "stop"), {})
+                raise ExperimentFailed(
+                    f"no end of the experiment from robotd within "
+                    f"{payload['duration'] + END_GRACE_S:g} s of its start (is it still "
+                    "running?): stop sent, nothing measured")
     except KeyboardInterrupt:
         put_json(session, key(args, "stop"), {})
         raise ExperimentFailed("interrupted: stop sent") from None
@@ -169,14 +174,8 @@ def _counts_per_rev(session: Any, args: argparse.Namespace) -> float | None:
 
 
 def is_simulated(status: dict[str, Any]) -> bool:
-    """Whether the daemon drives the simulated base (``robotd --sim``).
-
-    A ``sim: true`` status field is what we want; until the daemon has it, a firmware
-    version or serial port that names the simulator counts.
-    """
-    if status.get("sim") is True:
-        return True
-    link = status.get("link") if isinstance(status.get("link"), dict) else {}
-    texts = (status.get("firmware"), link.get("firmware"), link.get("port"))
-    return any(isinstance(t, str) and "sim" in t.lower() for t in texts)
+    """Whether the daemon drives the simulated base (``robotd --sim``): its status says so
+    (``sim``). Nothing else counts: a real robot's port or firmware may well name "sim"
+    (a port by-id of a "Sim..." board had made a real robot pass for the simulator)."""
+    return status.get("sim") is True
 

@@ -40,8 +40,10 @@ def test_unreachable_daemon_exits_1(free_port: int, capsys: pytest.CaptureFixtur
     ("status", "sim"),
     [
         ({"sim": True}, True),
-        ({"firmware": "1.0.0-sim"}, True),
-        ({"link": {"port": "/tmp/robotd-sim-abc/robot-base", "firmware": "1.0.0"}}, True),
+        # the daemon says it: a port or a firmware naming "sim" is no simulator
+        ({"sim": False, "link": {"port": "/dev/serial/by-id/usb-SimpleRobotics_Uno-if00"}},
+         False),
+        ({"firmware": "1.0.0-sim"}, False),
         ({"firmware": "1.0.0", "link": {"port": "/dev/ttyACM0"}}, False),
         ({"sim": "yes", "link": "garbage"}, False),
         ({}, False),

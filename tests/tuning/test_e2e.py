@@ -4,12 +4,14 @@ Zenoh on a free loopback port)."""
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 
-from tests.daemon_harness import Robotd, running_robotd
+from tests.daemon_harness import Robotd, running_robotd, wait_for
 
 NAME = "tunee2e"
 
@@ -64,3 +66,20 @@ def test_refused_experiment_is_exit_1_with_the_reason(daemon: Robotd) -> None:
     bad = daemon.ctl("tune", "left", "--method", "relay", "--amplitude", "250")
     assert bad.returncode == 1
     assert "refused" in bad.stderr and "pwm_max" in bad.stderr
+
+
+def test_a_daemon_that_dies_mid_experiment_is_no_result(daemon: Robotd) -> None:
+    """Killed 1 s into a 3 s step: robotctl had analysed the partial trace as if whole (rise
+    time, overshoot) and exited 0."""
+    step = subprocess.Popen(
+        [sys.executable, "-m", "robotctl", "--name", NAME, "--connect", str(daemon.endpoint),
+         "step", "left", "8", "--duration", "3", "--json"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        wait_for(lambda: daemon.status()["mode"] == "tuning", timeout=20)
+        daemon.proc.kill()
+        out, err = step.communicate(timeout=60)
+    finally:
+        step.kill()
+    assert step.returncode == 1, out + err
+    assert "no end of the experiment" in err and "nothing measured" in err
