@@ -66,21 +66,59 @@ class TeleopState:
         return self
 
 
+class KeyReader:
+    """Actions from terminal input, read by read (sans-I/O: feed text, get actions).
+
+    Escape sequences are taken whole and only the plain arrows act: a modified arrow
+    (``ESC [ 1 ; 5 A``), an F-key (``ESC O S``) or any other sequence is ignored, where its last
+    letter had counted as a WASD key (Ctrl+Up turned left, F4 drove backwards). A sequence cut
+    between two reads waits for the rest; an ESC followed by anything but ``[`` or ``O`` is a
+    lone Escape, and the key after it counts (a stop typed after it is never swallowed).
+    """
+
+    def __init__(self) -> None:
+        self._pending = ""
+
+    def feed(self, data: str) -> list[str]:
+        text, self._pending = self._pending + data, ""
+        actions: list[str] = []
+        i = 0
+        while i < len(text):
+            if text[i] != "\x1b":
+                action = KEYS.get(text[i].lower())
+                if action is not None:
+                    actions.append(action)
+                i += 1
+                continue
+            end = _sequence_end(text, i)
+            if end is None:  # cut short by the read: the rest comes with the next one
+                self._pending = text[i:]
+                break
+            action = ARROWS.get(text[i:end])
+            if action is not None:
+                actions.append(action)
+            i = end
+        return actions
+
+
+def _sequence_end(text: str, i: int) -> int | None:
+    """The end of the escape sequence starting at ``text[i]`` (ESC), None if incomplete."""
+    if i + 1 >= len(text):
+        return None
+    kind = text[i + 1]
+    if kind == "O":  # SS3: one final character
+        return i + 3 if i + 2 < len(text) else None
+    if kind != "[":
+        return i + 1  # a lone Escape: the next character is a key of its own
+    j = i + 2
+    while j < len(text) and not "\x40" <= text[j] <= "\x7e":  # CSI: params, then a final
+        j += 1
+    return j + 1 if j < len(text) else None
+
+
 def parse_keys(data: str) -> list[str]:
-    """Actions in a chunk of terminal input (several keys may arrive at once)."""
-    actions: list[str] = []
-    i = 0
-    while i < len(data):
-        seq = data[i : i + 3]
-        if seq in ARROWS:
-            actions.append(ARROWS[seq])
-            i += 3
-            continue
-        ch = data[i].lower()
-        if ch in KEYS:
-            actions.append(KEYS[ch])
-        i += 1
-    return actions
+    """Actions in one chunk of terminal input (several keys may arrive at once)."""
+    return KeyReader().feed(data)
 
 
 def render(state: TeleopState, name: str) -> str:
@@ -99,10 +137,11 @@ def run_teleop(args: argparse.Namespace) -> int:
         try:
             tty.setcbreak(fd)
             next_send = time.monotonic()
+            keys = KeyReader()
             while not state.quit:
                 ready, _, _ = select.select([fd], [], [], max(0.0, next_send - time.monotonic()))
                 if ready:
-                    for action in parse_keys(os.read(fd, 64).decode("utf-8", "ignore")):
+                    for action in keys.feed(os.read(fd, 64).decode("utf-8", "ignore")):
                         state = state.press(action)
                 if time.monotonic() >= next_send:
                     put_json(session, key(args, "cmd_vel"),

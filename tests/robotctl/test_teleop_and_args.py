@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 
 from robotctl.cli import UsageError
 from robotctl.cmd_live import gains_change, parse_gain_assignments, pid_section
-from robotctl.teleop import TeleopState, parse_keys
+from robotctl.teleop import KeyReader, TeleopState, parse_keys
 
 
 def test_arrow_keys_and_wasd_map_to_the_same_actions() -> None:
@@ -17,6 +17,18 @@ def test_arrow_keys_and_wasd_map_to_the_same_actions() -> None:
     assert parse_keys("\x1bOA") == ["up"]  # application cursor mode (tmux)
     assert parse_keys("wsadWq ") == ["up", "down", "left", "right", "up", "quit", "zero"]
     assert parse_keys("xyz\x1b[Z") == []  # unknown keys are ignored
+    # Other sequences are ignored whole: their last letter had counted as a WASD key.
+    assert parse_keys("\x1b[1;5A\x1b[1;2D\x1bOS\x1bOQ\x1b[15~") == []
+    assert parse_keys("\x1b[1;5Aw") == ["up"]
+    assert parse_keys("\x1b q") == ["zero", "quit"]  # a lone Escape swallows no key
+
+
+def test_a_sequence_cut_between_reads_waits_for_its_rest() -> None:
+    keys = KeyReader()
+    assert keys.feed("\x1b") == []
+    assert keys.feed("[A") == ["up"]  # had been "[", then "a": left
+    assert keys.feed("\x1b[1;") == [] and keys.feed("5A") == []
+    assert keys.feed("\x1bO") == [] and keys.feed("Sd") == ["right"]
 
 
 def test_teleop_steps_signs_and_stop() -> None:
