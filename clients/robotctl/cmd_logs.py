@@ -64,6 +64,7 @@ def _short(value: str, width: int = 70) -> str:
 
 def cmd_info(args: argparse.Namespace) -> int:
     from rich.console import Console
+    from rich.markup import escape
     from rich.table import Table
 
     info = describe(open_log(args.file))
@@ -71,7 +72,10 @@ def cmd_info(args: argparse.Namespace) -> int:
         print(json.dumps(info, indent=2))
         return EXIT_OK
     console = Console(highlight=False, soft_wrap=True)
-    console.print(f"[bold]{info['file']}[/]  {info['bytes']} bytes, written by {info['library']}")
+    # Everything below comes from the file: escaped, so "[/]" in a topic is text, not markup.
+    e = escape
+    console.print(f"[bold]{e(info['file'])}[/]  {info['bytes']} bytes, written by "
+                  f"{e(str(info['library']))}")
     if info["start"]:
         console.print(
             f"span       {info['start']} .. {info['end']}  ({info['duration_s']:.3f} s)"
@@ -79,17 +83,18 @@ def cmd_info(args: argparse.Namespace) -> int:
     ratio = info["uncompressed_bytes"] / info["bytes"] if info["bytes"] else 0.0
     console.print(
         f"messages   {info['messages']} in {info['chunks']} chunks "
-        f"({', '.join(info['compression']) or 'no chunks'}; {ratio:.1f}x vs raw records)"
+        f"({e(', '.join(info['compression'])) or 'no chunks'}; {ratio:.1f}x vs raw records)"
     )
     table = Table("topic", "count", "rate Hz", "schema", "encoding", box=None)
     for t in info["topics"]:
         rate = "-" if t["rate_hz"] is None else f"{t['rate_hz']:.2f}"
-        table.add_row(t["topic"], str(t["count"]), rate, t["schema"] or "-", t["message_encoding"])
+        table.add_row(e(t["topic"]), str(t["count"]), rate, e(t["schema"] or "-"),
+                      e(t["message_encoding"]))
     console.print(table)
     for name, values in info["metadata"].items():
-        console.print(f"[bold]metadata {name}[/]")
+        console.print(f"[bold]metadata {e(name)}[/]")
         for k, v in values.items():
-            console.print(f"  {k} = {_short(v)}")
+            console.print(f"  {e(k)} = {e(_short(v))}")
     return EXIT_OK
 
 
@@ -213,7 +218,7 @@ def plot_series(run: Run) -> tuple[PlotSeries, PlotSeries]:
                         values[f"{side}_{k}"] = w[k]
                     values[f"{side}_ff"] = w.get("ff", 0.0)
                 wheels.add(t, **values)
-        except (KeyError, TypeError):
+        except (KeyError, TypeError, ValueError, ArithmeticError):  # absent, or no number
             raise CommandFailed(f"{m.where()}: lacks the fields plot needs") from None
     return odom, wheels
 

@@ -302,3 +302,29 @@ def test_replay_refuses_a_name_from_the_file_that_is_no_robot_name(
     path = write_log(tmp_path, controller_run(5), {**meta, "name": "*"})
     rc, _out, err = run(capsys, "replay", "--fast", str(path))
     assert rc == 1 and "'*', is not a robot name; give --as NAME" in err
+
+
+def test_info_and_plot_of_hostile_strings_and_values(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    """Markup in a topic, a metadata value or the file name was rich markup (MarkupError, or
+    "run[bogus]" shown as "run"); a wheel value "fast" was a ValueError traceback in plot."""
+    from mcap.writer import Writer
+
+    path = tmp_path / "run[bogus].mcap"
+    with path.open("wb") as f:
+        w = Writer(f)
+        w.start()
+        w.add_metadata("robotd", {"name": "see [/]", "note": "[bold]x"})
+        ch = w.register_channel("/odom[/]", "json", w.register_schema("x", "jsonschema", b"{}"))
+        w.add_message(ch, 1, b'{"x": 1}', 1, 1)
+        wheels = w.register_channel("/wheels", "json", 0)
+        side = {"target": "fast", "measured": 1, "pwm": 1, "p": 0, "i": 0, "d": 0}
+        w.add_message(wheels, 2, json.dumps({"left": side, "right": side}).encode(), 2, 1)
+        w.finish()
+    rc, out, err = run(capsys, "info", str(path))
+    assert rc == 0, err
+    assert "run[bogus].mcap" in out and "/odom[/]" in out and "see [/]" in out
+    assert "[bold]x" in out
+    rc, _out, err = run(capsys, "plot", str(path), "-o", str(tmp_path / "x.png"))
+    assert rc == 1 and "lacks the fields plot needs" in err and "Traceback" not in err
