@@ -79,9 +79,15 @@ def _live_geometry(session: Any, args: argparse.Namespace) -> dict[str, Any]:
     except ValueError as exc:
         raise CommandFailed(f"robotd did not give its config: {exc}") from None
     config = reply.get("config", {}) if isinstance(reply, dict) else {}
-    geometry = (config.get("controller") or {}).get("geometry")
+    controller = config.get("controller") if isinstance(config, dict) else None
+    geometry = controller.get("geometry") if isinstance(controller, dict) else None
     if not isinstance(geometry, dict):
         raise CommandFailed(f"robotd's config has no controller.geometry: {reply!r}")
+    for side in SIDES:
+        value = geometry.get(f"counts_per_rev_{side}", 374)
+        if not isinstance(value, int | float) or isinstance(value, bool) or not value > 0:
+            raise CommandFailed(f"robotd's controller.geometry.counts_per_rev_{side} is no "
+                                f"positive number: {value!r}")
     return geometry
 
 

@@ -55,7 +55,7 @@ def _query_json(session: Any, key_expr: str, payload: Any = None, timeout: float
         kwargs["payload"] = json.dumps(payload)
     for reply in session.get(key_expr, **kwargs):
         if reply.ok is not None:
-            return json.loads(reply.ok.payload.to_bytes())
+            return json.loads(reply.ok.payload.to_bytes())  # not JSON: a ValueError too
         raise ValueError(reply.err.payload.to_bytes().decode("utf-8", "replace"))
     raise Unreachable(f"no reply from {key_expr} within {timeout} s")
 
@@ -63,21 +63,30 @@ def _query_json(session: Any, key_expr: str, payload: Any = None, timeout: float
 def fetch_status(session: Any, args: argparse.Namespace) -> dict[str, Any] | None:
     """The daemon's status: asked for directly, else the next 1 Hz publication."""
     try:
-        return _query_json(session, key(args, "status"), timeout=0.5)
+        status = _query_json(session, key(args, "status"), timeout=0.5)
     except (Unreachable, ValueError):
-        return _latest(session, key(args, "status"), STATUS_WAIT_S)
+        status = _latest(session, key(args, "status"), STATUS_WAIT_S)
+    return status if isinstance(status, dict) else None  # a reply of another shape: none
 
 
 # ---------------------------------------------------------------------------- status, list
 
 
-def _fmt_pose(odom: dict[str, Any] | None) -> str:
-    if not odom:
+def _num(value: Any, spec: str, scale: float = 1.0) -> str:
+    """A number from a daemon's message as `spec`, or "?" for anything else (a robot on the
+    bus that sends odd values must not break the display of the others)."""
+    if isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value):
+        return format(value * scale, spec)
+    return "?"
+
+
+def _fmt_pose(odom: Any) -> str:
+    if not isinstance(odom, dict) or not odom:
         return "pose ?"
     return (
-        f"x={odom.get('x', 0):+.3f} m y={odom.get('y', 0):+.3f} m "
-        f"theta={math.degrees(odom.get('theta', 0)):+.1f} deg "
-        f"v={odom.get('v', 0):+.3f} m/s w={odom.get('w', 0):+.3f} rad/s"
+        f"x={_num(odom.get('x'), '+.3f')} m y={_num(odom.get('y'), '+.3f')} m "
+        f"theta={_num(odom.get('theta'), '+.1f', 180.0 / math.pi)} deg "
+        f"v={_num(odom.get('v'), '+.3f')} m/s w={_num(odom.get('w'), '+.3f')} rad/s"
     )
 
 
@@ -99,11 +108,12 @@ def format_status(name: str, status: dict[str, Any], odom: dict[str, Any] | None
     ]
     loop = status.get("loop")
     if isinstance(loop, dict):
-        late = loop.get("lateness", {})
+        late = loop.get("lateness")
+        late = late if isinstance(late, dict) else {}
         lines.append(
             f"loop      period {loop.get('period')} s, ticks {loop.get('ticks')}, "
             f"late {loop.get('late')}, missed {loop.get('missed')}, lateness p50 "
-            f"{late.get('p50_ms', 0):.2f} ms p99 {late.get('p99_ms', 0):.2f} ms"
+            f"{_num(late.get('p50_ms'), '.2f')} ms p99 {_num(late.get('p99_ms'), '.2f')} ms"
         )
     errors = status.get("errors")
     if isinstance(errors, dict):
@@ -156,12 +166,11 @@ def cmd_list(args: argparse.Namespace) -> int:
         st = row["status"] or {}
         link = st.get("link", "?")
         link_state = link.get("state", "?") if isinstance(link, dict) else link
-        pose = st.get("pose") or {}
-        print(
-            f"{row['name']:<16} mode={st.get('mode', '?'):<10} link={link_state:<6} "
-            f"firmware={st.get('firmware', '?')}"
-            + (f" x={pose['x']:+.2f} y={pose['y']:+.2f}" if {"x", "y"} <= set(pose) else "")
-        )
+        pose = st.get("pose")
+        where = (f" x={_num(pose.get('x'), '+.2f')} y={_num(pose.get('y'), '+.2f')}"
+                 if isinstance(pose, dict) and {"x", "y"} <= set(pose) else "")
+        print(f"{row['name']:<16} mode={st.get('mode', '?')!s:<10} link={link_state!s:<6} "
+              f"firmware={st.get('firmware', '?')}{where}")
     return EXIT_OK
 
 
@@ -326,9 +335,11 @@ def _wait_goal(
         odom = None
         while not odoms.empty():
             odom = odoms.get_nowait()
-        if odom and time.monotonic() - last_print > 0.5 and not args.json:
-            dist = math.hypot(goal["x"] - odom.get("x", 0.0), goal["y"] - odom.get("y", 0.0))
-            print(f"\r{_fmt_pose(odom)}  distance {dist:.3f} m   ", end="", flush=True)
+        if isinstance(odom, dict) and time.monotonic() - last_print > 0.5 and not args.json:
+            x, y = odom.get("x"), odom.get("y")
+            dist = (_num(math.hypot(goal["x"] - x, goal["y"] - y), ".3f")
+                    if _num(x, "f") != "?" and _num(y, "f") != "?" else "?")
+            print(f"\r{_fmt_pose(odom)}  distance {dist} m   ", end="", flush=True)
             last_print = time.monotonic()
     put_json(session, key(args, "stop"), {})  # not reached in time: it does not drive on
     print(f"\ntimed out after {args.timeout} s: goal not reached, stop sent")
@@ -356,8 +367,11 @@ def parse_gain_assignments(items: list[str]) -> dict[str, float]:
     return gains
 
 
-def pid_section(reply: dict[str, Any]) -> dict[str, Any]:
-    """The per-wheel PID parameters in a `config` reply ({"revision", "config": {...}})."""
+def pid_section(reply: Any) -> dict[str, Any]:
+    """The per-wheel PID parameters in a `config` reply ({"revision", "config": {...}});
+    empty for a reply of another shape."""
+    if not isinstance(reply, dict):
+        return {}
     config = reply.get("config", reply)
     controller = config.get("controller", {}) if isinstance(config, dict) else {}
     pids = {w: controller.get(f"pid_{w}") for w in WHEELS}
@@ -377,13 +391,21 @@ def cmd_gains(args: argparse.Namespace) -> int:
     with open_session(args) as session:
         require_alive(session, args)
         if change is None:
-            config = _query_json(session, key(args, "config"))
+            try:
+                config = _query_json(session, key(args, "config"))
+            except ValueError as exc:
+                return fail(f"no readable config from {args.name}: {exc}")
         else:
             try:
                 config = _query_json(session, key(args, "config"), payload=change)
+            except json.JSONDecodeError as exc:  # an answer, but not one we can read
+                return fail(f"the reply to the gain change is not JSON ({exc}): it may or "
+                            "may not have been applied; `robotctl gains get` says")
             except ValueError as exc:
                 return fail(f"gain change refused: {exc}")
     pids = pid_section(config)
+    if not pids:
+        return fail(f"no PID gains in the config reply of {args.name}")
     if args.json:
         print(json.dumps(pids or config))
         return EXIT_OK
