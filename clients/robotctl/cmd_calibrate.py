@@ -192,8 +192,25 @@ def _straight_scale(driver: Driver, distance: float) -> tuple[float, Run]:
 
 def write_geometry(path: Path, values: dict[str, float]) -> None:
     """Set these keys of ``[controller.geometry]`` in a TOML file, keeping everything else
-    (comments included); the section is added if missing."""
-    lines = path.read_text().splitlines() if path.exists() else []
+    (comments included); the section is added if missing. CommandFailed if it cannot be."""
+    text = geometry_text(path, values)
+    try:
+        path.write_text(text)
+    except OSError as exc:
+        raise CommandFailed(f"cannot write {path}: {exc.strerror or exc}") from None
+
+
+def geometry_text(path: Path, values: dict[str, float]) -> str:
+    """The file's text with the keys set (see :func:`write_geometry`); CommandFailed if the
+    file cannot be read or the result would not be TOML robotd reads (an inline table
+    ``geometry = {...}`` cannot be edited line by line)."""
+    import tomllib
+
+    try:
+        lines = path.read_text().splitlines() if path.exists() else []
+    except (OSError, UnicodeDecodeError) as exc:
+        raise CommandFailed(f"cannot read {path}: {getattr(exc, 'strerror', None) or exc}") \
+            from None
     section, seen = None, set()
     out: list[str] = []
     end = None
@@ -218,10 +235,13 @@ def write_geometry(path: Path, values: dict[str, float]) -> None:
     else:
         out[end:end] = missing
     text = "\n".join(out) + "\n"
-    import tomllib
-
-    tomllib.loads(text)  # never write a file robotd cannot read
-    path.write_text(text)
+    try:
+        tomllib.loads(text)  # never write a file robotd cannot read
+    except tomllib.TOMLDecodeError as exc:
+        raise CommandFailed(f"cannot set [controller.geometry] in {path}: {exc} (is it an "
+                            "inline table? write it as a [controller.geometry] section)") \
+            from None
+    return text
 
 
 def cmd_calibrate(args: argparse.Namespace) -> int:
@@ -265,8 +285,12 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
                     result["after"] = {"errors": _as_dict(_errors(after)),
                                        "e_max": _errors(after).e_max}
     if args.write:
-        write_geometry(Path(args.write), new)
-        result["written"] = args.write
+        try:
+            write_geometry(Path(args.write), new)
+            result["written"] = args.write
+        except CommandFailed:
+            _report(args, result)  # the correction measured is not lost with the file
+            raise
     if args.plot:
         from robotctl.calibrate_plot import plot_runs
 
@@ -360,4 +384,13 @@ def _checked(args: argparse.Namespace) -> int:
         raise UsageError("--straight-measured goes with --measured")
     if args.plot and not args.plot.endswith(".png"):
         raise UsageError(f"--plot writes a PNG: {args.plot!r}")
+    # Before the robot drives: a path that cannot be written would lose the measurement.
+    for what, target in (("--plot", args.plot), ("--write", args.write)):
+        if target and not Path(target).expanduser().resolve().parent.is_dir():
+            raise UsageError(f"{what}: no such directory: {Path(target).parent}")
+    if args.write:
+        target = Path(args.write)
+        if target.exists() and not target.is_file():
+            raise UsageError(f"--write: not a file: {target}")
+        geometry_text(target, dict.fromkeys(GEOMETRY_KEYS, 1.0))  # readable and editable
     return cmd_calibrate(args)

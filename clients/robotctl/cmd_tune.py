@@ -307,6 +307,9 @@ def _tune_ultimate(args: argparse.Namespace) -> int:
 
 
 def _check_plot(path: str) -> str:
+    """Checked before the experiment runs, so that its results are not lost to a bad path."""
+    if Path(path).suffix.lower() != ".png":
+        raise argparse.ArgumentTypeError(f"--plot writes a PNG (name ending .png): {path!r}")
     parent = Path(path).expanduser().resolve().parent
     if not parent.is_dir():
         raise argparse.ArgumentTypeError(f"no such directory for the plot: {parent}")

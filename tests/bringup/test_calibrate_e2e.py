@@ -80,9 +80,24 @@ def test_refused_while_a_goal_is_active(tmp_path: Path) -> None:
         (["--runs", "9"], "runs must be 1..5"),
         (["--straight-measured", "1.0"], "--straight-measured goes with --measured"),
         (["--truth", "--plot", "out.jpg"], "writes a PNG"),
+        # checked before the robot drives (it had driven 24 s, then lost the correction)
+        (["--truth", "--write", "/nonexistent/robotd.toml"], "--write: no such directory"),
+        (["--truth", "--plot", "/nonexistent/u.png"], "--plot: no such directory"),
         ([], "no way to measure"),  # stdin is not a terminal: never waits on it
     ],
 )
 def test_bad_arguments_are_usage_errors(argv: list[str], message: str) -> None:
     done = robotctl("tcp/127.0.0.1:1", "calibrate", *argv, timeout=20)
     assert done.returncode == 2 and message in done.stderr, done.stderr
+
+
+def test_a_config_file_that_cannot_be_edited_is_refused_before_driving(tmp_path: Path) -> None:
+    inline = tmp_path / "inline.toml"
+    inline.write_text("[controller]\ngeometry = { radius = 0.033 }\n")
+    done = robotctl("tcp/127.0.0.1:1", "calibrate", "--truth", "--write", str(inline),
+                    timeout=20)
+    assert done.returncode == 1 and "inline table" in done.stderr, done.stderr
+    assert "Traceback" not in done.stderr
+    folder = robotctl("tcp/127.0.0.1:1", "calibrate", "--truth", "--write", str(tmp_path),
+                      timeout=20)
+    assert folder.returncode == 2 and "--write: not a file" in folder.stderr

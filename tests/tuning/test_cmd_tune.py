@@ -17,6 +17,7 @@ from robotctl.tune_experiment import is_simulated
         ["step", "left", "8", "--duration", "-1"],
         ["step", "left", "8", "--amplitude", "300"],
         ["step", "left", "8", "--plot", "/no/such/dir/x.png"],
+        ["step", "left", "8", "--plot", "step.txt"],  # had failed after the experiment
         ["tune", "left", "--method", "chirp"],
         ["tune", "left", "--rule", "cohen-coon"],
         ["tune", "left", "--hysteresis", "-0.1"],
