@@ -76,8 +76,10 @@ class OpenFile:
         self.profile = profile
         self.stream = self.active.open("xb")
         # Held while the file is written (the descriptor's, released when it closes): salvage
-        # skips a locked .active, another robotd's live file in a shared directory.
-        fcntl.flock(self.stream.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        # skips a locked .active, another robotd's live file in a shared directory. A file
+        # system without locks (ENOLCK) is still written to; only that guard is lost.
+        with contextlib.suppress(OSError):
+            fcntl.flock(self.stream.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
         try:
             indexes = IndexType.CHUNK | IndexType.ATTACHMENT | IndexType.METADATA
             self.writer = Writer(

@@ -216,6 +216,8 @@ def salvage(path: Path | str, output: Path | str | None = None) -> SalvageReport
                 fcntl.flock(raw.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
             except BlockingIOError:
                 return SalvageReport(source, None, 0, 0, 0, 0, IN_USE)
+            except OSError:  # a file system without locks (ENOLCK): nobody can hold one
+                pass
             size = st.st_size
             head = raw.read(len(MCAP_MAGIC))
         except OSError as exc:
