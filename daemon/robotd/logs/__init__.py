@@ -9,6 +9,10 @@ ACTIVE_SUFFIX = ".mcap.active"
 """A file being written; renamed to ``.mcap`` when finished."""
 DAMAGED_SUFFIX = ".mcap.damaged"
 """A leftover whose salvage stopped at damage, not at its torn end: kept as it was."""
+MAX_CHUNK_BYTES = 64 * 2**20
+"""The largest uncompressed chunk the tools expand: robotd writes at most 4 MiB
+(``robotd.logs.mcapfile.CHUNK_SIZE_CAP``); a larger declared size is damage, or a
+decompression bomb that would be expanded in memory whole."""
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 """What an MCAP file starts with, and a finished one ends with."""
 METADATA_NAME = "robotd"

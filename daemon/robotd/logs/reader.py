@@ -16,7 +16,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-from robotd.logs import MCAP_MAGIC, METADATA_NAME
+from robotd.logs import MAX_CHUNK_BYTES, MCAP_MAGIC, METADATA_NAME
 
 
 class LogError(Exception):
@@ -96,12 +96,6 @@ class LogFile:
             n = stats.channel_message_counts.get(cid, 0) if stats else 0
             counts[channel.topic] = counts.get(channel.topic, 0) + n
         return counts
-
-
-MAX_CHUNK_BYTES = 64 * 2**20
-"""The largest uncompressed chunk a log may declare: robotd writes chunks of at most 4 MiB
-(``robotd.logs.mcapfile.CHUNK_SIZE_CAP``); a larger one is damage or a decompression bomb,
-which would be expanded in memory whole."""
 
 
 def _check_chunk_sizes(path: Path, indexes: Iterable[Any]) -> None:

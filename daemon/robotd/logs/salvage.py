@@ -24,7 +24,7 @@ from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
 
 from robotd import __version__
-from robotd.logs import ACTIVE_SUFFIX, MCAP_MAGIC
+from robotd.logs import ACTIVE_SUFFIX, MAX_CHUNK_BYTES, MCAP_MAGIC
 
 
 @dataclass(frozen=True)
@@ -83,11 +83,6 @@ would drop that chunk silently and keep what follows: not a prefix of what was l
 
 
 IN_USE = "being written by another process (it holds the file's lock)"
-
-MAX_CHUNK_BYTES = 64 * 2**20
-"""The largest uncompressed chunk salvage expands (robotd writes at most 4 MiB): a larger
-declared size is damage, or a bomb that would be expanded in memory whole."""
-
 
 def _framing(raw: IO[bytes], size: int) -> tuple[set[int], int, str | None]:
     """The ends of the well-framed records (known opcodes, whole lengths), where they stop,
