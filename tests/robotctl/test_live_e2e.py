@@ -38,6 +38,12 @@ class Robot:
         return str(json.loads(proc.stdout)["status"]["mode"])
 
 
+def _arg(value: float) -> str:
+    """A coordinate as a command-line argument: fixed-point, as "-1.2e-05" would be taken for
+    an option by argparse."""
+    return f"{value:.6f}"
+
+
 @pytest.fixture(scope="module")
 def robot(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Robot]:
     with running_robotd(tmp_path_factory.mktemp("robotd")) as daemon:
@@ -97,7 +103,7 @@ def test_gains_set_and_get(robot: Robot) -> None:
 def test_goto_wait_reaches_and_stop_holds(robot: Robot) -> None:
     start = robot.odom()
     proc = robot.ctl(
-        "goto", str(start["x"] + 0.25), str(start["y"]), "--wait", "--timeout", "20", "--json"
+        "goto", _arg(start["x"] + 0.25), _arg(start["y"]), "--wait", "--timeout", "20", "--json"
     )
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "reached" in proc.stdout
@@ -110,9 +116,9 @@ def test_goto_wait_takes_only_its_own_goals_end(robot: Robot) -> None:
     """A goal sent while another ran: the old one's "preempted by a new goal" abort had ended
     the wait with exit 1, while the new goal drove on and was reached."""
     start = wait_for(robot.at_rest, timeout=20)
-    far = robot.ctl("goto", str(start["x"] + 3.0), str(start["y"]))
+    far = robot.ctl("goto", _arg(start["x"] + 3.0), _arg(start["y"]))
     assert far.returncode == 0, far.stderr
-    near = robot.ctl("goto", str(start["x"] - 0.2), str(start["y"]), "--wait", "--timeout", "30")
+    near = robot.ctl("goto", _arg(start["x"] - 0.2), _arg(start["y"]), "--wait", "--timeout", "30")
     assert near.returncode == 0, near.stdout + near.stderr
     assert "reached" in near.stdout and "preempted" not in near.stdout
 
@@ -120,7 +126,7 @@ def test_goto_wait_takes_only_its_own_goals_end(robot: Robot) -> None:
 def test_goto_wait_timeout_stops_the_robot(robot: Robot) -> None:
     """It had said "goal not reached" and left the goal driving."""
     start = wait_for(robot.at_rest, timeout=20)
-    proc = robot.ctl("goto", str(start["x"] + 3.0), str(start["y"]), "--wait", "--timeout", "1")
+    proc = robot.ctl("goto", _arg(start["x"] + 3.0), _arg(start["y"]), "--wait", "--timeout", "1")
     assert proc.returncode == 1 and "stop sent" in proc.stdout, proc.stdout + proc.stderr
     wait_for(lambda: robot.mode() == "stop", timeout=5)
     wait_for(robot.at_rest, timeout=20)
