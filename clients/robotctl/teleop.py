@@ -110,6 +110,8 @@ def _sequence_end(text: str, i: int) -> int | None:
         return i + 3 if i + 2 < len(text) else None
     if kind != "[":
         return i + 1  # a lone Escape: the next character is a key of its own
+    if text[i + 2 : i + 3] == "[":  # the Linux console's F1-F5: ESC [ [ A .. E
+        return i + 4 if i + 3 < len(text) else None
     j = i + 2
     while j < len(text) and not "\x40" <= text[j] <= "\x7e":  # CSI: params, then a final
         j += 1

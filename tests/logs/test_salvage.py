@@ -258,7 +258,15 @@ def _damaged_variants(data: bytes) -> dict[str, bytes]:
                      struct.unpack_from("<Q", data, records_length)[0] + 10_000)
     bad_header = bytearray(data)
     bad_header[len(MCAP_MAGIC) + 9] ^= 0xFF  # inside the Header record's profile length
-    return {"crc": bytes(flip_crc), "overrun": bytes(overrun), "header": bytes(bad_header)}
+    variants = {"crc": bytes(flip_crc), "overrun": bytes(overrun), "header": bytes(bad_header)}
+    # A chunk's own length, one bit flipped: it runs past the end of the file and had been
+    # taken for the torn end (the source, holding every chunk after it, deleted).
+    for name, bit in (("length-bit-63", 63), ("length-bit-24", 24), ("length-bit-3", 3)):
+        flipped = bytearray(data)
+        struct.pack_into("<Q", flipped, second + 1,
+                         struct.unpack_from("<Q", data, second + 1)[0] ^ (1 << bit))
+        variants[name] = bytes(flipped)
+    return variants
 
 
 def test_damage_before_the_torn_end_keeps_the_source(tmp_path: Path) -> None:
@@ -285,6 +293,24 @@ def test_damage_before_the_torn_end_keeps_the_source(tmp_path: Path) -> None:
         assert events.kinds() == ["log_salvaged"] and "kept as" in events.got[0][1]
     report, _ = _salvage_bytes(tmp_path, data[: len(data) - 100])  # a torn end is no damage
     assert not report.damaged
+
+
+def test_a_torn_header_or_closing_magic_is_a_torn_end(tmp_path: Path) -> None:
+    data, _logged = _reference_file(tmp_path)
+    for cut in (len(MCAP_MAGIC) + 3, len(MCAP_MAGIC) + 20, len(data) - 3):
+        report, _ = _salvage_bytes(tmp_path, data[:cut])
+        assert not report.damaged and report.error is None, (cut, report.error)
+
+
+def test_recover_onto_its_own_input_is_refused(tmp_path: Path) -> None:
+    """Streamed, the rewrite had truncated its own source before reading it (0 bytes left,
+    and a traceback)."""
+    data, _logged = _reference_file(tmp_path)
+    torn = tmp_path / f"torn{ACTIVE_SUFFIX}"
+    torn.write_bytes(data[:-100])
+    report = salvage(torn, torn)
+    assert report.output is None and "is the file itself" in str(report.error)
+    assert torn.read_bytes() == data[:-100]
 
 
 def test_a_fifo_or_a_live_file_is_not_salvaged(tmp_path: Path) -> None:

@@ -19,6 +19,7 @@ def test_arrow_keys_and_wasd_map_to_the_same_actions() -> None:
     assert parse_keys("xyz\x1b[Z") == []  # unknown keys are ignored
     # Other sequences are ignored whole: their last letter had counted as a WASD key.
     assert parse_keys("\x1b[1;5A\x1b[1;2D\x1bOS\x1bOQ\x1b[15~") == []
+    assert parse_keys("\x1b[[A\x1b[[B\x1b[[C\x1b[[D\x1b[[E") == []  # Linux console F1-F5
     assert parse_keys("\x1b[1;5Aw") == ["up"]
     assert parse_keys("\x1b q") == ["zero", "quit"]  # a lone Escape swallows no key
 
@@ -29,6 +30,7 @@ def test_a_sequence_cut_between_reads_waits_for_its_rest() -> None:
     assert keys.feed("[A") == ["up"]  # had been "[", then "a": left
     assert keys.feed("\x1b[1;") == [] and keys.feed("5A") == []
     assert keys.feed("\x1bO") == [] and keys.feed("Sd") == ["right"]
+    assert keys.feed("\x1b[") == [] and keys.feed("[") == [] and keys.feed("Aw") == ["up"]
 
 
 def test_teleop_steps_signs_and_stop() -> None:

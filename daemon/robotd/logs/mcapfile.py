@@ -158,8 +158,10 @@ class OpenFile:
         if self._fsync:
             os.fsync(self.stream.fileno())
         size = self.size()
-        self.stream.close()
+        # Renamed while the lock is held: a salvage that waits for the lock then finds the
+        # .active gone, never a finished file under the name it would write.
         os.replace(self.active, self.final)
+        self.stream.close()
         return size
 
     def close(self) -> None:

@@ -83,10 +83,39 @@ would drop that chunk silently and keep what follows: not a prefix of what was l
 
 
 IN_USE = "being written by another process (it holds the file's lock)"
+FINISHED = "finished by its writer meanwhile"
+
+_CHUNK_HEAD = struct.Struct("<QQQII")
+"""A chunk's first fields: start and end time, uncompressed size and CRC, then the length of
+its compression's name (the name and the records' length follow)."""
+
+
+def _chunk_length_problem(raw: IO[bytes], pos: int, length: int) -> str | None:
+    """Whether a chunk's record length disagrees with the lengths inside it (what a flipped
+    bit in it gives: a torn end's chunk has both, written together), None when it agrees or
+    too little of it is left to tell."""
+    raw.seek(pos + _RECORD_HEADER.size)
+    head = raw.read(_CHUNK_HEAD.size)
+    if len(head) < _CHUNK_HEAD.size:
+        return None
+    name_length = _CHUNK_HEAD.unpack(head)[4]
+    if name_length > 64:  # "zstd", "lz4" or "": the field itself is damaged
+        return f"a chunk at byte {pos} names a compression of {name_length} bytes"
+    raw.seek(name_length, 1)
+    records = raw.read(8)
+    if len(records) < 8:
+        return None
+    inner = _CHUNK_HEAD.size + name_length + 8 + int.from_bytes(records, "little")
+    if inner != length:
+        return f"a chunk at byte {pos} declares {length} bytes, its records {inner}"
+    return None
+
 
 def _framing(raw: IO[bytes], size: int) -> tuple[set[int], int, str | None]:
     """The ends of the well-framed records (known opcodes, whole lengths), where they stop,
-    and why if that is before the torn end."""
+    and why if that is before the torn end. A record that runs past the end of the file is
+    the torn end, unless its length is one robotd never writes or (a chunk) disagrees with
+    the lengths inside it: then it is damage, and what follows it may still be whole."""
     ends: set[int] = set()
     pos = len(MCAP_MAGIC)
     while pos + _RECORD_HEADER.size <= size:
@@ -94,13 +123,18 @@ def _framing(raw: IO[bytes], size: int) -> tuple[set[int], int, str | None]:
         opcode, length = _RECORD_HEADER.unpack(raw.read(_RECORD_HEADER.size))
         if opcode not in _KNOWN_OPCODES:
             return ends, pos, f"unknown record opcode 0x{opcode:02x} at byte {pos}"
+        if length > MAX_CHUNK_BYTES:
+            return ends, pos, f"a record at byte {pos} declares {length} bytes"
+        problem = _chunk_length_problem(raw, pos, length) if opcode == 0x06 else None
+        if problem is not None:
+            return ends, pos, problem
         end = pos + _RECORD_HEADER.size + length
         if end > size:
             break
         pos = end
         ends.add(pos)
-        if opcode == 0x02:  # Footer: the closing magic follows
-            return ends, min(size, pos + len(MCAP_MAGIC)), None
+        if opcode == 0x02:  # Footer: the closing magic follows (a cut one is the torn end)
+            return ends, pos + len(MCAP_MAGIC) if pos + len(MCAP_MAGIC) <= size else pos, None
     return ends, pos, None
 
 
@@ -122,10 +156,12 @@ class _Reading:
         """Every record up to the last whole (CRC-checked) chunk or record, one at a time (a
         killed 256 MiB file is never held in memory); never raises on a torn or damaged
         file: it stops there and says why."""
+        self.good_bytes = len(MCAP_MAGIC)  # a torn Header is a torn end too
         try:
             ends, limit, framing_error = _framing(self.raw, self.size)
-        except OSError as exc:  # the disk, not the file: kept, and said
-            self.damaged, self.error = True, f"cannot read: {exc.strerror or exc}"
+        except (OSError, struct.error) as exc:  # the disk, or a file shrinking under us
+            self.damaged = True
+            self.error = f"cannot read: {getattr(exc, 'strerror', None) or exc}"
             return
         self.raw.seek(0)
         counting = _CountingReader(self.raw, limit)
@@ -213,6 +249,13 @@ def salvage(path: Path | str, output: Path | str | None = None) -> SalvageReport
                 return SalvageReport(source, None, 0, 0, 0, 0, IN_USE)
             except OSError:  # a file system without locks (ENOLCK): nobody can hold one
                 pass
+            try:
+                now = os.stat(source)
+            except FileNotFoundError:
+                now = None
+            if now is None or (now.st_dev, now.st_ino) != (st.st_dev, st.st_ino):
+                # its writer finished it between our open and our lock (renamed it away)
+                return SalvageReport(source, None, 0, 0, 0, 0, FINISHED)
             size = st.st_size
             head = raw.read(len(MCAP_MAGIC))
         except OSError as exc:
@@ -221,6 +264,10 @@ def salvage(path: Path | str, output: Path | str | None = None) -> SalvageReport
             error = "not an MCAP file (bad magic)" if head else "empty file"
             return SalvageReport(source, None, 0, 0, 0, size, error)
         target = Path(output) if output is not None else _recovered_path(source)
+        with contextlib.suppress(OSError):  # (no target yet: nothing to compare)
+            if os.path.samefile(target, source):  # read while written over: both lost
+                return SalvageReport(source, None, 0, 0, 0, size,
+                                     f"the output {target} is the file itself: give another")
         reading = _Reading(raw, size)
         try:
             with target.open("wb") as stream:
