@@ -288,11 +288,14 @@ def test_bad_input_on_the_socket_moves_nothing(robot: Robot) -> None:
             ws.send('{"type": "stop"}')
         while True:
             ws.recv(5)
-    assert flood.value.rcvd is not None and flood.value.rcvd.reason.startswith("flood")
+    # the message gate's close frame, or the byte gate's drop when one read held the burst
+    rcvd = flood.value.rcvd
+    assert rcvd is None or rcvd.reason.startswith("flood")
     ticks = robot.robot_time_passes(1.0)
     assert max(math.hypot(o["x"] - start["x"], o["y"] - start["y"]) for o in ticks) < 0.002
     texts = [e["text"] for e in robot.client.events_since(0, "rejected")
              if e.get("data", {}).get("source") == "web"]
     for expected in ("NaN is not a finite number", "expected a JSON object", "larger than 4096",
-                     "flood: more than 100 messages in 1 s"):
+                     "flood: more than 100 messages in 1 s" if rcvd is not None else
+                     "flood: more than 32768 bytes in 1 s"):
         assert any(expected in t for t in texts), (expected, texts)

@@ -101,6 +101,8 @@ def test_commands_reach_the_port_as_source_web(console: Served) -> None:
     ws = welcomed(console)
     ws.send(json.dumps({"type": "cmd_vel", "linear": 0.2, "angular": -1}))
     ws.send(json.dumps({"type": "goal", "x": 1.0, "y": 2.0, "theta": None}))
+    assert next_of(ws, "verdict") == {"type": "verdict", "command": "cmd_vel",
+                                      "accepted": True, "reason": None}
     assert next_of(ws, "verdict") == {"type": "verdict", "command": "goal", "accepted": True,
                                       "reason": None}
     ws.send(json.dumps({"type": "estop"}))
@@ -180,7 +182,8 @@ def test_malformed_messages_are_refused_and_the_socket_stays(console: Served) ->
     ws.send(b"\x00binary")
     assert "binary frames" in next_of(ws, "error")["text"]
     assert console.port.motion() == []
-    assert sum(c[0] == "reject" for c in console.port.calls) == len(BAD)  # hello is not one
+    # every one refused, counted (the second hello too) and the binary frame besides
+    assert sum(c[0] == "reject" for c in console.port.calls) == len(BAD) + 1
     ws.send(json.dumps({"type": "cmd_vel", "linear": 0.1, "angular": 0.0}))
     wait_for(lambda: console.port.motion() == [("cmd_vel", "web", 0.1, 0.0)])
     ws.close()
@@ -209,14 +212,67 @@ def test_a_flood_disconnects_that_page_and_spares_the_others(console: Served) ->
             flood.send(message)
             sent += 1
     rcvd = info.value.rcvd
-    assert rcvd is not None and rcvd.code == wire.CLOSE_POLICY
-    assert rcvd.reason == f"flood: more than {wire.FLOOD_MESSAGES_PER_SECOND} messages in 1 s"
+    # Cut by the message gate (a close frame saying why), or by the byte gate when one read
+    # of the burst held more than its budget (the connection dropped): a flood either way.
+    if rcvd is not None:
+        assert rcvd.code == wire.CLOSE_POLICY
+        assert rcvd.reason == (f"flood: more than {wire.FLOOD_MESSAGES_PER_SECOND} messages "
+                               "in 1 s")
+    else:
+        wait_for(lambda: any(c[0] == "reject" and "flood" in str(c) for c in
+                             console.port.calls))
     floods = [c for c in console.port.motion() if c[2] == 0.01]
     assert len(floods) <= wire.FLOOD_MESSAGES_PER_SECOND < sent
     calm.send(json.dumps({"type": "cmd_vel", "linear": 0.2, "angular": 0.0}))
     wait_for(lambda: console.port.motion()[-1] == ("cmd_vel", "web", 0.2, 0.0))
     assert next_of(calm, "tick")["type"] == "tick"
     calm.close()
+
+
+def test_a_ping_flood_before_the_hello_is_cut_by_its_bytes(console: Served) -> None:
+    """Pings never reach the message gate and need no token: ~220,000 a second had held the
+    daemon's loop at 95 % of a core (ticks late by 60 ms), and a flood of fragments too."""
+    calm = welcomed(console)
+    flood = open_socket(console)
+    sent = 0
+    with pytest.raises(ConnectionClosed):
+        for _ in range(200_000):  # bounded: cut after ~5,500 empty pings (6 bytes each)
+            flood.ping()
+            sent += 1
+    assert sent * 6 <= 4 * wire.FLOOD_BYTES_PER_SECOND
+    wait_for(lambda: any(c[0] == "reject" and "more than 32768 bytes in 1 s" in str(c)
+                         for c in console.port.calls))
+    calm.send(json.dumps({"type": "cmd_vel", "linear": 0.2, "angular": 0.0}))
+    wait_for(lambda: console.port.motion()[-1:] == [("cmd_vel", "web", 0.2, 0.0)])
+    calm.close()
+
+
+def test_the_byte_gate_counts_a_window_of_any_frames() -> None:
+    gate = wire.ByteGate(limit=100, window=1.0)
+    assert gate.admit(60, 0.0) and gate.admit(40, 0.5)  # 100: at the limit
+    assert gate.admit(100, 1.0)  # a new window
+    assert not gate.admit(1, 1.5) and gate.tripped
+    assert not gate.admit(1, 9.0)  # for good
+
+
+def test_a_verdict_line_never_shows_another_commands_verdict(console: Served) -> None:
+    """The cmd_vel verdict was sent on change only, though a goal's verdict or an error had
+    taken its place on the page: a refused cmd_vel stream left "goal accepted" showing."""
+    ws = welcomed(console)
+    cmd = json.dumps({"type": "cmd_vel", "linear": 0.1, "angular": 0.0})
+    ws.send(cmd)
+    assert next_of(ws, "verdict")["command"] == "cmd_vel"  # the first one, always
+    ws.send(json.dumps({"type": "goal", "x": 1.0, "y": 0.0}))
+    assert next_of(ws, "verdict")["command"] == "goal"
+    ws.send(cmd)  # the same verdict as before the goal's: sent again
+    assert next_of(ws, "verdict")["command"] == "cmd_vel"
+    ws.send(json.dumps({"type": "hello", "token": TOKEN}))
+    assert next_of(ws, "error")["text"] == "hello was already received"
+    assert any(c[0] == "reject" and "hello was already received" in str(c)
+               for c in console.port.calls)
+    ws.send(cmd)
+    assert next_of(ws, "verdict")["command"] == "cmd_vel"
+    ws.close()
 
 
 def test_pages_beyond_the_cap_are_turned_away() -> None:

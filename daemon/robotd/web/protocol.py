@@ -15,6 +15,7 @@ Daemon -> page: ``welcome`` (after a good hello), ``tick`` (every control tick),
 from __future__ import annotations
 
 import json
+import math
 from collections import deque
 from collections.abc import Mapping
 from typing import Annotated, Any, Literal
@@ -121,6 +122,30 @@ def _describe(exc: ValidationError) -> str:
         else:
             parts.append(f"{loc}: {err['msg']}")
     return "; ".join(parts)
+
+
+FLOOD_BYTES_PER_SECOND = 32 * 1024
+"""Bytes a socket may send in any second, frames of every kind: a page sends under 1 KiB/s
+(a 10 Hz cmd_vel is ~0.8 KiB/s), and the message gate's 100 cmd_vels a second ~8 KiB/s."""
+
+
+class ByteGate:
+    """More than ``limit`` bytes within ``window`` seconds trips it (for good)."""
+
+    def __init__(self, limit: int = FLOOD_BYTES_PER_SECOND, window: float = 1.0) -> None:
+        self.limit = limit
+        self.window = window
+        self.tripped = False
+        self._start = -math.inf
+        self._bytes = 0
+
+    def admit(self, size: int, now: float) -> bool:
+        """Count `size` bytes at ``now``; False once the budget of a window is exceeded."""
+        if now - self._start >= self.window:
+            self._start, self._bytes = now, 0
+        self._bytes += size
+        self.tripped = self.tripped or self._bytes > self.limit
+        return not self.tripped
 
 
 class FloodGate:

@@ -66,7 +66,9 @@ class Page:
     gate: wire.FloodGate = field(default_factory=wire.FloodGate)
     ready: bool = False
     moving: bool = False
-    last_cmd_verdict: tuple[bool, str | None] = (True, None)
+    last_cmd_verdict: tuple[bool, str | None] | None = None
+    """The cmd_vel verdict the page shows, None when it shows something else (a goal's, an
+    error): the next cmd_vel's verdict is then sent whatever it is."""
 
 
 class Console:
@@ -145,9 +147,14 @@ class Console:
                 self._dispatch(page, raw)
         except ConnectionClosed as exc:
             if exc.sent is not None and exc.sent.code == 1009:
-                self.commands.reject(SOURCE, "web", f"message larger than "
-                                     f"{wire.MAX_MESSAGE_BYTES} bytes: socket closed")
+                why = exc.sent.reason  # the library's: a size, or too many fragments
+                self.commands.reject(SOURCE, "web", (
+                    f"{why}: socket closed" if "fragment" in why else
+                    f"message larger than {wire.MAX_MESSAGE_BYTES} bytes: socket closed"))
         finally:
+            if isinstance(ws, MeteredConnection) and ws.inflow.tripped:
+                self.commands.reject(SOURCE, "web", f"flood: more than {ws.inflow.limit} bytes "
+                                     "in 1 s (frames of any kind): socket closed")
             self._waiting.pop(page, None)
             self.pages.discard(page)
             if page.moving:
@@ -196,7 +203,8 @@ class Console:
             msg = wire.parse_message(raw)
         except wire.WireError as exc:
             self.commands.reject(SOURCE, "web", str(exc))
-            _send(page, {"type": "error", "text": str(exc)})
+            if _send(page, {"type": "error", "text": str(exc)}):
+                page.last_cmd_verdict = None  # the page's verdict line shows this now
             return
         commands = self.commands
         if isinstance(msg, wire.CmdVel):
@@ -209,7 +217,8 @@ class Console:
         elif isinstance(msg, wire.Goal):
             verdict = commands.goal(SOURCE, msg.x, msg.y, msg.theta)
             page.moving = page.moving or verdict.accepted
-            _send(page, _verdict("goal", verdict))
+            if _send(page, _verdict("goal", verdict)):
+                page.last_cmd_verdict = None
         elif isinstance(msg, wire.Stop):
             commands.stop(SOURCE)
             page.moving = False
@@ -219,7 +228,29 @@ class Console:
         elif isinstance(msg, wire.Release):
             commands.release(SOURCE, msg.reason)
         else:
-            _send(page, {"type": "error", "text": "hello was already received"})
+            self.commands.reject(SOURCE, "web", "hello was already received")
+            if _send(page, {"type": "error", "text": "hello was already received"}):
+                page.last_cmd_verdict = None
+
+
+class MeteredConnection(ServerConnection):
+    """A socket whose bytes are counted as they arrive, before the library parses them:
+    frames of any kind (pings, fragments, before the hello too) count, where the message
+    gate sees whole messages only. Over the budget the connection is dropped at once: a ping
+    flood without the token had held the loop at 95 % of a core (ticks late by 60 ms)."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.inflow = wire.ByteGate()
+
+    def data_received(self, data: bytes) -> None:
+        if self.inflow.tripped:
+            return
+        if not self.inflow.admit(len(data), asyncio.get_running_loop().time()):
+            if self.transport is not None:
+                self.transport.abort()  # no more parsing, no more pongs
+            return
+        super().data_received(data)
 
 
 def _verdict(command: str, verdict: Any) -> dict[str, Any]:
@@ -288,6 +319,7 @@ async def run(ctx: FrontEndContext) -> None:
             console.handle, address.host, address.port,
             process_request=console.process_request,
             max_size=wire.MAX_MESSAGE_BYTES, max_queue=16, compression=None,
+            create_connection=MeteredConnection,
             ping_interval=PING_INTERVAL_S, ping_timeout=PING_TIMEOUT_S, close_timeout=1.0,
             server_header=None,
             logger=_library_log(ctx.log),

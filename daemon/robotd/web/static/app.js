@@ -134,6 +134,7 @@ function main() {
     document.body.classList.remove("offline");
     $("conn").textContent = "connected";
     $("conn").className = "pill on";
+    show("verdict", "");  // a verdict of the last socket says nothing of this one
     if ($("token-dialog").open) $("token-dialog").close();
   }
 
