@@ -104,9 +104,13 @@ class ZenohFrontEnd:
             self.bus.reply(query, self.port.live_config())  # a plain get
             return
         try:
-            if item.payload is None:
-                raise PayloadError(f"payload too large: {item.size} bytes")
-            change = parse_input(ConfigChange, item.payload)
+            try:
+                if item.payload is None:
+                    raise PayloadError(f"payload too large: {item.size} bytes")
+                change = parse_input(ConfigChange, item.payload)
+            except PayloadError as exc:  # the port's own refusals are counted by the port
+                self.port.reject_config(SOURCE, str(exc))
+                raise
 
             def answer(reply: dict[str, Any] | None, error: str | None) -> None:
                 if reply is not None:

@@ -127,6 +127,13 @@ class CommandPort:
 
     # ------------------------------------------------------------------ config
 
+    def reject_config(self, source: Source, reason: str) -> None:
+        """A refused config change, by the port or by a front-end's parser: counted and
+        announced the same way (``config_rejected``)."""
+        self.rejected["config"] = self.rejected.get("config", 0) + 1
+        self._announce("config_rejected", f"config change rejected: {reason}", key="config",
+                       data={"source": source})
+
     def live_params(self) -> ControllerParams:
         return self._pending_params or self._params()
 
@@ -145,9 +152,7 @@ class CommandPort:
                 raise PayloadError('expected {"controller": {...}}')
             params = merge_controller_change(self.live_params(), change["controller"])
         except PayloadError as exc:
-            self.rejected["config"] = self.rejected.get("config", 0) + 1
-            self._announce("config_rejected", f"config change rejected: {exc}", key="config",
-                           data={"source": source})
+            self.reject_config(source, str(exc))
             raise
         self._pending_params = params
         self.revision += 1

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
 import logging
 import signal
 import tempfile
@@ -67,6 +68,11 @@ def _now_ns() -> int:
     return time.time_ns()
 
 
+STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT, signal.SIGHUP)
+"""Each ends the daemon the one way (motors zeroed, log finished): SIGHUP too, a closed ssh
+session or terminal, whose default had killed it with the last PWM still applied."""
+
+
 class Daemon:
     """One robot: settings in, a running service until a signal (or a crash)."""
 
@@ -111,7 +117,7 @@ class Daemon:
     async def run(self) -> int:
         loop = asyncio.get_running_loop()
         self._stop_event = asyncio.Event()
-        for sig in (signal.SIGTERM, signal.SIGINT):
+        for sig in STOP_SIGNALS:
             with contextlib.suppress(NotImplementedError, RuntimeError):
                 loop.add_signal_handler(sig, self._stop_event.set)
         code = EXIT_OK
@@ -166,7 +172,7 @@ class Daemon:
             code = EXIT_FAILED
         finally:
             self._shutdown()
-            for sig in (signal.SIGTERM, signal.SIGINT):
+            for sig in STOP_SIGNALS:
                 with contextlib.suppress(NotImplementedError, RuntimeError):
                     loop.remove_signal_handler(sig)
         return code
@@ -405,6 +411,10 @@ class Daemon:
                 self.controller_rejected += 1
             self._event(ev.kind, ev.detail or ev.kind, data={"source": "controller"})
         if params is not None:
+            # The inbox arbitrates sources with the same deadman the controller now holds
+            # (it had kept the start-up one: a lower source took over a live stream).
+            self.inbox.params = dataclasses.replace(self.inbox.params,
+                                                    default_timeout=params.cmd_timeout)
             self.commands.params_applied()
 
     # ------------------------------------------------------------------ health

@@ -46,7 +46,7 @@ def _assert_zeroed_by_a_command(sim: SimBase) -> None:
     assert when <= sim.device.last_command_us / 1e6 + 0.002
 
 
-@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT, signal.SIGHUP])
 def test_signal_zeroes_motors_closes_logs_exits_0(
     sig: int, sim_base: SimBase, tmp_path: Path
 ) -> None:

@@ -201,6 +201,28 @@ def test_a_bad_config_change_is_refused_with_the_field_named() -> None:
     assert d.status()["errors"]["rejected"]["config"] == 1
 
 
+@pytest.mark.parametrize("payload", [b"notjson", b"[1]", b"null",
+                                     b'{"controller": {}, "x": 1}'])
+def test_a_config_change_that_does_not_parse_is_counted_and_announced(payload: bytes) -> None:
+    """Refused by the front-end's parser, it had been answered but neither counted nor
+    announced (config_rejected), unlike a refusal of the port's."""
+    d, _, bus = _daemon()
+    d.zenoh.on_inbound([_inbound("config", payload, "q")])
+    assert "error" in bus.replies[-1]
+    assert d.status()["errors"]["rejected"]["config"] == 1
+    assert len(_events(bus, "config_rejected")) == 1
+
+
+def test_a_cmd_timeout_changed_at_run_time_is_the_sources_deadman_too() -> None:
+    """The controller took the new deadman, the inbox kept arbitrating sources with the
+    start-up one: with 5 s, a lower source took over a web stream still driving at 0.7 s."""
+    d, _, _bus = _daemon()
+    d.zenoh.on_inbound([_inbound("config", b'{"controller": {"cmd_timeout": 5.0}}', "q")])
+    d.tick(0.1)
+    assert d.controller.params.cmd_timeout == 5.0
+    assert d.inbox.params.timeout("web") == 5.0 and d.inbox.params.timeout("zenoh") == 5.0
+
+
 def test_published_payloads_match_their_models() -> None:
     """The snapshot and status builders produce exactly what the contract's models say."""
     d, _, bus = _daemon()
