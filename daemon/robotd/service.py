@@ -189,8 +189,11 @@ class Daemon:
 
     def _on_twin(self, zid: str, appeared: bool) -> None:
         if appeared:
+            # A newcomer refuses itself at its start; one that is master too (the two started
+            # apart, docs/safety.md) is not: both then obey, which this says.
             self._event("twin", f"another robotd named {self.settings.name!r} appeared on the "
-                        f"bus (instance {zid}); it is refused, this one stays master",
+                        f"bus (instance {zid}): a newcomer refuses to start, but if it is "
+                        "master too (started apart), both obey commands: stop one",
                         data={"instance": zid})
         else:
             self._event("twin", f"the other robotd instance {zid} left", data={"instance": zid})
