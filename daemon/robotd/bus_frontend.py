@@ -104,22 +104,23 @@ class ZenohFrontEnd:
             self.bus.reply(query, self.port.live_config())  # a plain get
             return
         try:
-            try:
-                if item.payload is None:
-                    raise PayloadError(f"payload too large: {item.size} bytes")
-                change = parse_input(ConfigChange, item.payload)
-            except PayloadError as exc:  # the port's own refusals are counted by the port
-                self.port.reject_config(SOURCE, str(exc))
-                raise
-
-            def answer(reply: dict[str, Any] | None, error: str | None) -> None:
-                if reply is not None:
-                    self.bus.reply(query, reply)
-                else:
-                    self.bus.reply_err(query, {"error": error})
-
-            self.port.propose_config(SOURCE, {"controller": change.controller}, answer)
+            if item.payload is None:
+                raise PayloadError(f"payload too large: {item.size} bytes")
+            change = parse_input(ConfigChange, item.payload)
         except PayloadError as exc:
+            self.port.reject_config(SOURCE, str(exc))
+            self.bus.reply_err(query, {"error": str(exc)})
+            return
+
+        def answer(reply: dict[str, Any] | None, error: str | None) -> None:
+            if reply is not None:
+                self.bus.reply(query, reply)
+            else:
+                self.bus.reply_err(query, {"error": error})
+
+        try:
+            self.port.propose_config(SOURCE, {"controller": change.controller}, answer)
+        except PayloadError as exc:  # counted and announced by the port
             self.bus.reply_err(query, {"error": str(exc)})
 
 
