@@ -150,7 +150,11 @@ class _Reading:
     chunks: int = 0
     good_bytes: int = 0
     error: str | None = None
-    damaged: bool = False
+    """Why reading stopped before the torn end (damage); None when it reached it."""
+
+    @property
+    def damaged(self) -> bool:
+        return self.error is not None
 
     def records(self) -> Iterator[Record | Header]:
         """Every record up to the last whole (CRC-checked) chunk or record, one at a time (a
@@ -160,7 +164,6 @@ class _Reading:
         try:
             ends, limit, framing_error = _framing(self.raw, self.size)
         except (OSError, struct.error) as exc:  # the disk, or a file shrinking under us
-            self.damaged = True
             self.error = f"cannot read: {getattr(exc, 'strerror', None) or exc}"
             return
         self.raw.seek(0)
@@ -187,7 +190,6 @@ class _Reading:
             at_tail = self.good_bytes == limit and isinstance(exc, EndOfFile | struct.error)
             if not at_tail:
                 where = f"at byte {self.good_bytes} of {self.size}"
-                self.damaged = True
                 self.error = (
                     f"torn record {where}" if isinstance(exc, EndOfFile | struct.error)
                     else f"damaged record {where}: {exc}" if isinstance(exc, _Damage)
@@ -196,7 +198,6 @@ class _Reading:
         else:
             self.good_bytes = counting.position
         if framing_error is not None and self.error is None:
-            self.damaged = True
             self.error = framing_error
 
 
