@@ -203,8 +203,7 @@ class Console:
             msg = wire.parse_message(raw)
         except wire.WireError as exc:
             self.commands.reject(SOURCE, "web", str(exc))
-            if _send(page, {"type": "error", "text": str(exc)}):
-                page.last_cmd_verdict = None  # the page's verdict line shows this now
+            _reply(page, {"type": "error", "text": str(exc)})
             return
         commands = self.commands
         if isinstance(msg, wire.CmdVel):
@@ -217,8 +216,7 @@ class Console:
         elif isinstance(msg, wire.Goal):
             verdict = commands.goal(SOURCE, msg.x, msg.y, msg.theta)
             page.moving = page.moving or verdict.accepted
-            if _send(page, _verdict("goal", verdict)):
-                page.last_cmd_verdict = None
+            _reply(page, _verdict("goal", verdict))
         elif isinstance(msg, wire.Stop):
             commands.stop(SOURCE)
             page.moving = False
@@ -229,8 +227,7 @@ class Console:
             commands.release(SOURCE, msg.reason)
         else:
             self.commands.reject(SOURCE, "web", "hello was already received")
-            if _send(page, {"type": "error", "text": "hello was already received"}):
-                page.last_cmd_verdict = None
+            _reply(page, {"type": "error", "text": "hello was already received"})
 
 
 class MeteredConnection(ServerConnection):
@@ -271,6 +268,13 @@ def _send(page: Page, message: dict[str, Any]) -> bool:
         return False
     broadcast([page.ws], wire.encode(message))
     return True
+
+
+def _reply(page: Page, message: dict[str, Any]) -> None:
+    """A goal's verdict or an error: it takes the page's verdict line, so the next cmd_vel's
+    verdict goes out whatever it is."""
+    if _send(page, message):
+        page.last_cmd_verdict = None
 
 
 def _peer(ws: ServerConnection) -> str:
