@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import math
 import re
+from pathlib import Path
 
 from robotd.contract import ROBOT_NAME_PATTERN
 
@@ -41,10 +42,15 @@ def fraction(text: str) -> float:
     return value
 
 
-def robot_name(text: str) -> str:
+def is_robot_name(text: str) -> bool:
     """A robot's name as the daemon accepts it: a wildcard (``*``) or a ``/`` would address
     other robots' keys, or none."""
-    if not re.fullmatch(ROBOT_NAME_PATTERN, text):
+    return re.fullmatch(ROBOT_NAME_PATTERN, text) is not None
+
+
+def robot_name(text: str) -> str:
+    """:func:`is_robot_name`, as an argument type."""
+    if not is_robot_name(text):
         raise argparse.ArgumentTypeError(
             f"not a robot name: {text!r} (1-64 of A-Z a-z 0-9 _ -)")
     return text
@@ -56,3 +62,14 @@ def bus_key(text: str) -> str:
         raise argparse.ArgumentTypeError(
             f"not a bus key: {text!r} (e.g. odom, sim/truth; no wildcards)")
     return text
+
+
+def png_path(path: str) -> str:
+    """Where a plot goes, checked before anything runs (an experiment, the robot driving),
+    so that its results are not lost to a bad path."""
+    if Path(path).suffix.lower() != ".png":
+        raise argparse.ArgumentTypeError(f"--plot writes a PNG (name ending .png): {path!r}")
+    parent = Path(path).expanduser().resolve().parent
+    if not parent.is_dir():
+        raise argparse.ArgumentTypeError(f"no such directory for the plot: {parent}")
+    return path

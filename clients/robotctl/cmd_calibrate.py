@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from robotctl.argtypes import finite, positive
+from robotctl.argtypes import finite, png_path, positive
 from robotctl.cli import EXIT_OK, CommandFailed, UsageError
 from robotctl.cmd_check import _live_geometry, refuse_while_driving
 from robotctl.session import key, open_session, put_json, require_alive
@@ -371,7 +371,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--apply", action="store_true", help="set the corrected geometry live")
     p.add_argument("--verify", action="store_true", help="with --apply: drive the squares again")
     p.add_argument("--write", metavar="FILE", help="set the corrected keys in this robotd.toml")
-    p.add_argument("--plot", metavar="PNG", help="plot of the runs")
+    p.add_argument("--plot", type=png_path, metavar="PNG", help="plot of the runs")
     p.add_argument("--goal-timeout", type=_bounded(1.0, 300.0, "s"), default=GOAL_TIMEOUT_S,
                    help="give up on one leg after this, s (default 30)")
     p.add_argument("--json", action="store_true", help="print JSON")
@@ -382,14 +382,12 @@ def _checked(args: argparse.Namespace) -> int:
     args.straight = args.straight or args.size
     if args.straight_measured is not None and args.measured is None:
         raise UsageError("--straight-measured goes with --measured")
-    if args.plot and not args.plot.endswith(".png"):
-        raise UsageError(f"--plot writes a PNG: {args.plot!r}")
-    # Before the robot drives: a path that cannot be written would lose the measurement.
-    for what, target in (("--plot", args.plot), ("--write", args.write)):
-        if target and not Path(target).expanduser().resolve().parent.is_dir():
-            raise UsageError(f"{what}: no such directory: {Path(target).parent}")
+    # Before the robot drives: a path that cannot be written would lose the measurement
+    # (--plot is checked by its argument type).
     if args.write:
         target = Path(args.write)
+        if not target.expanduser().resolve().parent.is_dir():
+            raise UsageError(f"--write: no such directory: {target.parent}")
         if target.exists() and not target.is_file():
             raise UsageError(f"--write: not a file: {target}")
         geometry_text(target, dict.fromkeys(GEOMETRY_KEYS, 1.0))  # readable and editable

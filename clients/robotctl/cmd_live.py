@@ -72,12 +72,18 @@ def fetch_status(session: Any, args: argparse.Namespace) -> dict[str, Any] | Non
 # ---------------------------------------------------------------------------- status, list
 
 
-def _num(value: Any, spec: str, scale: float = 1.0) -> str:
-    """A number from a daemon's message as `spec`, or "?" for anything else (a robot on the
-    bus that sends odd values must not break the display of the others)."""
+def _number(value: Any) -> float | None:
+    """A finite number from a daemon's message, else None (a robot on the bus that sends odd
+    values must not break the display of the others)."""
     if isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value):
-        return format(value * scale, spec)
-    return "?"
+        return float(value)
+    return None
+
+
+def _num(value: Any, spec: str, scale: float = 1.0) -> str:
+    """:func:`_number` as `spec`, or "?"."""
+    number = _number(value)
+    return "?" if number is None else format(number * scale, spec)
 
 
 def _fmt_pose(odom: Any) -> str:
@@ -336,9 +342,9 @@ def _wait_goal(
         while not odoms.empty():
             odom = odoms.get_nowait()
         if isinstance(odom, dict) and time.monotonic() - last_print > 0.5 and not args.json:
-            x, y = odom.get("x"), odom.get("y")
-            dist = (_num(math.hypot(goal["x"] - x, goal["y"] - y), ".3f")
-                    if _num(x, "f") != "?" and _num(y, "f") != "?" else "?")
+            x, y = _number(odom.get("x")), _number(odom.get("y"))
+            dist = ("?" if x is None or y is None
+                    else f"{math.hypot(goal['x'] - x, goal['y'] - y):.3f}")
             print(f"\r{_fmt_pose(odom)}  distance {dist} m   ", end="", flush=True)
             last_print = time.monotonic()
     put_json(session, key(args, "stop"), {})  # not reached in time: it does not drive on

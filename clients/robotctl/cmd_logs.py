@@ -12,16 +12,14 @@ import argparse
 import functools
 import json
 import math
-import re
 import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from robotctl.argtypes import positive, robot_name
+from robotctl.argtypes import is_robot_name, positive, robot_name
 from robotctl.cli import EXIT_FAILED, EXIT_OK, CommandFailed
-from robotd.contract import ROBOT_NAME_PATTERN
 from robotd.logs.reader import (
     LogError,
     Run,
@@ -130,7 +128,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
             f"{log.path}: no messages on {', '.join(topics or REPLAY_DEFAULT_TOPICS)} to replay"
         )
     name = args.replay_name or log.robot_name or args.name
-    if not re.fullmatch(ROBOT_NAME_PATTERN, name):  # a "*" would publish as every robot
+    if not is_robot_name(name):  # a "*" would publish as every robot
         raise CommandFailed(f"{log.path}: the robot name in its metadata, {name!r}, is not a "
                             "robot name; give --as NAME")
     speed = None if args.fast else args.speed

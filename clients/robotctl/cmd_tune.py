@@ -20,10 +20,9 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from robotctl.argtypes import finite, non_negative, positive
+from robotctl.argtypes import finite, non_negative, png_path, positive
 from robotctl.cli import EXIT_OK, UsageError
 from robotctl.session import fail, key, open_session, require_alive
 from robotctl.tune_experiment import (
@@ -306,16 +305,6 @@ def _tune_ultimate(args: argparse.Namespace) -> int:
 # ------------------------------------------------------------------------- register
 
 
-def _check_plot(path: str) -> str:
-    """Checked before the experiment runs, so that its results are not lost to a bad path."""
-    if Path(path).suffix.lower() != ".png":
-        raise argparse.ArgumentTypeError(f"--plot writes a PNG (name ending .png): {path!r}")
-    parent = Path(path).expanduser().resolve().parent
-    if not parent.is_dir():
-        raise argparse.ArgumentTypeError(f"no such directory for the plot: {parent}")
-    return path
-
-
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "step",
@@ -328,7 +317,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--duration", type=positive, default=3.0, help="seconds (default 3)")
     p.add_argument("--amplitude", type=_pwm, default=255.0, help="|PWM| cap (default 255)")
     p.add_argument("--band", type=positive, default=0.05, help="settling band (default 0.05)")
-    p.add_argument("--plot", type=_check_plot, metavar="PNG", help="save a plot")
+    p.add_argument("--plot", type=png_path, metavar="PNG", help="save a plot")
     p.add_argument("--json", action="store_true", help="print JSON")
     p.set_defaults(func=cmd_step)
 
@@ -377,7 +366,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--kp-start", type=positive, default=10.0, help="ultimate: first Kp")
     p.add_argument("--kp-factor", type=positive, default=1.1, help="ultimate: Kp step factor")
     p.add_argument("--kp-max", type=positive, default=300.0, help="ultimate: give up above")
-    p.add_argument("--plot", type=_check_plot, metavar="PNG", help="save a plot")
+    p.add_argument("--plot", type=png_path, metavar="PNG", help="save a plot")
     p.add_argument("--json", action="store_true", help="print JSON")
     p.set_defaults(func=_tune_defaults)
 
