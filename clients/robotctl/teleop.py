@@ -118,11 +118,6 @@ def _sequence_end(text: str, i: int) -> int | None:
     return j + 1 if j < len(text) else None
 
 
-def parse_keys(data: str) -> list[str]:
-    """Actions in one chunk of terminal input (several keys may arrive at once)."""
-    return KeyReader().feed(data)
-
-
 def render(state: TeleopState, name: str) -> str:
     return (
         f"\r\x1b[K{name}: v={state.linear:+.2f} m/s  w={state.angular:+.2f} rad/s  "

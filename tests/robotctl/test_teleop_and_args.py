@@ -9,7 +9,12 @@ from hypothesis import strategies as st
 
 from robotctl.cli import UsageError
 from robotctl.cmd_live import gains_change, parse_gain_assignments, pid_section
-from robotctl.teleop import KeyReader, TeleopState, parse_keys
+from robotctl.teleop import KeyReader, TeleopState
+
+
+def parse_keys(data: str) -> list[str]:
+    """The actions of one chunk of input read on its own."""
+    return KeyReader().feed(data)
 
 
 def test_arrow_keys_and_wasd_map_to_the_same_actions() -> None:
