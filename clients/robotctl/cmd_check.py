@@ -23,7 +23,7 @@ from typing import Any
 
 from robotctl.argtypes import positive
 from robotctl.cli import EXIT_FAILED, EXIT_OK, CommandFailed
-from robotctl.session import key, open_session, put_json, require_alive
+from robotctl.session import TuneKeepAlive, key, open_session, put_json, require_alive
 from robotctl.watch import Watch
 from robotctl.wiring import (
     ANSWER_HELP,
@@ -108,10 +108,12 @@ def run_spin(session: Any, watch: Watch, args: argparse.Namespace, side: str) ->
                "amplitude": args.pwm, "duration": args.duration}
     watch.drain_events()
     put_json(session, key(args, "tune"), payload)
+    alive = TuneKeepAlive(session, key(args, "tune/alive"))
     deadline = time.monotonic() + START_TIMEOUT_S
     started = False
     try:
         while True:
+            alive.beat()
             event = watch.next_event(min(0.05, deadline - time.monotonic()))
             if event is not None and _is_spin_event(event):
                 kind, text = event["kind"], str(event.get("text", ""))

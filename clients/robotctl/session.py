@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import TYPE_CHECKING, Any
@@ -97,6 +98,27 @@ def require_alive(session: zenoh.Session, args: argparse.Namespace) -> None:
 
 def put_json(session: zenoh.Session, key_expr: str, payload: dict[str, Any]) -> None:
     session.put(key_expr, json.dumps(payload))
+
+
+TUNE_ALIVE_S = 0.2
+"""How often a command that runs an experiment tells the daemon it is still there: the
+daemon aborts the experiment ``controller.tune_deadman`` (1 s) after the last one."""
+
+
+class TuneKeepAlive:
+    """``tune/alive`` every :data:`TUNE_ALIVE_S` while an experiment runs: :meth:`beat` is
+    called from the command's wait loop, so a robotctl that is killed, frozen or cut off
+    from the robot stops sending, and the daemon ends the experiment."""
+
+    def __init__(self, session: zenoh.Session, key_expr: str) -> None:
+        self._session, self._key = session, key_expr
+        self._next = time.monotonic() + TUNE_ALIVE_S
+
+    def beat(self) -> None:
+        now = time.monotonic()
+        if now >= self._next:
+            self._session.put(self._key, b"")
+            self._next = now + TUNE_ALIVE_S
 
 
 def fail(message: str) -> int:

@@ -13,7 +13,7 @@ import time
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
-from robotctl.session import Unreachable, key, put_json
+from robotctl.session import TuneKeepAlive, Unreachable, key, put_json
 
 if TYPE_CHECKING:
     from robotd.tuning_trace import Trace
@@ -81,10 +81,12 @@ def run_experiment(
     try:
         time.sleep(0.1)  # let the subscriptions reach the router before the request
         put_json(session, key(args, "tune"), payload)
+        alive = TuneKeepAlive(session, key(args, "tune/alive"))
         started = False
         start = time.monotonic()
         deadline = start + START_TIMEOUT_S
         while True:
+            alive.beat()
             try:
                 event = rec.events.get(timeout=0.05)
             except queue.Empty:

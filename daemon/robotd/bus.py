@@ -48,10 +48,11 @@ or an e-stop is never dropped: each also raises a flag the loop checks every tic
 
 JSON = zenoh.Encoding.APPLICATION_JSON
 
-WAITS_FOR_TICK = frozenset({"cmd_vel"})
+WAITS_FOR_TICK = frozenset({"cmd_vel", "tune/alive"})
 """Inputs whose samples wait for the tick's :meth:`Bus.drain` instead of waking the loop: the
-stream that comes every tick and acts only at one. Every other input changes state others see
-at once (a stop, the e-stop latch and its release, a goal or tune and its answer)."""
+streams that come every tick or so and act only at one (teleop, an experiment's keep-alives).
+Every other input changes state others see at once (a stop, the e-stop latch and its release,
+a goal or tune and its answer)."""
 
 WAKE_BACKLOG = 32
 """Samples waiting that wake the loop anyway: a flood is parsed between ticks, as it comes,

@@ -68,6 +68,9 @@ class ZenohFrontEnd:
             self.bus.estop_flag.clear()
             port.estop(SOURCE, _reason(item.payload))  # never refused for its payload
             return
+        if key == "tune/alive":
+            port.tune_alive(SOURCE, at=item.received)  # any payload, as a stop
+            return
         if key == "config":
             self._config(item)
             return

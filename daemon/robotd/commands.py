@@ -121,6 +121,12 @@ class CommandPort:
             self._record("/tune", json.loads(payload))
         return verdict
 
+    def tune_alive(self, source: Source, at: float | None = None) -> None:
+        """The running experiment's client is still there (any payload): never refused; an
+        experiment with none for ``controller.tune_deadman`` is aborted. Not logged apart:
+        the tick's /control/input.commands holds the one it took."""
+        self.inbox.submit(source, core.TuneAlive(self._arrival(at)))
+
     def _arrival(self, at: float | None) -> float:
         # Never later than now: a stamp from the future would outlive the deadman.
         now = self._clock()

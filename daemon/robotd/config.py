@@ -46,8 +46,8 @@ TUNABLE_SECTIONS: frozenset[str] = frozenset(
      "standstill_speed", "geometry"}
 )
 """Keys of ``controller`` the ``config`` queryable may change at run time (gains, limits and
-the geometry that check and calibrate correct: the odometry keeps its pose). Period, pwm_max
-and telemetry_timeout need a restart."""
+the geometry that check and calibrate correct: the odometry keeps its pose). Period, pwm_max,
+telemetry_timeout and tune_deadman need a restart."""
 
 
 class Settings(BaseModel):

@@ -36,6 +36,8 @@ KEYS: tuple[Key, ...] = (
     Key("estop", "in", "EstopRequest", "any payload: latch the emergency stop"),
     Key("release", "in", "EstopRequest", "release the latch; the robot waits for a new command"),
     Key("tune", "in", "TuneRequest", "run one tuning experiment on one wheel"),
+    Key("tune/alive", "in", None, "any payload: the running experiment's client is still "
+        "there; none for tune_deadman (1 s) aborts it"),
     Key("odom", "out", "Odom", "pose and body velocity, every tick"),
     Key("wheels", "out", "Wheels", "per-wheel counts, targets, PID terms, PWM, every tick"),
     Key("sim/truth", "out", "SimTruth", "--sim only: the simulated robot's true pose, every tick"),

@@ -24,7 +24,10 @@ hold whatever the front-end:
   arrival order: a lower-priority command handed over before a higher-priority stream's first
   cmd_vel (the bus hands its own over at the tick) but sent after it is dropped and announced;
 - **stops**: a motion command sent before the last stop, handed over after that stop's tick,
-  is refused (it would have outlived the stop).
+  is refused (it would have outlived the stop);
+- **keep-alives** (``TuneAlive``, an experiment's client still there): never refused, never
+  counted as motion, one per tick (the newest); they start nothing, so no rule of motion
+  applies to them, and without them the controller ends the experiment (its deadman).
 """
 
 from __future__ import annotations
@@ -33,7 +36,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Literal, NamedTuple, get_args
 
-from robotd.core.tick_io import CmdVel, Command, Stop, command_kind
+from robotd.core.tick_io import CmdVel, Command, Stop, TuneAlive, command_kind
 
 Source = Literal["zenoh", "foxglove", "ros2", "web"]
 SOURCES: tuple[Source, ...] = get_args(Source)
@@ -148,6 +151,11 @@ class Inbox:
                 self._stop_queued = True
                 self._pending.append((source, command))
             return ACCEPTED
+        if isinstance(command, TuneAlive):
+            # one is enough: the tick takes the newest (they arrive in order)
+            self._pending = [e for e in self._pending if not isinstance(e[1], TuneAlive)]
+            self._pending.append((source, command))
+            return ACCEPTED
         if self._estop.latched:
             self.counters.discarded_latched += 1
             return Verdict(False, f"e-stop latched by {self._estop.source}"
@@ -252,7 +260,7 @@ class Inbox:
         streams = dict(self._held)
         kept: list[Command] = []
         for source, command in entries:
-            if not isinstance(command, Stop):
+            if not isinstance(command, Stop | TuneAlive):
                 # only streams that had begun when it was sent
                 began = {s: t for s, t in streams.items() if t <= command.t}
                 holder = self._holder(source, command.t, began)
@@ -274,7 +282,7 @@ class Inbox:
                 del self._last_cmd_vel[source]
 
     def _drop_motion(self) -> int:
-        kept = [e for e in self._pending if isinstance(e[1], Stop)]
+        kept = [e for e in self._pending if isinstance(e[1], Stop | TuneAlive)]
         dropped = len(self._pending) - len(kept)
         self._pending = kept
         self._motion.clear()

@@ -7,7 +7,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from robotd.core.controller import Controller, Telemetry, TickInput, TickOutput, Tune
+from robotd.core.controller import Controller, Telemetry, TickInput, TickOutput, Tune, TuneAlive
 from robotd.core.params import ControllerParams
 from robotd.sim import plant
 from robotd.tuning_trace import Sample, Trace
@@ -32,7 +32,9 @@ def simulate(
     unless ``plant_params`` adds noise). Deterministic.
 
     ``commands``: extra commands by tick index (e.g. a Stop at tick 20), to test aborts.
-    Runs until the experiment ends (+ ``extra_ticks``).
+    Its client is there throughout: a keep-alive (``TuneAlive``) comes with every tick after
+    the first, as ``robotctl`` sends them while it waits. Runs until the experiment ends
+    (+ ``extra_ticks``).
     """
     params = params or ControllerParams()
     pp = plant_params or plant.PlantParams(
@@ -55,7 +57,8 @@ def simulate(
     while True:
         now = k * period
         left, right = plant.encoder_counts(pp, state, k)
-        cmds: tuple[Any, ...] = ((tune,) if k == 0 else ()) + tuple((commands or {}).get(k, ()))
+        cmds: tuple[Any, ...] = ((tune,) if k == 0 else (TuneAlive(now),)) + tuple(
+            (commands or {}).get(k, ()))
         out = ctl.tick(TickInput(now, Telemetry(mcu_us, left, right), True, cmds))
         outputs.append(out)
         for ev in out.events:

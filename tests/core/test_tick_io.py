@@ -56,3 +56,15 @@ def test_commands_must_be_commands() -> None:
     with pytest.raises(ValueError, match="commands must hold commands"):
         TickInput(now=1.0, commands=(("cmd_vel", 0.1),))  # type: ignore[arg-type]
     assert TickInput(now=1.0, commands=[Stop(1.0)]).commands == (Stop(1.0),)
+
+
+def test_a_tick_input_with_every_kind_of_command_reads_back_as_logged() -> None:
+    from robotd.core.controller import Tune, TuneAlive
+
+    commands = (CmdVel(0.1, 0.0, 1.0), Goal(1.0, 2.0, None, 1.01), Stop(1.02),
+                Tune("left", "step", 8.0, 200, 3.0, 1.03), TuneAlive(1.04))
+    inp = TickInput(now=1.1, commands=commands)
+    logged = json.loads(json.dumps(inp.to_dict()))
+    assert [c["kind"] for c in logged["commands"]] == [
+        "cmd_vel", "goal", "stop", "tune", "tune/alive"]
+    assert TickInput.from_dict(logged).commands == commands

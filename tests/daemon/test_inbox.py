@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from robotd.core.tick_io import CmdVel, Goal, Stop
+from robotd.core.tick_io import CmdVel, Goal, Stop, TuneAlive
 from robotd.inbox import EstopState, Inbox, InboxParams
 
 
@@ -182,3 +182,18 @@ def test_a_command_sent_before_a_stop_cannot_outlive_it() -> None:
     assert not late.accepted and late.reason == "sent before a stop: send it again"
     assert inbox.counters.discarded_stopped == 1
     assert inbox.submit("ros2", CmdVel(0.5, 0.0, t=1.02)).accepted  # sent after: drives
+
+
+def test_a_keep_alive_is_never_refused_never_motion_and_one_a_tick() -> None:
+    """It starts nothing: the latch, the priorities and the flood cap are for what moves.
+    Refused, an experiment's client would lose its experiment to another source's teleop."""
+    inbox = Inbox(InboxParams(max_commands_per_tick=1, priorities={"web": 20, "zenoh": 10}))
+    assert inbox.submit("web", CmdVel(0.1, 0.0, t=1.0)).accepted  # web holds control
+    assert inbox.submit("zenoh", TuneAlive(1.1)).accepted
+    assert inbox.submit("zenoh", TuneAlive(1.2)).accepted
+    assert inbox.take(1.3).commands == (CmdVel(0.1, 0.0, t=1.0), TuneAlive(1.2))
+    inbox.estop("web", None, now=1.3, stamp=0.0)
+    assert inbox.submit("zenoh", TuneAlive(1.4)).accepted
+    assert inbox.take(1.5).commands == (TuneAlive(1.4), Stop(t=1.5))  # stops last
+    assert inbox.counters.as_dict() == {"dropped_flood": 0, "discarded_latched": 0,
+                                        "discarded_stopped": 0, "refused_priority": 0}

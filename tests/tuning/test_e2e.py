@@ -103,3 +103,27 @@ def test_an_experiment_whose_robotctl_is_killed_is_stopped(daemon: Robotd, sig: 
     finally:
         step.kill()
         step.communicate()
+
+
+@pytest.mark.parametrize("sig", ["SIGKILL", "SIGSTOP"])
+def test_an_experiment_whose_robotctl_goes_silent_is_aborted(daemon: Robotd, sig: str) -> None:
+    """A robotctl killed with SIGKILL (no handler runs) or frozen (SIGSTOP: as a network that
+    drops without a word) sends no stop: the experiment had run out its whole duration.
+    Its keep-alives stop, and the daemon's deadman aborts it."""
+    import signal
+
+    step = subprocess.Popen(
+        [sys.executable, "-m", "robotctl", "--name", NAME, "--connect", str(daemon.endpoint),
+         "step", "left", "8", "--duration", "30"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        wait_for(lambda: daemon.status()["mode"] == "tuning", timeout=30)
+        step.send_signal(getattr(signal, sig))
+        # well within the 30 s it asked for (the deadman is 1 s of the daemon's ticks)
+        wait_for(lambda: daemon.status()["mode"] != "tuning", timeout=10)
+        assert daemon.status()["mode"] == "stop"  # PWM 0 held, as after any experiment
+        wait_for(lambda: "no keep-alive from its client for 1.0 s" in daemon.stderr(),
+                 timeout=5)
+    finally:
+        step.kill()
+        step.communicate()

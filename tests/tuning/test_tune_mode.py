@@ -20,6 +20,7 @@ from robotd.core.controller import (
     TickInput,
     TickOutput,
     Tune,
+    TuneAlive,
 )
 from robotd.core.pid import PidParams
 from robotd.sim import plant
@@ -243,10 +244,12 @@ def test_tuning_replays_bit_for_bit_through_json() -> None:
 def closed_loop(
     ctl: Controller, ticks: range, script: dict[int, TickInput], state: plant.PlantState
 ) -> tuple[list[TickOutput], plant.PlantState]:
-    """Ticks of ``ctl`` on the simulated base; ``script`` replaces the input of some ticks."""
+    """Ticks of ``ctl`` on the simulated base; ``script`` replaces the input of some ticks.
+    The experiment's client is there: a keep-alive every tick that is not scripted."""
     pp, outputs = plant.PlantParams(), []
     for k in ticks:
-        inp = TickInput(k * T, Telemetry(k * 100_000, *plant.encoder_counts(pp, state)), True)
+        inp = TickInput(k * T, Telemetry(k * 100_000, *plant.encoder_counts(pp, state)), True,
+                        (TuneAlive(k * T),))
         scripted = script.get(k)
         if scripted is not None:
             inp = TickInput(inp.now, inp.telemetry, True, scripted.commands, scripted.params)
@@ -300,3 +303,67 @@ def test_a_step_on_a_wheel_wired_backwards_is_aborted_and_pwm_0_held() -> None:
     assert ended <= 5  # within half a second
     assert all(o.pwm_left == 0 and o.mode == "stop" for o in sim.outputs[ended:])
     assert abs(sim.final.left.speed) < 0.5  # coasted to rest
+
+
+def _alive_ticks(ctl: Controller, ticks: range, alive_at: set[int]) -> list[TickOutput]:
+    """Ticks at rest (the counts do not move); ``alive_at``: ticks with a keep-alive."""
+    return [ctl.tick(TickInput(k * T, Telemetry(k * 100_000, 0, 0), True,
+                               (TuneAlive(k * T),) if k in alive_at else ()))
+            for k in ticks]
+
+
+def test_an_experiment_whose_client_goes_silent_is_aborted_at_its_deadman() -> None:
+    """No keep-alive for tune_deadman (1 s): the client was killed or cut off, and the
+    experiment had driven the wheel for its whole duration (up to 60 s)."""
+    ctl = Controller()
+    first = ctl.tick(TickInput(0.0, Telemetry(0, 0, 0), True, (relay(duration=30.0),)))
+    outs = [first, *_alive_ticks(ctl, range(1, 20), alive_at={1, 2, 3})]
+    # the last keep-alive came at tick 3 (0.3 s): aborted at the first tick more than 1 s on
+    assert kinds(outs, "tune_aborted") == [(14, "relay left: no keep-alive from its client "
+                                                "for 1.0 s")]
+    assert [o.mode for o in outs] == ["tuning"] * 14 + ["stop"] * 6  # PWM 0 held after it
+    assert all(o.pwm_left == o.pwm_right == 0 for o in outs[14:])
+
+
+def test_keep_alives_carry_an_experiment_to_its_duration_and_change_nothing_after() -> None:
+    ctl = Controller(ControllerParams(tune_deadman=0.5))
+    first = ctl.tick(TickInput(0.0, Telemetry(0, 0, 0), True, (relay(duration=3.0),)))
+    outs = [first, *_alive_ticks(ctl, range(1, 40), alive_at=set(range(1, 40, 4)))]
+    assert kinds(outs, "tune_done") == [(30, "relay left: duration 3.0 s reached")]
+    assert not kinds(outs, "tune_aborted")
+    assert [e for o in outs[31:] for e in o.events] == []  # a late keep-alive is no news
+    assert {o.mode for o in outs[30:]} == {"stop"}
+
+
+def test_a_keep_alive_starts_nothing_and_a_non_finite_one_is_rejected() -> None:
+    ctl = Controller()
+    ctl.tick(TickInput(0.0, Telemetry(0, 0, 0), True))
+    out = ctl.tick(TickInput(0.1, Telemetry(100_000, 0, 0), True, (TuneAlive(0.1),)))
+    assert out.mode == "idle" and out.events == ()
+    out = ctl.tick(TickInput(0.2, Telemetry(200_000, 0, 0), True, (TuneAlive(math.nan),)))
+    assert [e.kind for e in out.events] == ["rejected"] and "tune/alive" in out.events[0].detail
+
+
+def test_the_deadman_runs_on_across_a_restore_and_reads_older_states() -> None:
+    def run(restore_at: int | None, legacy: bool = False) -> list[TickOutput]:
+        ctl = Controller()
+        outs = [ctl.tick(TickInput(0.0, Telemetry(0, 0, 0), True, (relay(duration=30.0),)))]
+        for k in range(1, 25):
+            if k == restore_at:
+                saved = json.loads(json.dumps(ctl.export_state()))
+                if legacy:  # a state logged before the keep-alive: its start stands in
+                    assert saved["tune"].pop("alive") == 0.5
+                ctl = Controller.restore(ctl.params, saved)
+            outs += _alive_ticks(ctl, range(k, k + 1), alive_at={5})
+        return outs
+
+    whole = run(None)
+    assert kinds(whole, "tune_aborted")[0][0] == 16  # 0.5 s + 1 s, the first tick beyond
+    assert [o.to_dict() for o in run(9)] == [o.to_dict() for o in whole]
+    assert kinds(run(9, legacy=True), "tune_aborted")[0][0] == 11  # 1 s after the start
+
+
+@pytest.mark.parametrize("value", [0.05, 10.5, math.inf])
+def test_the_experiment_deadman_has_a_physical_range(value: float) -> None:
+    with pytest.raises(ValueError, match="tune_deadman"):
+        ControllerParams(tune_deadman=value)

@@ -13,7 +13,8 @@ One tick, in order (the course's "second approach" plus arbitration and safety):
    rejected with an event and change nothing;
 3. odometry from the newest telemetry sample (cumulative counts, MCU microseconds): pose and
    the real wheel speeds w_L, w_R ("Calculate Pose 2"); link state; expiries (a tuning run's
-   duration, the cmd_vel deadman ``cmd_timeout``); a device reboot (``TickInput.epoch``
+   duration and its deadman ``tune_deadman``, the cmd_vel deadman ``cmd_timeout``); a device
+   reboot (``TickInput.epoch``
    changed) re-baselines the odometry with the pose kept and aborts the goal;
 4. mode, highest first: ``stop`` (held until a new cmd_vel, goal or tune), ``link_down`` (link
    down or telemetry stale: PWM 0, goal and tuning dropped, PIDs reset), ``tuning`` (a
@@ -60,6 +61,7 @@ from robotd.core.tick_io import (
     TickInput,
     TickOutput,
     Tune,
+    TuneAlive,
     TuneStatus,
     WheelOutput,
     all_finite,
@@ -82,6 +84,7 @@ __all__ = [
     "TickInput",
     "TickOutput",
     "Tune",
+    "TuneAlive",
     "TuneState",
     "TuneStatus",
     "WheelOutput",
@@ -281,6 +284,13 @@ class Controller(InputSteps):
             self._end_tune(
                 "tune_done", f"duration {float(run.command.duration)!r} s reached", events,
                 hold=True,
+            )
+        elif run is not None and inp.now - run.alive > p.tune_deadman:
+            # its client went away without a word (killed, or its network gone): an
+            # experiment drives the robot, so it ends as a cmd_vel stream that stops coming
+            self._end_tune(
+                "tune_aborted", f"no keep-alive from its client for {p.tune_deadman!r} s",
+                events, hold=True,
             )
 
         # deadman: a velocity command only lives cmd_timeout after it was received

@@ -1,7 +1,7 @@
 """What :meth:`robotd.core.controller.Controller.tick` learns from its inputs (steps 2 and
-3): a command applied (cmd_vel, goal, stop, tune; non-finite values rejected with an event),
-a goal aborted, a tuning run ended, a device reboot handled, the odometry updated from the
-newest telemetry sample, the link state followed.
+3): a command applied (cmd_vel, goal, stop, tune, a tune's keep-alive; non-finite values
+rejected with an event), a goal aborted, a tuning run ended, a device reboot handled, the
+odometry updated from the newest telemetry sample, the link state followed.
 
 :class:`~robotd.core.controller.Controller` inherits these methods, which read and write its
 state and nothing else; the order in which a tick calls them stays in the controller.
@@ -13,7 +13,17 @@ from typing import TYPE_CHECKING
 
 from robotd.core import experiments
 from robotd.core.params import MAX_ANGULAR, MAX_GOAL_COORDINATE, MAX_LINEAR
-from robotd.core.tick_io import CmdVel, Command, Event, Goal, Stop, TickInput, Tune, all_finite
+from robotd.core.tick_io import (
+    CmdVel,
+    Command,
+    Event,
+    Goal,
+    Stop,
+    TickInput,
+    Tune,
+    TuneAlive,
+    all_finite,
+)
 
 if TYPE_CHECKING:
     from robotd.core.controller import _Mutable, _Wheels
@@ -132,6 +142,12 @@ class InputSteps:
             s.tune = experiments.start(self._params, c, now)
             self._pids.reset()
             events.append(Event("tune_started", s.tune.describe()))
+        elif isinstance(c, TuneAlive):
+            if not all_finite(c.t):
+                events.append(Event("rejected", f"tune/alive with a non-finite time: {c!r}"))
+                return
+            if s.tune is not None:  # after the end, a late one is no news
+                s.tune.alive = now
         else:
             events.append(Event("rejected", f"unknown command {c!r}"))
 

@@ -26,7 +26,8 @@ __all__ = ["SCHEMA_VERSION", "ControllerState", "from_dict", "to_dict"]
 
 SCHEMA_VERSION = 1
 """Bumped whenever the dict's layout or meaning changes incompatibly; other versions are
-refused. Keys added since (``epoch``, ``goal_progress``) may be missing, as in older logs."""
+refused. Keys added since (``epoch``, ``goal_progress``, ``tune.alive``) may be missing, as in
+older logs."""
 
 MODES: tuple[str, ...] = get_args(Mode)
 _U32 = 1 << 32
@@ -265,7 +266,8 @@ def _pid_state_in(d: object, path: str) -> PidState | None:
     return None if d is None else PidState(**_record_in(d, path, _PID_STATE))
 
 
-_TUNE_KEYS = ("command", "start", "bias", "wheel_pid", "pid", "relay_output", "settle")
+_TUNE_KEYS = ("command", "start", "bias", "wheel_pid", "pid", "relay_output", "settle", "alive")
+_TUNE_KEYS_BEFORE_ALIVE = _TUNE_KEYS[:-1]  # states logged before the experiment's deadman
 
 
 def _tune_out(t: TuneState) -> dict[str, Any]:
@@ -277,11 +279,13 @@ def _tune_out(t: TuneState) -> dict[str, Any]:
         "pid": _opt_record_out(t.pid, _PID_STATE),
         "relay_output": _num_out(t.relay_output),
         "settle": _opt_record_out(t.settle, _PID_STATE),
+        "alive": _num_out(t.start if t.alive is None else t.alive),
     }
 
 
 def _tune_in(d: object, path: str) -> TuneState:
-    m = _keys(d, path, _TUNE_KEYS)
+    old = isinstance(d, Mapping) and "alive" not in d
+    m = _keys(d, path, _TUNE_KEYS_BEFORE_ALIVE if old else _TUNE_KEYS)
     command = Tune(**_record_in(m["command"], f"{path}.command", _TUNE))
     _choice_in(command.wheel, f"{path}.command.wheel", WHEELS)
     _choice_in(command.experiment, f"{path}.command.experiment", TUNE_EXPERIMENTS)
@@ -317,6 +321,7 @@ def _tune_in(d: object, path: str) -> TuneState:
         pid=pid,
         relay_output=_num_in(m["relay_output"], f"{path}.relay_output"),
         settle=settle,
+        alive=None if old else _num_in(m["alive"], f"{path}.alive"),
     )
 
 

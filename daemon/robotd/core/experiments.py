@@ -4,8 +4,9 @@ A :class:`~robotd.core.tick_io.Tune` command asks for one; :func:`tune_problem` 
 cannot run (None when it can), :func:`start` begins it, and :meth:`TuneRun.step` gives the
 experiment's PWM for its wheel each tick, never beyond its amplitude limit. The controller
 holds the other wheel at 0 rad/s, ends the run at its duration and aborts it on stop, link
-down, a cmd_vel, a goal or another tune; analysing the recorded response is
-:mod:`robotd.core.tuning`'s job.
+down, a cmd_vel, a goal, another tune, or its client's silence (no
+:class:`~robotd.core.tick_io.TuneAlive` for ``tune_deadman`` s: its deadman); analysing the
+recorded response is :mod:`robotd.core.tuning`'s job.
 
 A run keeps the wheel's PID parameters of the tick it started: a parameter change during the
 experiment applies to the wheel PIDs, not to the experiment under way.
@@ -137,6 +138,8 @@ class TuneState(NamedTuple):
     """relay: the relay's output of the last tick (the bias before the first)."""
     settle: PidState | None
     """ultimate: the settle phase's PID state."""
+    alive: float | None = None
+    """TickInput.now of the tick that took its client's last keep-alive (None: its start)."""
 
 
 def pid_params(c: Tune, wheel_pid: PidParams) -> tuple[PidParams | None, PidParams | None]:
@@ -173,22 +176,24 @@ class TuneRun:
     pid: Pid | None
     relay_output: float
     settle: Pid | None
+    alive: float
+    """TickInput.now of the tick that took its client's last keep-alive (its start at first):
+    the controller aborts the run ``tune_deadman`` after it."""
 
     @classmethod
     def from_state(cls, state: TuneState) -> TuneRun:
         own, settle_params = pid_params(state.command, state.wheel_pid)
         pid = None if own is None else Pid(own, state.pid)
         settle = None if settle_params is None else Pid(settle_params, state.settle)
-        return cls(
-            state.command, state.start, state.bias, state.wheel_pid, pid, state.relay_output, settle
-        )
+        alive = state.start if state.alive is None else state.alive
+        return cls(state.command, state.start, state.bias, state.wheel_pid, pid,
+                   state.relay_output, settle, alive)
 
     def snapshot(self) -> TuneState:
         pid = None if self.pid is None else self.pid.state
         settle = None if self.settle is None else self.settle.state
-        return TuneState(
-            self.command, self.start, self.bias, self.wheel_pid, pid, self.relay_output, settle
-        )
+        return TuneState(self.command, self.start, self.bias, self.wheel_pid, pid,
+                         self.relay_output, settle, self.alive)
 
     def over(self, now: float) -> bool:
         """The duration has run out at ``now``."""
@@ -292,4 +297,4 @@ def start(params: ControllerParams, c: Tune, now: float) -> TuneRun:
     own, settle_params = pid_params(c, wheel_pid)
     pid = None if own is None else Pid(own)
     settle = None if settle_params is None else Pid(settle_params)
-    return TuneRun(c, now, bias, wheel_pid, pid, bias, settle)
+    return TuneRun(c, now, bias, wheel_pid, pid, bias, settle, now)

@@ -127,12 +127,20 @@ class Tune(NamedTuple):
     bias: float | None = None
 
 
+class TuneAlive(NamedTuple):
+    """The client of the running experiment is still there (a keep-alive): without one for
+    ``ControllerParams.tune_deadman`` seconds the experiment is aborted, as a cmd_vel stream
+    that stops coming. It never starts one, and once none runs it changes nothing."""
+
+    t: float
+
+
 ULTIMATE_START = 0.8
 """ultimate: the settle phase runs the wheel at this fraction of the target."""
 ULTIMATE_SETTLE = 0.25
 """ultimate: the fraction of the duration spent settling."""
 
-Command = CmdVel | Goal | Stop | Tune
+Command = CmdVel | Goal | Stop | Tune | TuneAlive
 
 
 def _opt_enc(x: float | None) -> float | str | None:
@@ -143,11 +151,13 @@ def _opt_dec(x: float | int | str | None) -> float | None:
     return None if x is None else _dec(x)
 
 
-_KINDS: dict[type, str] = {CmdVel: "cmd_vel", Goal: "goal", Stop: "stop", Tune: "tune"}
+_KINDS: dict[type, str] = {CmdVel: "cmd_vel", Goal: "goal", Stop: "stop", Tune: "tune",
+                           TuneAlive: "tune/alive"}
 
 
 def command_kind(c: Command) -> str:
-    """Its name in the log and on the bus: ``cmd_vel``, ``goal``, ``stop``, ``tune``."""
+    """Its name in the log and on the bus: ``cmd_vel``, ``goal``, ``stop``, ``tune``,
+    ``tune/alive``."""
     return _KINDS[type(c)]
 
 
@@ -190,6 +200,8 @@ def _command_from_dict(d: Mapping[str, Any]) -> Command:
         )
     if kind == "stop":
         return Stop(_dec(d["t"]))
+    if kind == "tune/alive":
+        return TuneAlive(_dec(d["t"]))
     if kind == "tune":
         return Tune(
             wheel=d["wheel"],
@@ -239,9 +251,10 @@ class TickInput:
             raise ValueError("TickInput.earlier needs the newest sample in telemetry")
         if not all(isinstance(e, Telemetry) for e in self.earlier):
             raise ValueError("TickInput.earlier must hold Telemetry samples")
-        if not all(isinstance(c, CmdVel | Goal | Stop | Tune) for c in self.commands):
+        if not all(isinstance(c, CmdVel | Goal | Stop | Tune | TuneAlive) for c in self.commands):
             # a record is a tuple itself: one command passed alone would become its fields
-            raise ValueError("TickInput.commands must hold commands (CmdVel, Goal, Stop, Tune)")
+            raise ValueError(
+                "TickInput.commands must hold commands (CmdVel, Goal, Stop, Tune, TuneAlive)")
         if isinstance(self.epoch, bool) or not isinstance(self.epoch, int) or self.epoch < 0:
             raise ValueError(f"TickInput.epoch must be an int >= 0, got {self.epoch!r}")
 
