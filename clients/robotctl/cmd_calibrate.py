@@ -294,6 +294,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
                 raise CommandFailed(f"refused: {exc}") from None
             new = corrected_geometry(corr, live["radius"], live["track"],
                                      live["radius_factor_left"], live["radius_factor_right"])
+            _within_bounds(geometry, new)
             result |= {"errors": _as_dict(errors), "e_max": errors.e_max,
                        "correction": corr.as_dict(), "live": live, "corrected": new}
             if args.apply:
@@ -315,6 +316,24 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         plot_runs(before, after, args.plot)
     _report(args, result)
     return EXIT_OK
+
+
+def _within_bounds(live: dict[str, Any], new: dict[str, float]) -> None:
+    """CommandFailed unless robotd takes the corrected geometry: corrections multiply, so a
+    few passes (or one mismeasured) could carry a radius factor past its 0.8-1.2, and
+    --write had written a file robotd then refused to start with (exit 2)."""
+    from pydantic import ValidationError
+
+    from robotd.core.params import Geometry
+    from robotd.messages import describe
+
+    try:
+        Geometry.model_validate({**live, **new})
+    except ValidationError as exc:
+        raise CommandFailed(
+            f"refused: the corrected geometry is outside robotd's bounds ({describe(exc)}): "
+            "measure again; if earlier passes drifted, set radius_factor_left and _right back "
+            "to 1.0 and calibrate afresh") from None
 
 
 def _typed_errors(values: tuple[float, float, float, float]) -> Any:

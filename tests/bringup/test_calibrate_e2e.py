@@ -62,6 +62,24 @@ def test_typed_errors_compute_without_driving(tmp_path: Path) -> None:
     assert status["status"]["link"]["state"] == "up"
 
 
+def test_a_correction_beyond_robotds_bounds_is_neither_applied_nor_written(
+        tmp_path: Path) -> None:
+    """Corrections multiply: from a live factor of 1.19, one more pass giving 1.8 % made
+    1.211, past the factor's 1.2. --write had written it, and robotd then refused to start."""
+    toml = tmp_path / "robotd.toml"
+    toml.write_text("[controller.geometry]\nradius_factor_left = 1.19\n")
+    with robotd(tmp_path, toml.read_text()) as endpoint:
+        measured = ("calibrate", "--size", "1", "--measured=0,0.9,0,0.9")
+        written = robotctl(endpoint, *measured, "--write", str(toml))
+        applied = robotctl(endpoint, *measured, "--apply")
+        after = robotctl(endpoint, "calibrate", "--measured=0,0,0,0", "--json")  # compute only
+    for done in (written, applied):
+        assert done.returncode == 1, done.stdout + done.stderr
+        assert "outside robotd's bounds" in done.stderr and "radius_factor_left" in done.stderr
+    assert toml.read_text() == "[controller.geometry]\nradius_factor_left = 1.19\n"
+    assert json.loads(after.stdout)["live"]["radius_factor_left"] == 1.19  # nor applied
+
+
 def test_refused_while_a_goal_is_active(tmp_path: Path) -> None:
     with robotd(tmp_path, "") as endpoint:
         assert robotctl(endpoint, "goto", "3", "0").returncode == 0
