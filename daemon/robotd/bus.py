@@ -5,14 +5,14 @@ subscribers, queries queryables, outputs publishers; ``alive`` is a liveliness t
 the session is open).
 
 Zenoh runs callbacks on its own threads. They do nothing but copy the payload and append an
-:class:`Inbound` to a deque. ``cmd_vel`` samples wait there for the tick, which calls
-:meth:`Bus.drain` first: the controller reads a velocity only at its tick, each is stamped with
-its arrival (the inbox orders by it and refuses one from before an e-stop's release), and a
-10 Hz teleop then costs no wake-up of the loop of its own. Any other sample or query, or a
-backlog of :data:`WAKE_BACKLOG` samples (a flood), wakes the loop at once:
-the first such append after a wake-up schedules one ``loop.call_soon_threadsafe`` (a burst
-costs one wake-up), and the drain takes everything queued. All parsing and validation happens
-on the asyncio loop, in the daemon's handler.
+:class:`Inbound` to a deque. ``cmd_vel`` samples (and an experiment's ``tune/alive``) wait
+there for the tick, which calls :meth:`Bus.drain` first: the controller reads a velocity only
+at its tick, each is stamped with its arrival (the inbox orders by it and refuses one from
+before an e-stop's release), and a 10 Hz teleop then costs no wake-up of the loop of its own.
+Any other sample or query, or a backlog of :data:`WAKE_BACKLOG` samples (a flood), wakes the
+loop at once: the first such append after a wake-up schedules one
+``loop.call_soon_threadsafe`` (a burst costs one wake-up), and the drain takes everything
+queued. All parsing and validation happens on the asyncio loop, in the daemon's handler.
 
 The session is opened in :meth:`Bus.open` and closed in :meth:`Bus.close` (call it in
 ``finally``). Never fork after opening it.

@@ -32,6 +32,7 @@ from robotd.core.controller import (
     TickInput,
     TickOutput,
     Tune,
+    TuneAlive,
 )
 from robotd.core.params import GoalParams
 from robotd.core.pid import PidParams
@@ -132,6 +133,7 @@ def random_run(seed: int, ticks: int) -> Run:
     body = plant.PlantState()
     run = Run([], [], [], [])
     now, mcu_us, down_until, quiet_until = 0.0, 1_000_000, -1, 0
+    client_there = True
     for k in range(ticks):
         r = rng.random()
         step = T if r < 0.95 else rng.choice((0.0, -0.05, 0.03, 0.13, 0.2, 0.7, 2.0))
@@ -149,6 +151,10 @@ def random_run(seed: int, ticks: int) -> Run:
         if k >= quiet_until:  # then leave the command time to act
             commands = tuple(random_command(rng, now) for _ in range(rng.choice((1, 1, 1, 2))))
             quiet_until = k + rng.randint(1, 50)
+        if rng.random() < 0.02:  # an experiment's client goes away, or comes back
+            client_there = not client_there
+        if client_there and rng.random() < 0.8:  # its keep-alives; silent long: the deadman
+            commands += (TuneAlive(now - rng.uniform(0.0, 0.05)),)
         params = rng.choice(PARAMS) if rng.random() < 0.02 else None
         inp = TickInput(now, telemetry, link_up, commands, params)
         run.params.append(ctl.params)
@@ -182,6 +188,9 @@ def test_the_runs_cover_every_mode_and_experiment(runs: list[Run]) -> None:
     assert phases == {"step", "relay", "settle", "trial"}
     kinds = {e.kind for o in outputs for e in o.events}
     assert {"goal_reached", "tune_done", "tune_aborted", "config_applied", "rejected"} <= kinds
+    details = {e.detail.split(": ", 1)[-1] for o in outputs for e in o.events
+               if e.kind == "tune_aborted"}
+    assert "no keep-alive from its client for 1.0 s" in details  # the deadman, restored too
     assert {"cmd_timeout", "link_down", "link_up", "goal_aborted"} <= kinds
     # a parameter change while an experiment runs: the experiment keeps its start's PID
     assert any(

@@ -67,4 +67,5 @@ def test_a_tick_input_with_every_kind_of_command_reads_back_as_logged() -> None:
     logged = json.loads(json.dumps(inp.to_dict()))
     assert [c["kind"] for c in logged["commands"]] == [
         "cmd_vel", "goal", "stop", "tune", "tune/alive"]
-    assert TickInput.from_dict(logged).commands == commands
+    back = TickInput.from_dict(logged).commands
+    assert [(type(c), c) for c in back] == [(type(c), c) for c in commands]

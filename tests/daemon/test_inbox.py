@@ -191,9 +191,11 @@ def test_a_keep_alive_is_never_refused_never_motion_and_one_a_tick() -> None:
     assert inbox.submit("web", CmdVel(0.1, 0.0, t=1.0)).accepted  # web holds control
     assert inbox.submit("zenoh", TuneAlive(1.1)).accepted
     assert inbox.submit("zenoh", TuneAlive(1.2)).accepted
-    assert inbox.take(1.3).commands == (CmdVel(0.1, 0.0, t=1.0), TuneAlive(1.2))
+    batch = inbox.take(1.3).commands
+    assert [(type(c), c.t) for c in batch] == [(CmdVel, 1.0), (TuneAlive, 1.2)]
     inbox.estop("web", None, now=1.3, stamp=0.0)
     assert inbox.submit("zenoh", TuneAlive(1.4)).accepted
-    assert inbox.take(1.5).commands == (TuneAlive(1.4), Stop(t=1.5))  # stops last
+    batch = inbox.take(1.5).commands  # a keep-alive is no Stop (a tuple equals one)
+    assert [(type(c), c.t) for c in batch] == [(TuneAlive, 1.4), (Stop, 1.5)]  # stops last
     assert inbox.counters.as_dict() == {"dropped_flood": 0, "discarded_latched": 0,
                                         "discarded_stopped": 0, "refused_priority": 0}

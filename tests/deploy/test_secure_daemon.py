@@ -170,8 +170,10 @@ def test_operators_tune_and_release_viewers_may_only_latch(daemon: Daemon) -> No
     assert refused.returncode == 1 and "latched=True" in refused.stderr
     released = robotctl(daemon, "operator", "release")
     assert released.returncode == 0, released.stderr
-    step = robotctl(daemon, "operator", "step", "left", "4", "--duration", "0.5", "--json")
+    # longer than the experiment's deadman (1 s): its keep-alives (tune/alive) pass the ACL
+    step = robotctl(daemon, "operator", "step", "left", "4", "--duration", "2.5", "--json")
     assert step.returncode == 0, step.stderr
+    assert json.loads(step.stdout)["end"].startswith("tune_done")
 
 
 # docs/deploy.md, "Secure the bus": the [zenoh] keys the example robotd.toml sets explicitly

@@ -227,12 +227,17 @@ def test_tuning_replays_bit_for_bit_through_json() -> None:
     script = {0: [relay(hysteresis=0.1)], 25: [Tune("right", "ultimate", -6.0, 200, 2, 2.5, 30)]}
     for k in range(60):
         left, right = plant.encoder_counts(pp, state)
-        inp = TickInput(k * T, Telemetry(k * 100_000, left, right), True, tuple(script.get(k, [])))
+        commands = tuple(script.get(k, [TuneAlive(k * T)] if k % 3 else []))  # a client there
+        inp = TickInput(k * T, Telemetry(k * 100_000, left, right), True, commands)
         out = ctl.tick(inp)
         inputs.append(inp)
         outputs.append(out)
         state = plant.step(pp, state, plant.PlantInput(out.pwm_left, out.pwm_right), T)
     assert {o.mode for o in outputs} == {"tuning", "stop"}  # PWM 0 held after its end
+    ends = [(k, e.detail) for k, o in enumerate(outputs) for e in o.events
+            if e.kind in ("tune_done", "tune_aborted")]
+    assert ends == [(25, "relay left: preempted by a new tune"),
+                    (45, "ultimate right: duration 2.0 s reached")]
     again = Controller()
     wire = [TickInput.from_dict(json.loads(json.dumps(i.to_dict()))) for i in inputs]
     assert [json.dumps(again.tick(i).to_dict()) for i in wire] == [
@@ -363,7 +368,7 @@ def test_the_deadman_runs_on_across_a_restore_and_reads_older_states() -> None:
     assert kinds(run(9, legacy=True), "tune_aborted")[0][0] == 11  # 1 s after the start
 
 
-@pytest.mark.parametrize("value", [0.05, 10.5, math.inf])
+@pytest.mark.parametrize("value", [0.4, 10.5, math.inf])
 def test_the_experiment_deadman_has_a_physical_range(value: float) -> None:
     with pytest.raises(ValueError, match="tune_deadman"):
         ControllerParams(tune_deadman=value)

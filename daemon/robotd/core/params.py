@@ -166,9 +166,10 @@ class ControllerParams(BaseModel):
     period: float = Field(default=0.1, ge=0.001, le=1.0, description="nominal tick period T, s")
     cmd_timeout: float = Field(default=0.5, gt=0, le=5.0, description="cmd_vel deadman, s")
     tune_deadman: float = Field(
-        default=1.0, ge=0.1, le=10.0,
+        default=1.0, ge=0.5, le=10.0,
         description="a running experiment is aborted this long after its client's last "
-        "keep-alive (tune/alive), s: the experiment's deadman",
+        "keep-alive (tune/alive), s: the experiment's deadman (robotctl sends one every "
+        "0.2 s; at least two periods)",
     )
     telemetry_timeout: float = Field(
         default=0.3, gt=0, le=10.0,
