@@ -4,6 +4,7 @@ Zenoh on a free loopback port)."""
 from __future__ import annotations
 
 import json
+import signal
 import subprocess
 import sys
 from collections.abc import Iterator
@@ -85,18 +86,27 @@ def test_a_daemon_that_dies_mid_experiment_is_no_result(daemon: Robotd) -> None:
     assert "no end of the experiment" in err and "nothing measured" in err
 
 
-@pytest.mark.parametrize("sig", ["SIGTERM", "SIGHUP"])
-def test_an_experiment_whose_robotctl_is_killed_is_stopped(daemon: Robotd, sig: str) -> None:
-    """Only Ctrl-C sent the stop: a `kill` or a dropped ssh session left the experiment
-    driving the wheel for its whole duration (up to 60 s)."""
-    import signal
-
+def _long_step(daemon: Robotd) -> subprocess.Popen[str]:
+    """``robotctl step`` of 30 s, once the daemon runs it (mode ``tuning``)."""
     step = subprocess.Popen(
         [sys.executable, "-m", "robotctl", "--name", NAME, "--connect", str(daemon.endpoint),
          "step", "left", "8", "--duration", "30"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         wait_for(lambda: daemon.status()["mode"] == "tuning", timeout=30)
+    except BaseException:
+        step.kill()
+        step.communicate()
+        raise
+    return step
+
+
+@pytest.mark.parametrize("sig", ["SIGTERM", "SIGHUP"])
+def test_an_experiment_whose_robotctl_is_killed_is_stopped(daemon: Robotd, sig: str) -> None:
+    """Only Ctrl-C sent the stop: a `kill` or a dropped ssh session left the experiment
+    driving the wheel for its whole duration (up to 60 s)."""
+    step = _long_step(daemon)
+    try:
         step.send_signal(getattr(signal, sig))
         assert step.wait(timeout=30) == 1
         wait_for(lambda: daemon.status()["mode"] != "tuning", timeout=10)
@@ -110,14 +120,8 @@ def test_an_experiment_whose_robotctl_goes_silent_is_aborted(daemon: Robotd, sig
     """A robotctl killed with SIGKILL (no handler runs) or frozen (SIGSTOP: as a network that
     drops without a word) sends no stop: the experiment had run out its whole duration.
     Its keep-alives stop, and the daemon's deadman aborts it."""
-    import signal
-
-    step = subprocess.Popen(
-        [sys.executable, "-m", "robotctl", "--name", NAME, "--connect", str(daemon.endpoint),
-         "step", "left", "8", "--duration", "30"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    step = _long_step(daemon)
     try:
-        wait_for(lambda: daemon.status()["mode"] == "tuning", timeout=30)
         step.send_signal(getattr(signal, sig))
         # well within the 30 s it asked for (the deadman is 1 s of the daemon's ticks)
         wait_for(lambda: daemon.status()["mode"] != "tuning", timeout=10)
