@@ -294,9 +294,18 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
                 raise CommandFailed(f"refused: {exc}") from None
             new = corrected_geometry(corr, live["radius"], live["track"],
                                      live["radius_factor_left"], live["radius_factor_right"])
-            _within_bounds(geometry, new)
             result |= {"errors": _as_dict(errors), "e_max": errors.e_max,
                        "correction": corr.as_dict(), "live": live, "corrected": new}
+            outside = _outside_bounds(new)
+            if outside is not None:
+                result["outside_bounds"] = outside
+                if args.apply or args.write:
+                    _report(args, result)  # what was measured is not lost with the refusal
+                    raise CommandFailed(
+                        f"refused: the corrected geometry is outside robotd's bounds "
+                        f"({outside}): nothing applied or written. Measure again; if earlier "
+                        "passes drifted, set radius_factor_left and _right back to 1.0 and "
+                        "calibrate afresh")
             if args.apply:
                 result["applied"] = _apply(session, args, new)
                 if args.verify and args.measured is None:
@@ -318,22 +327,20 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def _within_bounds(live: dict[str, Any], new: dict[str, float]) -> None:
-    """CommandFailed unless robotd takes the corrected geometry: corrections multiply, so a
-    few passes (or one mismeasured) could carry a radius factor past its 0.8-1.2, and
-    --write had written a file robotd then refused to start with (exit 2)."""
+def _outside_bounds(new: dict[str, float]) -> str | None:
+    """Why robotd would refuse the corrected keys, or None: corrections multiply, so a few
+    passes (or one mismeasured) could carry a radius factor past its 0.8-1.2, and --write had
+    written a file robotd then refused to start with (exit 2)."""
     from pydantic import ValidationError
 
     from robotd.core.params import Geometry
     from robotd.messages import describe
 
     try:
-        Geometry.model_validate({**live, **new})
+        Geometry.model_validate(new)  # only the corrected keys: no field checks another
     except ValidationError as exc:
-        raise CommandFailed(
-            f"refused: the corrected geometry is outside robotd's bounds ({describe(exc)}): "
-            "measure again; if earlier passes drifted, set radius_factor_left and _right back "
-            "to 1.0 and calibrate afresh") from None
+        return describe(exc)
+    return None
 
 
 def _typed_errors(values: tuple[float, float, float, float]) -> Any:
@@ -375,7 +382,9 @@ def _report(args: argparse.Namespace, result: dict[str, Any]) -> None:
     print("  [controller.geometry]")
     for k in GEOMETRY_KEYS:
         print(f"  {k} = {new[k]!r}    # was {live[k]!r}")
-    if "applied" in result:
+    if "outside_bounds" in result:
+        print(f"  outside robotd's bounds ({result['outside_bounds']}): robotd would refuse it")
+    elif "applied" in result:
         print(f"  applied live (config revision {result['applied']['revision']})")
     else:
         print("  not applied: add --apply (live) or --write robotd.toml")

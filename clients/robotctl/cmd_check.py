@@ -127,7 +127,7 @@ def run_spin(session: Any, watch: Watch, args: argparse.Namespace, side: str) ->
                 elif "beyond the bound" in text:
                     raise Overspeed(text)
                 else:
-                    raise CommandFailed(f"check interrupted: {text}")
+                    raise CommandFailed(f"check interrupted: {alive.explain(text)}")
             if time.monotonic() > deadline:
                 put_json(session, key(args, "stop"), {})
                 what = "end" if started else "start"

@@ -120,6 +120,14 @@ class TuneKeepAlive:
             self._session.put(self._key, b"")
             self._next = now + TUNE_ALIVE_S
 
+    def explain(self, end: str) -> str:
+        """An abort's text, with where to look when the daemon missed keep-alives this
+        robotctl sent: an ACL from before the key existed drops them without a word."""
+        if "no keep-alive" not in end:
+            return end
+        return (f"{end} (robotctl sent one every {TUNE_ALIVE_S:g} s: on a secured bus, does "
+                f"the ACL allow {self._key}? docs/deploy.md)")
+
 
 def fail(message: str) -> int:
     print(f"robotctl: {message}", file=sys.stderr)

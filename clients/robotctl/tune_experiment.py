@@ -145,7 +145,8 @@ def run_experiment(
     )
     trace = trace_from_wheels(tune, wheels, period, end)
     if end.startswith("tune_aborted"):
-        raise ExperimentFailed(f"the experiment was aborted: {end.split(': ', 1)[1]}")
+        why = alive.explain(end.split(": ", 1)[1])
+        raise ExperimentFailed(f"the experiment was aborted: {why}")
     return trace
 
 

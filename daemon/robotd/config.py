@@ -91,11 +91,6 @@ class Settings(BaseModel):
                 f"be at least two telemetry intervals ({2.0 * interval:g} s: the longer of "
                 "serial.telemetry_period_ms and controller.period): the link would be judged "
                 "down between samples; raise it or shorten the periods")
-        if self.controller.tune_deadman < 2.0 * self.controller.period:
-            raise ValueError(
-                f"controller.tune_deadman ({self.controller.tune_deadman:g} s) must be at least "
-                f"two control periods ({2.0 * self.controller.period:g} s): a keep-alive is taken "
-                "at a tick, so one late tick would abort a healthy experiment; raise it")
         z = self.zenoh
         if self.ros2.enabled and z.mode != "client" and (z.config_file is None or z.listen_set):
             own = next((e for e in z.listen if same_endpoint(e, self.ros2.router)), None)

@@ -70,12 +70,17 @@ def test_a_correction_beyond_robotds_bounds_is_neither_applied_nor_written(
     toml.write_text("[controller.geometry]\nradius_factor_left = 1.19\n")
     with robotd(tmp_path, toml.read_text()) as endpoint:
         measured = ("calibrate", "--size", "1", "--measured=0,0.9,0,0.9")
-        written = robotctl(endpoint, *measured, "--write", str(toml))
+        written = robotctl(endpoint, *measured, "--write", str(toml), "--json")
         applied = robotctl(endpoint, *measured, "--apply")
-        after = robotctl(endpoint, "calibrate", "--measured=0,0,0,0", "--json")  # compute only
+        computed = robotctl(endpoint, *measured)  # compute only: shown, not refused
+        after = robotctl(endpoint, "calibrate", "--measured=0,0,0,0", "--json")
     for done in (written, applied):
         assert done.returncode == 1, done.stdout + done.stderr
         assert "outside robotd's bounds" in done.stderr and "radius_factor_left" in done.stderr
+    # what was measured is reported all the same
+    assert json.loads(written.stdout)["corrected"]["radius_factor_left"] > 1.2
+    assert "D_R/D_L" in applied.stdout
+    assert computed.returncode == 0 and "robotd would refuse it" in computed.stdout
     assert toml.read_text() == "[controller.geometry]\nradius_factor_left = 1.19\n"
     assert json.loads(after.stdout)["live"]["radius_factor_left"] == 1.19  # nor applied
 

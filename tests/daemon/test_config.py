@@ -273,8 +273,6 @@ def test_serial_defaults_are_the_firmwares() -> None:
      r"\(0\.8 s"),
     ("[controller]\nperiod = 0.2\n[serial]\nwatchdog_ms = 400\n", [],
      r"controller\.telemetry_timeout \(0\.3 s\).*\(0\.4 s"),
-    ("[controller]\nperiod = 0.6\ntelemetry_timeout = 1.2\n[serial]\nwatchdog_ms = 1200\n",
-     [], r"controller\.tune_deadman \(1 s\) must be at least two control periods \(1\.2 s\)"),
 ])
 def test_timeouts_must_span_two_periods(tmp_path: Path, text: str, flags: list[str],
                                         expected: str,

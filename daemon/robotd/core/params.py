@@ -169,7 +169,7 @@ class ControllerParams(BaseModel):
         default=1.0, ge=0.5, le=10.0,
         description="a running experiment is aborted this long after its client's last "
         "keep-alive (tune/alive), s: the experiment's deadman (robotctl sends one every "
-        "0.2 s; at least two periods)",
+        "0.2 s)",
     )
     telemetry_timeout: float = Field(
         default=0.3, gt=0, le=10.0,
