@@ -60,6 +60,10 @@ class CommandPort:
         self.revision = 0
         self._pending_params: ControllerParams | None = None
         self._waiting: list[Answer] = []
+        self.motion_count = 0
+        """Motion commands (cmd_vel, goal, tune) accepted so far, from every source and client:
+        a front-end keeps the count after its client's last one, and a client that went away
+        owes a stop only if nobody has commanded since (:func:`owes_stop`)."""
         self.motion_lock: str | None = None
         """Why motion is refused until a wiring check passed (None: not locked); only the
         check's own ``spin`` passes."""
@@ -218,6 +222,8 @@ class CommandPort:
         if not verdict.accepted:
             assert verdict.reason is not None
             self._refuse(source, key, verdict.reason)
+        elif isinstance(command, core.CmdVel | core.Goal | core.Tune):
+            self.motion_count += 1
         return verdict
 
     def _refuse(self, source: Source, key: str, reason: str) -> Verdict:
@@ -243,11 +249,17 @@ class CommandPort:
 
 
 
-def owes_stop(last_cmd_vel: float | None, now: float, cmd_timeout: float) -> bool:
+def owes_stop(last_cmd_vel: float | None, now: float, cmd_timeout: float, *, own: int,
+              latest: int) -> bool:
     """Whether a front-end's client that went away (a page, a Foxglove client) owes the robot
     a stop for what it set going: for its goal (`last_cmd_vel` None: a goal has no deadman),
     or for its cmd_vel stream while the deadman still holds it (`cmd_timeout` after its last
-    accepted cmd_vel); past that, a stop would end what another source is doing then."""
+    accepted cmd_vel); past that, a stop would end what another source is doing then. And
+    only while its motion is the robot's: `own` is :attr:`CommandPort.motion_count` after its
+    last accepted command, `latest` the count now; a command from anyone since (another page,
+    robotctl) took the robot over, and the stop would end that one's goal."""
+    if own != latest:
+        return False
     return last_cmd_vel is None or now - last_cmd_vel <= cmd_timeout
 
 

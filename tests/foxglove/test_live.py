@@ -242,6 +242,26 @@ def test_a_client_that_leaves_with_its_goal_running_stops_the_robot(live: Live) 
     assert not list(live.bus.events_since(t0, "goal_reached"))
 
 
+def test_a_client_that_leaves_after_another_took_over_stops_nothing(live: Live) -> None:
+    """A client's goal, then robotctl's (the bus): the robot is robotctl's now. The client's
+    leaving had sent a stop, which ended robotctl's goal."""
+    live.wait_still()
+    start = live.odom()
+    t0 = time.monotonic()
+
+    async def body(c: FoxgloveClient) -> None:
+        gid = await c.advertise("/goal_pose", schema_name="geometry_msgs/msg/PoseStamped")
+        await c.publish(gid, pose_stamped(start["x"] - 2.0, start["y"], 0.0))
+        await asyncio.to_thread(live.bus.wait_event, "goal_accepted", t0)
+        t1 = time.monotonic()
+        live.bus.put("goal", {"x": start["x"] + 0.15, "y": start["y"]})
+        await asyncio.to_thread(live.bus.wait_event, "goal_accepted", t1)
+
+    live.run(body)  # the client leaves while the bus's goal runs
+    live.bus.wait_event("goal_reached", t0, timeout=30)
+    assert not list(live.bus.events_since(t0, "stop"))
+
+
 def test_parameters_read_and_set_through_config_validation(live: Live) -> None:
     async def body(c: FoxgloveClient) -> None:
         got = await c.get_parameters(["controller.pid_left.kp", "controller.geometry.radius"])

@@ -41,18 +41,22 @@ class FakePort:
     calls: list[tuple[Any, ...]] = field(default_factory=list)
     estop_state: EstopState = field(default_factory=EstopState)
     cmd: tuple[float, float] = (0.0, 0.0)
+    motion_count: int = 0
 
     def cmd_vel(self, source: str, linear: float, angular: float) -> Verdict:
         self.calls.append(("cmd_vel", source, linear, angular))
         if self.estop_state.latched:
             return Verdict(False, "e-stop latched")
         self.cmd = (linear, angular)
+        self.motion_count += 1
         return Verdict(True)
 
     def goal(self, source: str, x: float, y: float, theta: float | None) -> Verdict:
         self.calls.append(("goal", source, x, y, theta))
-        return Verdict(not self.estop_state.latched, "e-stop latched"
-                       if self.estop_state.latched else None)
+        if self.estop_state.latched:
+            return Verdict(False, "e-stop latched")
+        self.motion_count += 1
+        return Verdict(True)
 
     def stop(self, source: str) -> None:
         self.calls.append(("stop", source))

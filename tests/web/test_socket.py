@@ -603,3 +603,8 @@ def test_a_dropped_page_whose_stream_the_deadman_ended_owes_no_stop() -> None:
     page.moving, page.cmd_vel_at = True, None  # a goal: no deadman, always stopped
     console._stop_if_moving(page, 1e6)
     assert port.calls == [("stop", "web")] * 2
+    # ... unless someone has commanded since (another page, robotctl): the robot is theirs
+    page.moving, page.motion = True, port.motion_count
+    port.goal("web", 1.0, 0.0, None)
+    console._stop_if_moving(page, 1e6)
+    assert port.calls[-1][0] == "goal" and not page.moving

@@ -111,8 +111,9 @@ class FoxgloveBridge:
         self._pose = (0.0, 0.0, 0.0)
         self._topics: dict[tuple[int, int], _ClientTopic] = {}
         # Clients whose commands moved the robot since their last stop: when the cmd_vel
-        # stream last took a cmd_vel (time.monotonic), or None for a goal (no deadman).
-        self._moved: dict[int, float | None] = {}
+        # stream last took a cmd_vel (time.monotonic), or None for a goal (no deadman), and
+        # the port's motion count after it (anyone's command since took the robot over).
+        self._moved: dict[int, tuple[float | None, int]] = {}
         self._told: dict[tuple[int, str], list[float]] = {}
         # Read by the SDK's threads, replaced whole on the loop: never mutated in place.
         self._live_params = commands.live_params()
@@ -299,16 +300,17 @@ class FoxgloveBridge:
         if not verdict.accepted:  # the port counted and announced it
             self._tell(item.client, key, verdict.reason or "refused")
         elif entry.kind == "twist":
-            self._moved[item.client] = time.monotonic()
+            self._moved[item.client] = (time.monotonic(), self.commands.motion_count)
         else:
-            self._moved[item.client] = None
+            self._moved[item.client] = (None, self.commands.motion_count)
 
     def _stop_if_owed(self, client: int) -> None:
         """The stop a client whose control channel went away owes the robot, once."""
         if client not in self._moved:
             return
-        since = self._moved.pop(client)
-        if owes_stop(since, time.monotonic(), self.commands.live_params().cmd_timeout):
+        since, own = self._moved.pop(client)
+        if owes_stop(since, time.monotonic(), self.commands.live_params().cmd_timeout,
+                     own=own, latest=self.commands.motion_count):
             self.commands.stop(SOURCE)
 
     def _on_call(self, item: Call) -> None:

@@ -80,6 +80,9 @@ class Page:
     """When its last accepted cmd_vel came, if its motion is a cmd_vel stream (None: a goal,
     or not moving): once the deadman has stopped that stream, a drop needs no stop of ours (it
     would stop another source's motion)."""
+    motion: int = 0
+    """The port's motion count after its last accepted cmd_vel or goal: a command from anyone
+    since took the robot over, and a drop owes no stop (``commands.owes_stop``)."""
     last_cmd_verdict: tuple[bool, str | None] | None = None
     """The cmd_vel verdict the page shows, None when it shows something else (a goal's, an
     error): the next cmd_vel's verdict is then sent whatever it is."""
@@ -121,7 +124,8 @@ class Console:
     def _stop_if_moving(self, page: Page, now: float) -> None:
         """The stop a page that went away owes the robot, once."""
         if page.moving and owes_stop(page.cmd_vel_at, now,
-                                     self.commands.live_params().cmd_timeout):
+                                     self.commands.live_params().cmd_timeout,
+                                     own=page.motion, latest=self.commands.motion_count):
             self.commands.stop(SOURCE)
         page.moving = False
 
@@ -263,7 +267,7 @@ class Console:
         if isinstance(msg, wire.CmdVel):
             verdict = commands.cmd_vel(SOURCE, msg.linear, msg.angular)
             if verdict.accepted:
-                page.moving = True
+                page.moving, page.motion = True, commands.motion_count
                 page.cmd_vel_at = asyncio.get_running_loop().time()
             seen = (verdict.accepted, verdict.reason)
             # the stream is 10 Hz: changes only, and one a slow page missed is sent again
@@ -273,6 +277,7 @@ class Console:
             verdict = commands.goal(SOURCE, msg.x, msg.y, msg.theta)
             if verdict.accepted:  # a goal has no deadman: the stop on a drop stays owed
                 page.moving, page.cmd_vel_at = True, None
+                page.motion = commands.motion_count
             _reply(page, _verdict("goal", verdict))
         elif isinstance(msg, wire.Stop):
             commands.stop(SOURCE)
