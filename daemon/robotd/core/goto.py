@@ -43,6 +43,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from typing import NamedTuple
 
@@ -73,7 +74,10 @@ __all__ = [
 HALF_PI = math.pi / 2.0
 
 
-def _check_fields(obj: object, *, positive: tuple[str, ...], nonnegative: tuple[str, ...]) -> None:
+def _check_fields(obj: object, *, positive: tuple[str, ...], nonnegative: tuple[str, ...] = (),
+                  at_least: Mapping[str, float] | None = None) -> None:
+    """Every number finite; ``positive`` > 0, ``nonnegative`` >= 0, ``at_least`` >= its floor."""
+    floors = at_least or {}
     for f in fields(obj):  # type: ignore[arg-type]
         if f.name == "allow_reverse":
             continue
@@ -84,6 +88,9 @@ def _check_fields(obj: object, *, positive: tuple[str, ...], nonnegative: tuple[
             raise ValueError(f"{f.name} must be > 0, got {value!r}")
         if f.name in nonnegative and value < 0.0:
             raise ValueError(f"{f.name} must be >= 0, got {value!r}")
+        low = floors.get(f.name)
+        if low is not None and value < low:  # under what odometry resolves: never met
+            raise ValueError(f"{f.name} must be >= {low:g}, got {value!r}")
 
 
 # --- 1. the course's algorithm ---------------------------------------------------------------
@@ -105,11 +112,8 @@ class CourseGoToParams:
         _check_fields(
             self,
             positive=("radius", "track", "k_v", "k_w", "max_linear", "max_angular"),
-            nonnegative=(),
+            at_least={"position_tolerance": MIN_POSITION_TOLERANCE},
         )
-        if not self.position_tolerance >= MIN_POSITION_TOLERANCE:  # never met under it
-            raise ValueError(f"position_tolerance must be >= {MIN_POSITION_TOLERANCE:g}, got "
-                             f"{self.position_tolerance!r}")
 
 
 class GoToStep(NamedTuple):
@@ -203,11 +207,9 @@ class PolarGoToParams:
             positive=("k_rho", "k_heading", "max_linear", "max_angular", "brake_linear",
                       "brake_angular"),
             nonnegative=("hysteresis", "brake_lag"),
+            at_least={"position_tolerance": MIN_POSITION_TOLERANCE,
+                      "heading_tolerance": MIN_HEADING_TOLERANCE},
         )
-        for name, low in (("position_tolerance", MIN_POSITION_TOLERANCE),
-                          ("heading_tolerance", MIN_HEADING_TOLERANCE)):
-            if not getattr(self, name) >= low:  # under what odometry resolves: never met
-                raise ValueError(f"{name} must be >= {low:g}, got {getattr(self, name)!r}")
         if self.k_beta >= 0.0:
             raise ValueError(f"k_beta must be < 0 for stability, got {self.k_beta!r}")
         if self.k_alpha - self.k_rho <= 0.0:
