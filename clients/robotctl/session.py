@@ -123,7 +123,9 @@ class TuneKeepAlive:
     def explain(self, end: str) -> str:
         """An abort's text, with where to look when the daemon missed keep-alives this
         robotctl sent: an ACL from before the key existed drops them without a word."""
-        if "no keep-alive" not in end:
+        from robotd.core.experiments import DEADMAN_ABORT
+
+        if DEADMAN_ABORT not in end:
             return end
         return (f"{end} (robotctl sent one every {TUNE_ALIVE_S:g} s: on a secured bus, does "
                 f"the ACL allow {self._key}? docs/deploy.md)")

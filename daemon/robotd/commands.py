@@ -248,7 +248,6 @@ class CommandPort:
                            data={"source": source})
 
 
-
 def owes_stop(last_cmd_vel: float | None, now: float, cmd_timeout: float, *, own: int,
               latest: int) -> bool:
     """Whether a front-end's client that went away (a page, a Foxglove client) owes the robot

@@ -42,7 +42,7 @@ from robotd.core import controller_state, goto
 from robotd.core.controller_inputs import InputSteps
 from robotd.core.controller_state import ControllerState
 from robotd.core.drive import AT_REST, WheelTargets, body_to_wheels, wheel_pwm
-from robotd.core.experiments import TuneRun, TuneState
+from robotd.core.experiments import DEADMAN_ABORT, TuneRun, TuneState
 from robotd.core.limits import BodyLimiterState
 from robotd.core.odometry import Odometry, Pose
 from robotd.core.params import ControllerParams
@@ -289,7 +289,7 @@ class Controller(InputSteps):
             # its client went away without a word (killed, or its network gone): an
             # experiment drives the robot, so it ends as a cmd_vel stream that stops coming
             self._end_tune(
-                "tune_aborted", f"no keep-alive from its client for {p.tune_deadman!r} s",
+                "tune_aborted", f"{DEADMAN_ABORT} for {p.tune_deadman!r} s",
                 events, hold=True,
             )
 

@@ -39,6 +39,7 @@ from robotd.core.tick_io import (
 )
 
 __all__ = [
+    "DEADMAN_ABORT",
     "TUNE_EXPERIMENTS",
     "WHEELS",
     "Side",
@@ -55,6 +56,9 @@ TUNE_EXPERIMENTS = ("step", "relay", "ultimate", "spin")
 SPIN_MAX_PWM_FRACTION = 0.5
 """spin is open loop: its PWM stays at or below this fraction of pwm_max."""
 WHEELS: tuple[Side, Side] = ("left", "right")
+DEADMAN_ABORT = "no keep-alive from its client"
+"""How a ``tune_aborted`` reason begins when the experiment's deadman ended it (``robotctl``
+reads it to say where the keep-alives it sent may have gone)."""
 WRONG_WAY_MIN = 1.0
 """rad/s: below this a wheel's reading against its target is noise (a count a tick), not a
 wheel turning the wrong way."""
