@@ -349,7 +349,7 @@ def test_published_payloads_match_their_models() -> None:
 
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(
-    key=st.sampled_from(["cmd_vel", "goal", "tune", "release", "estop"]),
+    key=st.sampled_from(["cmd_vel", "goal", "tune", "tune/alive", "release", "estop"]),
     raw=st.binary(max_size=64)
     | st.dictionaries(st.text(max_size=8), st.floats() | st.text(max_size=4) | st.none())
     .map(lambda d: json.dumps(d).encode()),
