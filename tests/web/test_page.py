@@ -371,7 +371,8 @@ def test_a_mouse_held_joystick_lets_go_when_the_window_loses_focus(browser: Any,
 
 def test_a_hidden_page_stops_only_what_it_set_going(browser: Any, console: Served) -> None:
     """An idle page that was hidden (a phone locked while watching) sent a stop, which ended
-    another source's goal; a page whose own goal runs still stops it."""
+    another source's goal; a page whose own goal runs still stops it, unless someone else
+    commanded the robot since."""
     page = open_page(browser, console, PHONE)
     connected(page)
     port = console.port
@@ -383,6 +384,17 @@ def test_a_hidden_page_stops_only_what_it_set_going(browser: Any, console: Serve
     wait_for(lambda: any(c[0] == "goal" for c in port.calls))
     page.evaluate(HIDE)
     wait_for(lambda: port.calls[-1] == ("stop", "web"))
+    # Its goal again, then robotctl's: hidden now, the page's stop would end robotctl's goal.
+    page.evaluate(SHOW)
+    page.touchscreen.tap(*map_point(page, 0.5, 0.0))
+    wait_for(lambda: port.calls[-1][0] == "goal")
+    port.goal("bus", 3.0, 0.0, None)
+    n = len(port.calls)
+    page.evaluate(HIDE)
+    page.evaluate(SHOW)
+    page.touchscreen.tap(*map_point(page, 0.5, 0.0))  # after the stop on the same socket
+    wait_for(lambda: any(c[:2] == ("goal", "web") for c in port.calls[n:]))
+    assert ("stop", "web") not in port.calls[n:]
     page.context.close()
 
 

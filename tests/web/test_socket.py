@@ -121,6 +121,32 @@ def test_commands_reach_the_port_as_source_web(console: Served) -> None:
     assert ("release", "web", "page 127.0.0.1") in calls
 
 
+def test_a_hidden_pages_owed_stop_spares_a_robot_someone_else_took_over(
+        console: Served) -> None:
+    """A page's goal ran, robotctl then sent one of its own, and the phone's screen locked:
+    the page's stop on being hidden ended robotctl's goal. It is sent as owed now, and kept
+    only while the page's motion is the robot's; a button's stop always acts."""
+    port = console.port
+    ws = welcomed(console)
+    ws.send(json.dumps({"type": "goal", "x": 1.0, "y": 0.0, "theta": None}))
+    assert next_of(ws, "verdict")["accepted"] is True
+    ws.send(json.dumps({"type": "stop", "owed": True}))  # its own goal runs: stopped
+    wait_for(lambda: port.calls[-1] == ("stop", "web"))
+    ws.send(json.dumps({"type": "goal", "x": 2.0, "y": 0.0, "theta": None}))
+    assert next_of(ws, "verdict")["accepted"] is True
+    port.goal("bus", 3.0, 0.0, None)  # robotctl takes the robot over
+    ws.send(json.dumps({"type": "stop", "owed": True}))
+    ws.send(json.dumps({"type": "nonsense"}))  # answered after the stop was handled
+    next_of(ws, "error")
+    assert [c for c in port.calls if c[0] != "reject"][-1] == ("goal", "bus", 3.0, 0.0, None)
+    ws.send(json.dumps({"type": "stop", "owed": "yes"}))  # malformed: a stop all the same
+    assert "owed" in next_of(ws, "error")["text"]
+    wait_for(lambda: ("stop", "web") in port.calls[-2:])
+    n = len(port.calls)
+    ws.send(json.dumps({"type": "stop"}))  # a button: whatever runs is stopped
+    wait_for(lambda: ("stop", "web") in port.calls[n:])
+
+
 def test_a_page_that_drops_while_driving_stops_the_robot(console: Served) -> None:
     ws = welcomed(console)
     ws.send(json.dumps({"type": "cmd_vel", "linear": 0.3, "angular": 0.0}))

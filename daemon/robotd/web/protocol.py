@@ -62,6 +62,9 @@ class Goal(BaseModel):
 class Stop(BaseModel):
     model_config = _WIRE
     type: Literal["stop"]
+    owed: bool = False
+    """The stop a hidden page owes for what it set going: applied by the rule of a page that
+    went away (``commands.owes_stop``), so not after anyone else commanded the robot since."""
 
 
 class Estop(BaseModel):

@@ -122,7 +122,7 @@ class Console:
                     ws.transport.abort()
 
     def _stop_if_moving(self, page: Page, now: float) -> None:
-        """The stop a page that went away owes the robot, once."""
+        """The stop a page that went away, or was hidden, owes the robot, once."""
         if page.moving and owes_stop(page.cmd_vel_at, now,
                                      self.commands.live_params().cmd_timeout,
                                      own=page.motion, latest=self.commands.motion_count):
@@ -280,8 +280,11 @@ class Console:
                 page.motion = commands.motion_count
             _reply(page, _verdict("goal", verdict))
         elif isinstance(msg, wire.Stop):
-            commands.stop(SOURCE)
-            page.moving = False
+            if msg.owed:  # hidden: a button's stop cannot be told apart from it otherwise
+                self._stop_if_moving(page, asyncio.get_running_loop().time())
+            else:
+                commands.stop(SOURCE)
+                page.moving = False
         elif isinstance(msg, wire.Estop):
             commands.estop(SOURCE, msg.reason or "E-STOP button of the web console")
             page.moving = False

@@ -213,7 +213,10 @@ function main() {
     map.cancel();  // a press on the map half done sends no goal afterwards
     joystick.release();
     if (driver.active) driver.halt();
-    else if (!wasActive && (say === "always" || (say === "ifMoved" && moved))) send({ type: "stop" });
+    else if (!wasActive && say === "always") send({ type: "stop" });
+    // "owed": the server keeps it only while no one else commanded the robot since this
+    // page's last command (robotctl, another page): what runs then is theirs to stop.
+    else if (!wasActive && say === "ifMoved" && moved) send({ type: "stop", owed: true });
   }
 
   $("token-form").addEventListener("submit", (e) => {
