@@ -240,7 +240,7 @@ class CommandPort:
         over = []
         for name, value, lim in (("linear", msg.linear, limits.linear),
                                  ("angular", msg.angular, limits.angular)):
-            hi, lo = lim.max_velocity, lim.min_velocity
+            hi, lo = lim.max_velocity, lim.resolved.min_velocity
             if (hi is not None and value > hi) or (lo is not None and value < lo):
                 over.append(f"{name} {value} outside [{lo}, {hi}]")
         if over and self.limiter.allow(f"{source}/cmd_vel/limited", self._clock()):

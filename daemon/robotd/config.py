@@ -37,6 +37,7 @@ from robotd.link_sections import (
     StatusSettings,
     ZenohSettings,
 )
+from robotd.messages import quote_key
 from robotd.sections import FoxgloveSettings, SafetySettings, WebSettings
 
 _STRICT = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True)
@@ -264,7 +265,8 @@ def validate(
         problems = []
         for err in exc.errors(include_url=False):
             loc = tuple(str(p) for p in err["loc"])
-            where = ".".join(loc) or "(top level)"
+            where = ".".join(quote_key(p) for p in loc) or "(top level)"
+            text = err["msg"].removeprefix("Value error, ")  # pydantic's, before a validator's
             origin = next(
                 (f" (from --{k.replace('_', '-')})" for k, p in _FLAG_PATHS.items()
                  if p in flags and loc[: len(p)] == p),
@@ -275,11 +277,11 @@ def validate(
             if not loc and err["type"] == "value_error":  # across sections: names its fields
                 named = "".join(f" (from --{k.replace('_', '-')})" for k, p in
                                 _FLAG_PATHS.items() if p in flags and ".".join(p) in err["msg"])
-                problems.append(err["msg"].removeprefix("Value error, ") + named)
+                problems.append(text + named)
             elif err["type"] in ("extra_forbidden", "unexpected_keyword_argument"):
                 problems.append(f"{where}: unknown key{origin}")
             else:
-                problems.append(f"{where}: {err['msg']}{shown}{origin}")
+                problems.append(f"{where}: {text}{shown}{origin}")
         raise ConfigError(f"{source}: " + "; ".join(problems)) from None
     # Dataclass sections (the core's limiter, go-to params) ignore unknown keys: catch typos.
     unknown = unknown_keys(data, settings.model_dump(mode="json"))
@@ -337,7 +339,9 @@ def _toml_value(value: Any) -> str:
     if isinstance(value, int | float):
         return repr(value)
     if isinstance(value, str):
-        return json.dumps(value)
+        # A TOML basic string is JSON's but for two things: a character beyond U+FFFF is
+        # itself (JSON's surrogate pair escapes are no TOML), and DEL must be escaped.
+        return json.dumps(value, ensure_ascii=False).replace("\x7f", "\\u007f")
     if isinstance(value, list):
         return "[" + ", ".join(_toml_value(v) for v in value) + "]"
     raise TypeError(f"cannot write {value!r} as TOML")

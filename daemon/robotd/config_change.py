@@ -15,7 +15,7 @@ from pydantic import ValidationError
 
 from robotd.config import TUNABLE_SECTIONS, unknown_keys
 from robotd.core.params import ControllerParams
-from robotd.messages import PayloadError, describe
+from robotd.messages import PayloadError, describe, quote_key
 
 
 def merge_controller_change(live: ControllerParams, change: Mapping[str, Any]) -> ControllerParams:
@@ -25,19 +25,19 @@ def merge_controller_change(live: ControllerParams, change: Mapping[str, Any]) -
     fixed = sorted(set(change) - TUNABLE_SECTIONS)
     if fixed:
         raise PayloadError(
-            "; ".join(f"controller.{k}: cannot change at run time" for k in fixed)
+            "; ".join(f"controller.{quote_key(k)}: cannot change at run time" for k in fixed)
             + f" (changeable: {', '.join(sorted(TUNABLE_SECTIONS))})"
         )
     merged = _deep_merge(live.model_dump(mode="json"), change)
     try:
         params = ControllerParams.model_validate_json(json.dumps(merged), strict=True)
     except ValidationError as exc:
-        raise PayloadError(_prefix_fields(describe(exc))) from None
+        raise PayloadError(describe(exc, root="controller")) from None
     except ValueError as exc:  # NaN or infinity: json.dumps writes them, JSON refuses them
         raise PayloadError(f"controller: {exc}") from None
     unknown = unknown_keys(merged, params.model_dump(mode="json"))
     if unknown:
-        raise PayloadError("; ".join(f"controller.{u}: unknown key" for u in unknown))
+        raise PayloadError("; ".join(f"controller.{quote_key(u)}: unknown key" for u in unknown))
     return params
 
 
@@ -50,7 +50,3 @@ def _deep_merge(base: dict[str, Any], change: Mapping[str, Any]) -> dict[str, An
             out[key] = value
     return out
 
-
-def _prefix_fields(text: str) -> str:
-    return "; ".join(f"controller.{part}" if part and part[0].isalpha() else part
-                     for part in text.split("; "))

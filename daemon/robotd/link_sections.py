@@ -20,7 +20,11 @@ DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 
 class StatusSettings(BaseModel):
     model_config = _STRICT
-    period: float = Field(default=1.0, gt=0.0, le=60.0, description="status publication, s")
+    period: float = Field(
+        default=1.0, ge=0.1, le=60.0,
+        description="status publication, s (a status costs about 0.5 ms of CPU: at most ten "
+        "a second; 1e-6 had held a core)",
+    )
 
 
 class SerialSettings(BaseModel):

@@ -91,15 +91,26 @@ class PayloadError(ValueError):
     """An input payload was rejected; ``str()`` names the field and what is wrong."""
 
 
-def describe(exc: ValidationError) -> str:
-    """``field.path: message; ...`` for a validation error (short, one line)."""
+MAX_KEY_CHARS = 64
+"""A key from outside, as an error quotes it: an unknown key of 5000 characters had been
+echoed whole into the reply, the event and the log."""
+
+
+def describe(exc: ValidationError, root: str = "") -> str:
+    """``root.field.path: message; ...`` for a validation error (short, one line); an error of
+    the whole object reads ``root: message``."""
     parts = []
     for err in exc.errors(include_url=False):
-        loc = ".".join(str(p) for p in err["loc"])
+        loc = ".".join(quote_key(str(p)) for p in (root, *err["loc"]) if p)
         unknown = err["type"] in ("extra_forbidden", "unexpected_keyword_argument")
-        msg = "unknown key" if unknown else err["msg"]
+        # pydantic prefixes a validator's own text with "Value error, "
+        msg = "unknown key" if unknown else err["msg"].removeprefix("Value error, ")
         parts.append(f"{loc}: {msg}" if loc else msg)
     return "; ".join(parts)
+
+
+def quote_key(part: str) -> str:
+    return part if len(part) <= MAX_KEY_CHARS else part[:MAX_KEY_CHARS - 3] + "..."
 
 
 def parse_input(model: type[_M], raw: bytes) -> _M:

@@ -25,6 +25,7 @@ from robotd.core.controller import (
     TickOutput,
     Tune,
 )
+from robotd.core.limits import BodyLimiter
 from robotd.core.params import GoalParams
 from robotd.core.pid import PidParams
 
@@ -395,7 +396,7 @@ def test_limits_applied_and_visible() -> None:
 
 def test_saturation_visible() -> None:
     # no limits at all: 3 m/s is beyond the motors (~21 rad/s * 0.033 m = 0.7 m/s)
-    params = ControllerParams(limits={})
+    params = ControllerParams(limits=BodyLimiter())  # a {} section keeps the default limits
     _, _, out = run(cmd_for(1.0, 3.0), 8, params)
     assert out[5].left.saturated and out[5].pwm_left == 255 and out[5].limited_v == 3.0
 
@@ -623,7 +624,6 @@ def test_two_controllers_same_inputs_same_outputs() -> None:
 def test_commands_beyond_any_robots_range_are_rejected_not_raised() -> None:
     """With no velocity limit, a finite 1e307 made infinite wheel targets and the tick raised;
     a goal at 1.7e308 held an infinite distance that a restored state refused."""
-    from robotd.core.limits import BodyLimiter
 
     ctl = Controller(ControllerParams(limits=BodyLimiter()))
     out = ctl.tick(TickInput(0.1, Telemetry(100_000, 0, 0), True,

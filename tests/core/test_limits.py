@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import pytest
@@ -28,13 +29,27 @@ def test_unset_means_unlimited() -> None:
 
 
 def test_defaults_mirror_the_maximum() -> None:
-    s = SpeedLimiter(max_velocity=1.0, max_acceleration=2.0, max_jerk=3.0)
+    s = SpeedLimiter(max_velocity=1.0, max_acceleration=2.0, max_jerk=3.0).resolved
     assert s.min_velocity == -1.0 and s.min_jerk == -3.0
     assert s.max_acceleration_reverse == -2.0  # -max_acceleration
     assert s.max_deceleration == -2.0  # = max_acceleration_reverse
     assert s.max_deceleration_reverse == 2.0  # = -max_deceleration
-    a = SpeedLimiter(max_acceleration=1.0, max_deceleration=-3.0)
+    a = SpeedLimiter(max_acceleration=1.0, max_deceleration=-3.0).resolved
     assert a.max_acceleration_reverse == -1.0 and a.max_deceleration_reverse == 3.0
+
+
+def test_the_fields_keep_what_was_given() -> None:
+    """The filled-in limits had been written back into the fields: a dump then carried
+    min_acceleration beside the keys it fills, which the limiter refuses (every later live
+    change was refused), and a live max_velocity kept the old mirrored min_velocity."""
+    older = SpeedLimiter(max_velocity=0.5, max_acceleration=1.0, min_acceleration=-2.0)
+    assert older.max_deceleration is None and older.resolved.max_deceleration == -2.0
+    again = SpeedLimiter(**dataclasses.asdict(older))
+    assert again == older and again.resolved == older.resolved
+    s = SpeedLimiter(max_velocity=0.5)
+    assert s.min_velocity is None and s.resolved.min_velocity == -0.5
+    changed = dataclasses.replace(s, max_velocity=0.3)
+    assert changed.limit(-1.0, 0.0, 0.0, 0.1) == -0.3
 
 
 @pytest.mark.parametrize(
@@ -147,7 +162,8 @@ limiters = st.builds(
 commands = st.lists(st.tuples(st.floats(-1e3, 1e3), st.floats(1e-3, 1.0)), min_size=1, max_size=50)
 
 
-def _accel_bounds(s: SpeedLimiter, v0: float) -> tuple[float, float]:
+def _accel_bounds(limiter: SpeedLimiter, v0: float) -> tuple[float, float]:
+    s = limiter.resolved
     if s.max_acceleration is None:
         return -math.inf, math.inf
     if v0 > 0:
@@ -169,8 +185,9 @@ def test_velocity_and_acceleration_limits_are_never_exceeded(
     for raw, dt in seq:
         out = s.limit(raw, v0, v1, dt)
         assert math.isfinite(out)
-        if s.min_velocity is not None and s.max_velocity is not None:
-            assert s.min_velocity - EPS <= out <= s.max_velocity + EPS
+        b = s.resolved
+        if b.min_velocity is not None and b.max_velocity is not None:
+            assert b.min_velocity - EPS <= out <= b.max_velocity + EPS
         low, high = _accel_bounds(s, v0)
         scale = EPS * (1 + abs(v0))
         assert low * dt - scale <= out - v0 <= high * dt + scale
@@ -187,13 +204,14 @@ def test_jerk_limit_holds_whenever_it_applies(
     max_jerk: float, min_jerk: float | None, seq: list[tuple[float, float]]
 ) -> None:
     s = SpeedLimiter(max_jerk=max_jerk, min_jerk=min_jerk)
-    assert s.min_jerk is not None
+    low = s.resolved.min_jerk
+    assert low is not None
     v0 = v1 = 0.0
     for raw, dt in seq:
         out = s.limit(raw, v0, v1, dt)
         change = (out - v0) - (v0 - v1)
         scale = EPS * (1 + abs(v0) + abs(v1))
-        within = s.min_jerk * dt * dt - scale <= change <= max_jerk * dt * dt + scale
+        within = low * dt * dt - scale <= change <= max_jerk * dt * dt + scale
         assert within or out == raw  # limited, or easing off (left alone, as in ROS)
         v0, v1 = out, v0
 

@@ -21,7 +21,10 @@ from robotd.config import (
     unknown_keys,
     validate,
 )
+from robotd.config_change import merge_controller_change
+from robotd.core.params import MAX_PWM
 from robotd.main import build_parser, main
+from robotd.messages import PayloadError
 from robotd.protocol import messages as wire
 
 REPO = Path(__file__).resolve().parents[2]
@@ -319,3 +322,96 @@ def test_a_ros2_router_that_is_robotds_own_bus_is_refused(
 ])
 def test_a_ros2_router_elsewhere_is_accepted(tmp_path: Path, flags: list[str]) -> None:
     assert _settings(["--config", str(_write(tmp_path, "")), *flags]).ros2.enabled
+
+
+def test_a_section_given_in_part_keeps_the_defaults_of_the_keys_it_leaves_out(
+        tmp_path: Path) -> None:
+    """A file that set one key of a PID or a limits section had the rest from the bare class:
+    ki and the feedforward 0, no acceleration limit, and no angular limit at all."""
+    default = Settings().controller
+    cfg = _write(tmp_path, "[controller.pid_left]\nkp = 8.0\n"
+                           "[controller.limits.linear]\nmax_velocity = 0.3\n")
+    c = load_settings(cfg).controller
+    assert c.pid_left == default.pid_left.model_copy(update={"kp": 8.0})
+    assert c.pid_right == default.pid_right
+    assert c.limits.angular == default.limits.angular
+    linear = c.limits.linear.resolved
+    assert (linear.min_velocity, linear.max_velocity) == (-0.3, 0.3)  # the min mirrors it
+    assert linear.max_acceleration == default.limits.linear.max_acceleration == 1.0
+    # an empty section is the defaults, too
+    assert load_settings(_write(tmp_path, "[controller.limits]\n")).controller == default
+
+
+@pytest.mark.parametrize("limits", [
+    "max_velocity = 0.5\nmax_acceleration = 1.0\nmin_acceleration = -2.0\n",  # the older API
+    "max_velocity = 0.5\nmin_velocity = -0.2\nmax_jerk = 5.0\n",
+    "max_velocity = 0.5\nmax_acceleration = 1.0\nmax_deceleration = -3.0\n",
+])
+def test_a_printed_config_reads_back_whatever_limits_it_has(
+        tmp_path: Path, limits: str, capsys: pytest.CaptureFixture[str]) -> None:
+    """With min_acceleration, the dump carried the limits it fills in beside it, which the
+    limiter refuses: robotd refused its own --print-config, and every live change."""
+    cfg = _write(tmp_path, f"[controller.limits.linear]\n{limits}")
+    assert main(["--config", str(cfg), "--print-config"]) == 0
+    (tmp_path / "printed").mkdir()
+    printed = _write(tmp_path / "printed", capsys.readouterr().out)
+    assert load_settings(printed) == load_settings(cfg)
+    live = load_settings(cfg).controller
+    changed = merge_controller_change(live, {"pid_left": {"kp": 7.0}})
+    assert changed.pid_left.kp == 7.0 and changed.limits == live.limits
+
+
+def test_a_live_max_velocity_mirrors_an_unset_min_as_in_a_file() -> None:
+    """The docs' own live example kept the old mirrored -0.5: the robot still reversed at
+    0.5 m/s after max_velocity 0.3."""
+    live = Settings().controller
+    changed = merge_controller_change(live, {"limits": {"linear": {"max_velocity": 0.3}}})
+    assert changed.limits.linear.limit(-1.0, -0.3, -0.3, 0.1) == -0.3
+    assert changed.limits.linear.resolved.min_velocity == -0.3
+    faster = merge_controller_change(live, {"limits": {"linear": {"max_acceleration": 2.0}}})
+    assert faster.limits.linear.resolved.max_deceleration == -2.0
+
+
+def test_pwm_max_is_the_firmwares_clamp_at_most(tmp_path: Path) -> None:
+    """1000 was accepted: the PID wound up behind the firmware's clamp at 255."""
+    assert MAX_PWM == wire.PWM_LIMIT
+    assert load_settings(_write(tmp_path, "[controller]\npwm_max = 255\n")).controller.pwm_max \
+        == 255
+    with pytest.raises(ConfigError, match=re.escape("controller.pwm_max: Input should be less "
+                                                    "than or equal to 255")):
+        load_settings(_write(tmp_path, "[controller]\npwm_max = 256\n"))
+
+
+@pytest.mark.parametrize(("text", "expected"), [
+    ("[controller.goal.polar]\nk_rho = 1e307\n", "k_rho must be <= 100"),
+    ("[controller.goal.polar]\nk_beta = -1000.0\n", "k_beta must be >= -100"),
+    ("[controller.goal.polar]\nmax_linear = 1e300\n", "max_linear must be <= 10"),
+    ("[controller.goal.polar]\nposition_tolerance = 5.0\n", "position_tolerance must be <= 1"),
+    ("[status]\nperiod = 1e-6\n", "status.period: Input should be greater than or equal to 0.1"),
+    ("[controller.pid_left]\noutput_min = 300.0\n",
+     "controller: pid_left.output_min (300) must be < pwm_max (255)"),
+])
+def test_settings_without_a_bound_before_have_one(tmp_path: Path, text: str,
+                                                  expected: str) -> None:
+    with pytest.raises(ConfigError) as info:
+        load_settings(_write(tmp_path, text))
+    assert expected in str(info.value) and "Value error" not in str(info.value), info.value
+
+
+def test_refusals_of_a_live_change_name_the_field_and_cut_a_long_key() -> None:
+    live = Settings().controller
+    with pytest.raises(PayloadError) as info:
+        merge_controller_change(live, {"pid_left": {"output_min": -300, "output_max": -256}})
+    assert str(info.value) == "controller: pid_left.output_max (-256) must be > -pwm_max (-255)"
+    with pytest.raises(PayloadError) as info:
+        merge_controller_change(live, {"pid_left": {"k" * 5000: 1}})
+    assert len(str(info.value)) < 200 and "unknown key" in str(info.value)
+
+
+def test_a_printed_config_with_any_unicode_reads_back(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A character beyond U+FFFF was written as JSON's surrogate escapes, which TOML refuses."""
+    logs = tmp_path / "logs \U0001F600 \x7f"
+    assert main(["--log-dir", str(logs), "--print-config"]) == 0
+    printed = _write(tmp_path, capsys.readouterr().out)
+    assert load_settings(printed).log.dir == str(logs)

@@ -49,6 +49,7 @@ from typing import NamedTuple
 
 from robotd.core.angles import angle_diff, require_finite, wrap_angle
 from robotd.core.kinematics import wheel_speeds
+from robotd.core.limits import MAX_ANGULAR, MAX_LIMIT, MAX_LINEAR
 from robotd.core.odometry import Pose
 
 MIN_POSITION_TOLERANCE = 1e-3
@@ -75,9 +76,12 @@ HALF_PI = math.pi / 2.0
 
 
 def _check_fields(obj: object, *, positive: tuple[str, ...], nonnegative: tuple[str, ...] = (),
-                  at_least: Mapping[str, float] | None = None) -> None:
-    """Every number finite; ``positive`` > 0, ``nonnegative`` >= 0, ``at_least`` >= its floor."""
+                  at_least: Mapping[str, float] | None = None,
+                  at_most: Mapping[str, float] | None = None) -> None:
+    """Every number finite; ``positive`` > 0, ``nonnegative`` >= 0, ``at_least`` >= its floor,
+    ``at_most`` <= its bound (a magnitude: a negative gain's bound is its |value|'s)."""
     floors = at_least or {}
+    bounds = at_most or {}
     for f in fields(obj):  # type: ignore[arg-type]
         if f.name == "allow_reverse":
             continue
@@ -91,6 +95,10 @@ def _check_fields(obj: object, *, positive: tuple[str, ...], nonnegative: tuple[
         low = floors.get(f.name)
         if low is not None and value < low:  # under what odometry resolves: never met
             raise ValueError(f"{f.name} must be >= {low:g}, got {value!r}")
+        high = bounds.get(f.name)
+        if high is not None and abs(value) > high:  # beyond any robot: a typo
+            bound = f">= {-high:g}" if value < 0 else f"<= {high:g}"
+            raise ValueError(f"{f.name} must be {bound}, got {value!r}")
 
 
 # --- 1. the course's algorithm ---------------------------------------------------------------
@@ -176,6 +184,17 @@ class Goal:
             object.__setattr__(self, "theta", wrap_angle(require_finite("theta", self.theta)))
 
 
+MAX_GOAL_GAIN = 100.0
+"""Bound of every go-to gain's magnitude (the course's method has the same)."""
+POLAR_BOUNDS = {
+    "k_rho": MAX_GOAL_GAIN, "k_alpha": MAX_GOAL_GAIN, "k_beta": MAX_GOAL_GAIN,
+    "k_heading": MAX_GOAL_GAIN, "max_linear": MAX_LINEAR, "max_angular": MAX_ANGULAR,
+    "position_tolerance": 1.0, "heading_tolerance": math.pi, "brake_linear": MAX_LIMIT,
+    "brake_angular": MAX_LIMIT, "brake_lag": 10.0, "hysteresis": 10.0,
+}
+"""PolarGoToParams' upper bounds (m, rad, s, m/s^2, rad/s^2), as the course's parameters'."""
+
+
 @dataclass(frozen=True, slots=True)
 class PolarGoToParams:
     """Gains, limits and tolerances of ``go_to_pose``; validated here, and only here.
@@ -209,6 +228,7 @@ class PolarGoToParams:
             nonnegative=("hysteresis", "brake_lag"),
             at_least={"position_tolerance": MIN_POSITION_TOLERANCE,
                       "heading_tolerance": MIN_HEADING_TOLERANCE},
+            at_most=POLAR_BOUNDS,
         )
         if self.k_beta >= 0.0:
             raise ValueError(f"k_beta must be < 0 for stability, got {self.k_beta!r}")

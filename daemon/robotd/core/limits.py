@@ -38,11 +38,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import NamedTuple
 
 from robotd.core.angles import require_finite
 
-__all__ = ["BodyLimiter", "BodyLimiterState", "SpeedLimiter"]
+__all__ = ["BodyLimiter", "BodyLimiterState", "SpeedBounds", "SpeedLimiter"]
 
 
 def _unset(value: float | None) -> bool:
@@ -59,11 +60,46 @@ def _clamp(value: float, low: float | None, high: float | None) -> float:
 
 MAX_LIMIT = 1e4
 """Bound of every finite limit (m/s, rad/s and their derivatives): beyond it, a typo."""
+MAX_LINEAR = 10.0
+"""m/s: bound of every linear speed setting and command (far beyond a small robot)."""
+MAX_ANGULAR = 100.0
+"""rad/s: bound of every angular speed setting and command."""
 
 
-@dataclass(frozen=True, slots=True)
+_NAMES = (
+    "min_velocity",
+    "max_velocity",
+    "max_acceleration",
+    "max_deceleration",
+    "max_acceleration_reverse",
+    "max_deceleration_reverse",
+    "min_jerk",
+    "max_jerk",
+    "min_acceleration",
+)
+
+
+class SpeedBounds(NamedTuple):
+    """One axis's limits as ``SpeedLimiter.limit`` applies them: every default filled in."""
+
+    min_velocity: float | None
+    max_velocity: float | None
+    max_acceleration: float | None
+    max_deceleration: float | None
+    max_acceleration_reverse: float | None
+    max_deceleration_reverse: float | None
+    min_jerk: float | None
+    max_jerk: float | None
+
+
+@dataclass(frozen=True)
 class SpeedLimiter:
-    """Limits for one axis (linear m/s or angular rad/s); pure: ``limit`` returns the value."""
+    """Limits for one axis (linear m/s or angular rad/s); pure: ``limit`` returns the value.
+
+    The fields keep what was given (None: unset), so a settings dump reads back as it was
+    written and a change of ``max_velocity`` mirrors an unset ``min_velocity`` again;
+    ``resolved`` holds the limits as applied. (No slots: ``resolved`` is cached on the
+    instance, and as a field every dump would carry it.)"""
 
     min_velocity: float | None = None
     max_velocity: float | None = None
@@ -76,19 +112,8 @@ class SpeedLimiter:
     min_acceleration: float | None = None
 
     def __post_init__(self) -> None:
-        names = (
-            "min_velocity",
-            "max_velocity",
-            "max_acceleration",
-            "max_deceleration",
-            "max_acceleration_reverse",
-            "max_deceleration_reverse",
-            "min_jerk",
-            "max_jerk",
-            "min_acceleration",
-        )
         raw: dict[str, float | None] = {}
-        for name in names:
+        for name in _NAMES:
             value = getattr(self, name)
             if value is None:
                 raw[name] = None
@@ -108,9 +133,9 @@ class SpeedLimiter:
             if value is None:
                 return
             if want_nonneg and value < 0.0:
-                raise ValueError(f"{name} must be >= 0 (or None/NaN for unlimited), got {value!r}")
+                raise ValueError(f"{name} must be >= 0 (or unset for unlimited), got {value!r}")
             if not want_nonneg and value > 0.0:
-                raise ValueError(f"{name} must be <= 0 (or None/NaN for unlimited), got {value!r}")
+                raise ValueError(f"{name} must be <= 0 (or unset for unlimited), got {value!r}")
 
         for name in ("max_velocity", "max_acceleration", "max_deceleration_reverse", "max_jerk"):
             sign_check(name, True)
@@ -122,42 +147,14 @@ class SpeedLimiter:
             "min_acceleration",
         ):
             sign_check(name, False)
-
-        if raw["min_acceleration"] is not None:
-            newer = ("max_deceleration", "max_acceleration_reverse", "max_deceleration_reverse")
-            clash = [n for n in newer if raw[n] is not None]
-            if clash:
-                raise ValueError(
-                    f"min_acceleration (older API) cannot be combined with {', '.join(clash)}"
-                )
-            raw["max_deceleration"] = raw["max_acceleration_reverse"] = raw["min_acceleration"]
-            # The older limiter's upper bound is max_acceleration whatever the sign of v0.
-            raw["max_deceleration_reverse"] = raw["max_acceleration"]
-
-        # A max_* unset disables the limit, whatever the min_*; an unset min_* mirrors the max_*.
-        if raw["max_velocity"] is None:
-            raw["min_velocity"] = None
-        elif raw["min_velocity"] is None:
-            raw["min_velocity"] = -raw["max_velocity"]
-        if raw["max_jerk"] is None:
-            raw["min_jerk"] = None
-        elif raw["min_jerk"] is None:
-            raw["min_jerk"] = -raw["max_jerk"]
-        max_acc = raw["max_acceleration"]
-        if max_acc is None:
-            for n in ("max_deceleration", "max_acceleration_reverse", "max_deceleration_reverse"):
-                raw[n] = None
-        else:
-            if raw["max_acceleration_reverse"] is None:
-                raw["max_acceleration_reverse"] = -max_acc
-            if raw["max_deceleration"] is None:
-                raw["max_deceleration"] = raw["max_acceleration_reverse"]
-            if raw["max_deceleration_reverse"] is None:
-                dec = raw["max_deceleration"]
-                assert dec is not None
-                raw["max_deceleration_reverse"] = -dec
-        for name in names:
+        for name in _NAMES:
             object.__setattr__(self, name, raw[name])
+        self.resolved  # noqa: B018  (a min_acceleration clash is refused here, not at a tick)
+
+    @cached_property
+    def resolved(self) -> SpeedBounds:
+        """The limits as applied: every unset one filled in as ROS does."""
+        return _resolve({name: getattr(self, name) for name in _NAMES})
 
     @property
     def has_velocity_limits(self) -> bool:
@@ -173,7 +170,7 @@ class SpeedLimiter:
 
     def limit_velocity(self, v: float) -> float:
         v = require_finite("v", v)
-        return _clamp(v, self.min_velocity, self.max_velocity)
+        return _clamp(v, self.resolved.min_velocity, self.max_velocity)
 
     def limit_acceleration(self, v: float, v0: float, dt: float) -> float:
         v, v0, dt = _check(v, v0, 0.0, dt)
@@ -188,28 +185,69 @@ class SpeedLimiter:
         v, v0, v1, dt = _check4(v, v0, v1, dt)
         v = self._jerk(v, v0, v1, dt)
         v = self._acceleration(v, v0, dt)
-        return _clamp(v, self.min_velocity, self.max_velocity)
+        return _clamp(v, self.resolved.min_velocity, self.max_velocity)
 
     def _acceleration(self, v: float, v0: float, dt: float) -> float:
-        if self.max_acceleration is None:
+        b = self.resolved
+        if b.max_acceleration is None:
             return v
         if v0 > 0.0:
-            low, high = self.max_deceleration, self.max_acceleration
+            low, high = b.max_deceleration, b.max_acceleration
         elif v0 < 0.0:
-            low, high = self.max_acceleration_reverse, self.max_deceleration_reverse
+            low, high = b.max_acceleration_reverse, b.max_deceleration_reverse
         else:
-            low, high = self.max_acceleration_reverse, self.max_acceleration
+            low, high = b.max_acceleration_reverse, b.max_acceleration
         assert low is not None and high is not None
         return v0 + _clamp(v - v0, low * dt, high * dt)
 
     def _jerk(self, v: float, v0: float, v1: float, dt: float) -> float:
-        if self.max_jerk is None or self.min_jerk is None:
+        b = self.resolved
+        if b.max_jerk is None or b.min_jerk is None:
             return v
         dv, dv0 = v - v0, v0 - v1
         if (dv - dv0) * dv <= 0.0:
             return v
         dt2 = dt * dt
-        return v0 + dv0 + _clamp(dv - dv0, self.min_jerk * dt2, self.max_jerk * dt2)
+        return v0 + dv0 + _clamp(dv - dv0, b.min_jerk * dt2, b.max_jerk * dt2)
+
+
+def _resolve(given: dict[str, float | None]) -> SpeedBounds:
+    """Every unset limit as ROS fills it in (the module's docstring), from the given ones."""
+    raw = dict(given)
+    if raw["min_acceleration"] is not None:
+        newer = ("max_deceleration", "max_acceleration_reverse", "max_deceleration_reverse")
+        clash = [n for n in newer if raw[n] is not None]
+        if clash:
+            raise ValueError(
+                f"min_acceleration (older API) cannot be combined with {', '.join(clash)}"
+            )
+        raw["max_deceleration"] = raw["max_acceleration_reverse"] = raw["min_acceleration"]
+        # The older limiter's upper bound is max_acceleration whatever the sign of v0.
+        raw["max_deceleration_reverse"] = raw["max_acceleration"]
+    # A max_* unset disables the limit, whatever the min_*; an unset min_* mirrors the max_*.
+    if raw["max_velocity"] is None:
+        raw["min_velocity"] = None
+    elif raw["min_velocity"] is None:
+        raw["min_velocity"] = -raw["max_velocity"]
+    if raw["max_jerk"] is None:
+        raw["min_jerk"] = None
+    elif raw["min_jerk"] is None:
+        raw["min_jerk"] = -raw["max_jerk"]
+    max_acc = raw["max_acceleration"]
+    if max_acc is None:
+        for n in ("max_deceleration", "max_acceleration_reverse", "max_deceleration_reverse"):
+            raw[n] = None
+    else:
+        if raw["max_acceleration_reverse"] is None:
+            raw["max_acceleration_reverse"] = -max_acc
+        if raw["max_deceleration"] is None:
+            raw["max_deceleration"] = raw["max_acceleration_reverse"]
+        if raw["max_deceleration_reverse"] is None:
+            dec = raw["max_deceleration"]
+            assert dec is not None
+            raw["max_deceleration_reverse"] = -dec
+    del raw["min_acceleration"]
+    return SpeedBounds(**raw)
 
 
 def _check(v: float, v0: float, v1: float, dt: float) -> tuple[float, float, float]:

@@ -10,21 +10,23 @@ wheels, 374 counts per wheel revolution, 16 cm track), SI units.
 
 from __future__ import annotations
 
-from typing import Literal, Self
+import dataclasses
+from collections.abc import Mapping
+from typing import Any, Literal, Self
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from robotd.core.goto import MIN_POSITION_TOLERANCE, CourseGoToParams, PolarGoToParams
-from robotd.core.limits import BodyLimiter, SpeedLimiter
+from robotd.core.limits import MAX_ANGULAR, MAX_LINEAR, BodyLimiter, SpeedLimiter
 from robotd.core.odometry import Method
 from robotd.core.pid import AntiWindup, PidParams
 
 _STRICT = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
-MAX_LINEAR = 10.0
-"""m/s: bound of every linear speed setting and command (far beyond a small robot)."""
-MAX_ANGULAR = 100.0
-"""rad/s: bound of every angular speed setting and command."""
+MAX_PWM = 255
+"""The firmware's (and the simulator's) clamp of a MotorCommand (``protocol.PWM_LIMIT``): a
+larger pwm_max would let the PID wind up behind a clamp it does not know of, with /wheels
+showing PWM the motor never got."""
 MAX_GOAL_COORDINATE = 1e6
 """m: bound of a goal's x and y in the core (the bus takes goals within 1000 m of the pose)."""
 
@@ -151,6 +153,14 @@ def default_limits() -> BodyLimiter:
     )
 
 
+_WHEEL_PID_DEFAULTS = default_wheel_pid().model_dump(mode="json", exclude_defaults=True)
+_LIMIT_DEFAULTS = {
+    axis: {k: v for k, v in dataclasses.asdict(getattr(default_limits(), axis)).items()
+           if v is not None}
+    for axis in ("linear", "angular")
+}
+
+
 class ControllerParams(BaseModel):
     """Everything one control tick depends on. Changing it at a tick keeps the PID integrals
     and compensates a Kp change (bumpless); a feedforward or Kd change acts at once."""
@@ -175,7 +185,10 @@ class ControllerParams(BaseModel):
         default=0.3, gt=0, le=10.0,
         description="no fresh telemetry for this long: treated as link down",
     )
-    pwm_max: int = Field(default=255, gt=0, le=32767)
+    pwm_max: int = Field(
+        default=255, gt=0, le=MAX_PWM,
+        description="largest |PWM| commanded; below 255 for a motor run under its supply",
+    )
     max_wheel_speed: float | None = Field(
         default=None, gt=0, le=1000.0,
         description="rad/s; wheel targets are scaled together to respect it",
@@ -185,13 +198,41 @@ class ControllerParams(BaseModel):
         description="|measured| <= this with target 0: PWM 0, PID reset",
     )
 
+    @model_validator(mode="before")
+    @classmethod
+    def _section_defaults(cls, data: Any) -> Any:
+        """A section given in part keeps the documented defaults of the keys it leaves out.
+
+        These three sections' defaults are not their classes' (a bare PidParams has no gains,
+        a bare SpeedLimiter no limits): ``[controller.pid_left] kp = 8`` alone had set ki and
+        the feedforward to 0, and ``[controller.limits.linear] max_velocity = 0.3`` alone had
+        lifted every acceleration limit and the whole angular axis."""
+        if not isinstance(data, Mapping):
+            return data
+        out = dict(data)
+        for name in ("pid_left", "pid_right"):
+            if isinstance(out.get(name), Mapping):
+                out[name] = {**_WHEEL_PID_DEFAULTS, **out[name]}
+        limits = out.get("limits")
+        if isinstance(limits, Mapping):
+            merged = dict(limits)
+            for axis, given in _LIMIT_DEFAULTS.items():
+                value = limits.get(axis, {})
+                merged[axis] = {**given, **value} if isinstance(value, Mapping) else value
+            out["limits"] = merged
+        return out
+
     @model_validator(mode="after")
     def _pid_limits_fit_pwm(self) -> Self:
         for name in ("pid_left", "pid_right"):
             pid: PidParams = getattr(self, name)
             lo, hi = pid.output_min, pid.output_max
-            if (lo is not None and lo >= self.pwm_max) or (hi is not None and hi <= -self.pwm_max):
-                raise ValueError(f"{name} output limits leave no room inside +-pwm_max")
+            if lo is not None and lo >= self.pwm_max:
+                raise ValueError(f"{name}.output_min ({lo:g}) must be < pwm_max "
+                                 f"({self.pwm_max})")
+            if hi is not None and hi <= -self.pwm_max:
+                raise ValueError(f"{name}.output_max ({hi:g}) must be > -pwm_max "
+                                 f"({-self.pwm_max})")
         return self
 
     def wheel_pid(self, side: Literal["left", "right"]) -> PidParams:
