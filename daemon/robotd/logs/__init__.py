@@ -7,6 +7,9 @@ See docs/logs.md for the file layout and the tools built on these modules.
 
 ACTIVE_SUFFIX = ".mcap.active"
 """A file being written; renamed to ``.mcap`` when finished."""
+SALVAGE_SUFFIX = ".salvage"
+"""Appended to a salvage's output name while it is written (``<stem>.mcap.salvage``), renamed
+onto that name once whole: not ``*.mcap``, so never listed, budgeted or read as a log."""
 DAMAGED_SUFFIX = ".mcap.damaged"
 """A leftover whose salvage stopped at damage, not at its torn end: kept as it was."""
 MAX_CHUNK_BYTES = 64 * 2**20

@@ -6,8 +6,8 @@ either is crossed, finished ``robotd-*.mcap`` files go, oldest first (by the UTC
 name), until both hold again or none is left; but for free space only when deleting them all
 could bring it back (a disk something else filled keeps the logs, and logging stays off).
 The file being written is never deleted (it counts towards the total); nor is anything else
-in the directory (a symlink under a log's name included: it is neither counted nor followed),
-nor a file being salvaged.
+in the directory (a symlink under a log's name included: it is neither counted nor followed;
+a salvage's temporary ``*.mcap.salvage`` neither), nor a file being salvaged.
 Only the writer thread of :class:`robotd.logs.sink.McapLogSink` calls this.
 """
 
@@ -82,9 +82,10 @@ def enforce(directory: Path, budget: Budget, *, keep_prefixes: Collection[str] =
         size = _size(p) or 0
         stem = next((k for k in keep_prefixes if p.name.startswith(k)), None)
         if stem is not None:
-            # Being salvaged: its output (counted with the finished logs) copies it, so the
-            # two count once, as the larger (a 256 MiB leftover had counted twice, and old
-            # logs the budget did not ask for went).
+            # Being salvaged: its output is a temporary (*.mcap.salvage, not counted) until
+            # whole, then renamed; from then until the leftover goes the output (counted with
+            # the finished logs) copies it, so the two count once, as the larger (a 256 MiB
+            # leftover had counted twice, and old logs the budget did not ask for went).
             size = max(0, size - sum(n for q, n in sizes.items() if q.name.startswith(stem)))
         active += size
     total = active + sum(sizes.values())

@@ -3,16 +3,23 @@ indexed one holding every record up to the last whole, CRC-checked chunk.
 
 Reading uses ``mcap.stream_reader.StreamReader``, which reads records front to back without
 the summary an unfinished file lacks; a torn or corrupt tail ends the reading, it never raises.
+
+The output is written under a temporary name (``<output>.salvage``, locked while written) and
+renamed onto its own only once whole and on disk: a salvage killed or stopped part-way never
+leaves a footer-less file under a finished log's name (it had: a truncated ``<stem>.mcap``
+beside the ``.active``, salvaged again into ``.recovered.mcap``, the broken one kept forever).
 """
 
 from __future__ import annotations
 
 import contextlib
+import errno
 import fcntl
 import itertools
 import os
 import stat
 import struct
+import threading
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,6 +33,7 @@ from mcap.writer import CompressionType, Writer
 from robotd import __version__
 from robotd.logs import ACTIVE_SUFFIX, MAX_CHUNK_BYTES, MCAP_MAGIC
 from robotd.logs.chunks import ZSTD_FRAME_HEADER_MAX, chunk_problem
+from robotd.logs.staging import fsync_directory, reserve, temporary_path
 
 
 @dataclass(frozen=True)
@@ -44,6 +52,8 @@ class SalvageReport:
     damaged: bool = False
     """Reading stopped before the torn end, at damage (a bad CRC, a record that overruns its
     length, an unknown record): the bytes after it may hold more, so the source is kept."""
+    stopped: bool = False
+    """Asked to stop before the end (the daemon stopping): nothing written, the source kept."""
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -55,6 +65,7 @@ class SalvageReport:
             "bytes_dropped": self.bytes_dropped,
             "error": self.error,
             "damaged": self.damaged,
+            "stopped": self.stopped,
             "first_time_ns": self.first_time_ns,
             "last_time_ns": self.last_time_ns,
         }
@@ -85,6 +96,7 @@ would drop that chunk silently and keep what follows: not a prefix of what was l
 
 IN_USE = "being written by another process (it holds the file's lock)"
 FINISHED = "finished by its writer meanwhile"
+STOPPED = "stopped before the end, as asked: nothing written"
 
 _CHUNK_HEAD = struct.Struct("<QQQII")
 """A chunk's first fields: start and end time, uncompressed size and CRC, then the length of
@@ -211,31 +223,50 @@ class _Damage(Exception):
     """What was read is not what was written (found by a check of our own)."""
 
 
-def _recovered_path(source: Path) -> Path:
+class _Stopped(Exception):
+    """The caller asked the salvage to stop (checked between records)."""
+
+
+def _recovered_paths(source: Path) -> Iterator[Path]:
+    """The output names to try, in order, for the default output."""
     name = source.name
     if name.endswith(ACTIVE_SUFFIX):
         stem = name[: -len(ACTIVE_SUFFIX)]
-        plain = source.with_name(f"{stem}.mcap")
-        if not plain.exists():
-            return plain
+        yield source.with_name(f"{stem}.mcap")
     else:
         stem = name[: -len(".mcap")] if name.endswith(".mcap") else name
     for n in itertools.count():
-        suffix = ".recovered.mcap" if n == 0 else f".recovered-{n}.mcap"
-        candidate = source.with_name(stem + suffix)
-        if not candidate.exists():
-            return candidate
+        yield source.with_name(stem + (".recovered.mcap" if n == 0 else f".recovered-{n}.mcap"))
+
+
+def _open_output(source: Path, output: Path | None) -> tuple[Path, IO[bytes]]:
+    """The output's name and its temporary, open: `output`, or the first free default name
+    (one a live salvage writes is not free). OSError when it cannot be created."""
+    if output is not None:
+        if os.path.lexists(output):  # never over an existing file (`recover -o`)
+            raise FileExistsError(errno.EEXIST, os.strerror(errno.EEXIST), str(output))
+        return output, reserve(output)
+    for candidate in _recovered_paths(source):
+        if candidate.exists():
+            continue
+        try:
+            return candidate, reserve(candidate)
+        except FileExistsError:
+            continue
     raise AssertionError("unreachable")
 
 
-def salvage(path: Path | str, output: Path | str | None = None) -> SalvageReport:
+def salvage(path: Path | str, output: Path | str | None = None, *,
+            stop: threading.Event | None = None) -> SalvageReport:
     """Rewrite the readable part of an unfinished MCAP file into a finished, indexed one,
     record by record as they are read.
 
     Output: ``<name>.mcap`` for ``<name>.mcap.active`` when free, else
-    ``<name>.recovered.mcap``. The source is left in place (the sink removes its .active
-    itself once the rewrite succeeded, and keeps it if ``report.damaged``). Never raises for
-    bad input: see ``report.error``.
+    ``<name>.recovered.mcap``; written as ``<output>.salvage`` and renamed once whole. The
+    source is left in place (the sink removes its .active itself once the rewrite succeeded,
+    and keeps it if ``report.damaged``). `stop` set: the salvage ends at the next record,
+    removes what it wrote and reports ``stopped``. Never raises for bad input: see
+    ``report.error``.
     """
     source = Path(path)
     try:
@@ -270,23 +301,29 @@ def salvage(path: Path | str, output: Path | str | None = None) -> SalvageReport
         if head != MCAP_MAGIC:
             error = "not an MCAP file (bad magic)" if head else "empty file"
             return SalvageReport(source, None, 0, 0, 0, size, error)
-        target = Path(output) if output is not None else _recovered_path(source)
-        with contextlib.suppress(OSError):  # (no target yet: nothing to compare)
-            if os.path.samefile(target, source):  # read while written over: both lost
-                return SalvageReport(source, None, 0, 0, 0, size,
-                                     f"the output {target} is the file itself: give another")
+        if output is not None:
+            with contextlib.suppress(OSError):  # (no output yet: nothing to compare)
+                if os.path.samefile(output, source):  # read while written over: both lost
+                    return SalvageReport(source, None, 0, 0, 0, size,
+                                         f"the output {output} is the file itself: give another")
         reading = _Reading(raw, size)
-        try:  # never over an existing file (`recover -o` had replaced whatever it named)
-            stream = target.open("xb")
+        try:
+            target, stream = _open_output(source, None if output is None else Path(output))
         except OSError as exc:
             return SalvageReport(source, None, 0, 0, 0, size,
-                                 f"cannot write {target}: {exc.strerror or exc}")
+                                 f"cannot write {output or exc.filename}: {exc.strerror or exc}")
+        temporary = temporary_path(target)
         try:
-            with stream:
-                messages, first, last = _rewrite(reading, stream, source.name)
-        except OSError as exc:
+            with stream:  # closed (its lock released) only after the rename
+                messages, first, last = _rewrite(reading, stream, source.name, stop)
+                os.replace(temporary, target)
+            fsync_directory(target.parent)
+        except (OSError, _Stopped) as exc:
             with contextlib.suppress(OSError):
-                target.unlink()
+                temporary.unlink()
+            if isinstance(exc, _Stopped):
+                return SalvageReport(source, None, 0, reading.chunks, reading.good_bytes,
+                                     size - reading.good_bytes, STOPPED, stopped=True)
             return SalvageReport(
                 source, None, 0, reading.chunks, reading.good_bytes, size - reading.good_bytes,
                 f"cannot write {target}: {exc.strerror or exc}",
@@ -297,10 +334,11 @@ def salvage(path: Path | str, output: Path | str | None = None) -> SalvageReport
     )
 
 
-def _rewrite(reading: _Reading, stream: IO[bytes], source_name: str
-             ) -> tuple[int, int | None, int | None]:
+def _rewrite(reading: _Reading, stream: IO[bytes], source_name: str,
+             stop: threading.Event | None = None) -> tuple[int, int | None, int | None]:
     """Write what `reading` yields into a finished file on `stream`: (messages, first and
-    last log time)."""
+    last log time). Raises _Stopped once `stop` is set (a record is at most one chunk's
+    breakup away: a killed 256 MiB file stops in well under a second)."""
     records = reading.records()
     header = next(records, None)
     writer = Writer(stream, compression=CompressionType.ZSTD)
@@ -311,6 +349,8 @@ def _rewrite(reading: _Reading, stream: IO[bytes], source_name: str
     messages, first, last = 0, None, None
     for record in itertools.chain(() if isinstance(header, Header | None) else (header,),
                                   records):
+        if stop is not None and stop.is_set():
+            raise _Stopped
         if isinstance(record, Schema) and record.id not in schema_ids:
             schema_ids[record.id] = writer.register_schema(
                 record.name, record.encoding, record.data

@@ -7,7 +7,9 @@ thread wakes every ``flush_seconds`` (or once 16 entries wait), renders and JSON
 is queued, writes it with
 ``mcap.writer.Writer`` (zstd chunks), closes the open chunk (``Writer.flush``) and fsyncs, so a
 crash loses at most about that much;
-:func:`robotd.logs.salvage.salvage` turns a leftover ``*.mcap.active`` into a readable file.
+:func:`robotd.logs.salvage.salvage` turns a leftover ``*.mcap.active`` into a readable file
+(under a temporary name until whole: :meth:`McapLogSink.close` stops a salvage still running,
+which leaves the leftover for the next start, and that start clears what a killed one left).
 
 Rotation is the owner's decision, taken between two ticks: the writer only says that a new file
 is due (:meth:`McapLogSink.rotation_due`: the file spans ``rotate_seconds`` of log time, has
@@ -30,6 +32,7 @@ from __future__ import annotations
 
 import contextlib
 import itertools
+import logging
 import threading
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
@@ -37,16 +40,24 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from robotd.foxglove import FOXGLOVE_SCHEMAS
-from robotd.logs import ACTIVE_SUFFIX, DAMAGED_SUFFIX
+from robotd.logs import ACTIVE_SUFFIX, DAMAGED_SUFFIX, SALVAGE_SUFFIX
 from robotd.logs.api import FirstRecords, Payload
 from robotd.logs.budget import Budget
 from robotd.logs.mcapfile import JsonSchema, OpenFile, metadata_strings
+from robotd.logs.staging import remove_stale
 from robotd.logs.writer import _STOP, Handover, LogWriter, _Record, _Rotate, records_in
 
 SchemaMap = Mapping[str, tuple[str, JsonSchema]]
 
 if TYPE_CHECKING:
     from robotd.logs.salvage import SalvageReport
+
+_log = logging.getLogger("robotd.logs.sink")
+
+SALVAGE_JOIN_SECONDS = 5.0
+"""How long close() waits for a salvage it asked to stop, at most (it stops at its next record:
+well under this unless the disk hangs; a daemon thread, it then dies with the process, and its
+temporary is cleared at the next start)."""
 
 
 class McapLogSink(LogWriter):
@@ -121,6 +132,9 @@ class McapLogSink(LogWriter):
         self._budget_seconds = budget_seconds
         self._salvaging: set[str] = set()  # stems of leftovers a salvage still works on
         self._salvager: threading.Thread | None = None
+        # Set by close(): a background salvage ends at its next record, writing nothing (the
+        # thread is a daemon one, so the process had exited under it, leaving half a file).
+        self._salvage_stop = threading.Event()
         self._deleted = 0
         self._deleted_bytes = 0
         self._free: int | None = None
@@ -211,6 +225,7 @@ class McapLogSink(LogWriter):
         current: OpenFile | None = None
         try:
             self.directory.mkdir(parents=True, exist_ok=True)
+            self._clear_stale_salvages()
             leftovers = sorted(self.directory.glob(f"*{ACTIVE_SUFFIX}"))
         except OSError as exc:
             self._turn_off(f"cannot use log directory {self.directory}: {exc.strerror or exc}")
@@ -238,17 +253,33 @@ class McapLogSink(LogWriter):
             self._salvager.start()
         return reports
 
+    def _clear_stale_salvages(self) -> None:
+        """Remove what a salvage killed part-way left (its temporary; the leftover itself is
+        still there, and is salvaged again from its start). A live one, another robotd's
+        sharing the directory, holds its lock and is kept."""
+        for temporary in self.directory.glob(f"*.mcap{SALVAGE_SUFFIX}"):
+            if remove_stale(temporary):
+                _log.info("removed %s, left by a salvage that did not finish", temporary.name)
+
     def _salvage_all(self, leftovers: list[Path]) -> None:
-        for leftover in leftovers:
-            try:
+        try:
+            for leftover in leftovers:
+                if self._salvage_stop.is_set():
+                    break  # the rest stay .active, for the next start
                 self._salvage(leftover)
-            finally:
                 self._salvaging.discard(leftover.name[: -len(ACTIVE_SUFFIX)])
+        finally:
+            self._salvaging.clear()
 
     def _salvage(self, leftover: Path) -> SalvageReport:
         from robotd.logs.salvage import salvage  # its reader (and lz4) only when needed
 
-        report = salvage(leftover)
+        report = salvage(leftover, stop=self._salvage_stop)
+        if report.stopped:
+            self._event("log_salvage_failed",
+                        f"{leftover.name}: salvage stopped (the logger is closing), nothing "
+                        "written; the file is kept and salvaged at the next start")
+            return report
         if report.output is None and not leftover.exists():
             return report  # finished by its writer meanwhile (another robotd's)
         if report.output is None:
@@ -276,10 +307,12 @@ class McapLogSink(LogWriter):
         return report
 
     def close(self, timeout: float = 10.0) -> None:
-        """Write what is queued, finish the file (rename .active -> .mcap). Idempotent."""
+        """Write what is queued, finish the file (rename .active -> .mcap), stop a salvage
+        still running (its leftover stays for the next start). Idempotent."""
         if self._closed:
             return
         self._closed = True
+        self._salvage_stop.set()  # first: it winds down while the writer finishes
         thread = self._thread
         if thread is None:
             return
@@ -292,3 +325,9 @@ class McapLogSink(LogWriter):
         self._drop(sum(map(records_in, left)))
         if self._state == "ok":
             self._state = "disabled"
+        salvager = self._salvager
+        if salvager is not None:
+            salvager.join(min(timeout, SALVAGE_JOIN_SECONDS))
+            if salvager.is_alive():
+                _log.warning("the salvage did not stop within %.0f s; its temporary is "
+                             "removed at the next start", SALVAGE_JOIN_SECONDS)
