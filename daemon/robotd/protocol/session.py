@@ -320,6 +320,11 @@ class LinkSession:
     def _hello(self, msg: Hello, boot: bool, now: float) -> list[Action]:
         if self.state is LinkState.HANDSHAKE:
             self._last_hello = msg
+            actions: list[Action] = []
+            if boot and self._reboots.has_baseline:
+                # A reconnect's (an Uno resets as its port opens): its version may be stale, not
+                # its news, as the old connection read every byte before its last sample.
+                actions += self._rebooted("boot Hello on reconnecting", now, resend=False)
             if boot and self._confirm_at is None:
                 # A boot Hello may be stale (buffered before a reflash or a reboot): ask once
                 # more and prefer the reply, which proves what answers now.
@@ -327,8 +332,8 @@ class LinkSession:
                 # A boot Hello near the deadline still gets its wait: the deadline is for no
                 # Hello at all, and one is held.
                 self._give_up_at = max(self._give_up_at, self._confirm_at)
-                return [self._send(HelloRequest(PROTOCOL_VERSION))]
-            return self._decide(now)
+                return [*actions, self._send(HelloRequest(PROTOCOL_VERSION))]
+            return actions + self._decide(now)
         if self.state is not LinkState.UP:
             return []
         self._last_hello = msg

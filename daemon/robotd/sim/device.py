@@ -119,6 +119,9 @@ class SimDevice:
     stall_telemetry: bool = False  # fault: keep running but send no Telemetry
     load: tuple[float, float] = (0.0, 0.0)  # N*m load torque on (left, right) wheel
     wiring: Wiring = field(default_factory=Wiring)  # motors/encoders to channels (faults)
+    # The clock at the start, for a device already up that long (a test of a clock past 2^31
+    # us needs no 36 min wait); every later boot restarts it from 0.
+    start_mcu_us: int = 0
     counters: DeviceCounters = field(default_factory=DeviceCounters)
     pwm_history: deque[tuple[float, int, int]] = field(
         default_factory=lambda: deque(maxlen=PWM_HISTORY_LEN)
@@ -130,7 +133,10 @@ class SimDevice:
         self._out = bytearray()
         self._rx = bytearray()
         self._rx_discarding = False
+        if not (isinstance(self.start_mcu_us, int) and 0 <= self.start_mcu_us < 0x1_0000_0000):
+            raise ValueError(f"start_mcu_us must be 0..2^32-1 us, got {self.start_mcu_us!r}")
         self.boot()
+        self.boot_us -= self.start_mcu_us
 
     # ------------------------------------------------------------------ lifecycle
     def boot(self) -> None:

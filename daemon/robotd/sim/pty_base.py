@@ -7,7 +7,8 @@ fd is never closed under a ``select`` and then reused by someone else.
 
 Unplug powers the device off (the motors stop, the pty closes and its path vanishes); replug
 makes a new pty (a new /dev/pts/N), points the stable symlink at it and boots the device, which
-sends Hello with its counts reset, as a real USB-powered Arduino does.
+sends Hello with its counts reset, as a real USB-powered Arduino does. With ``reset_on_open``
+the device also boots whenever a client opens the port, as an Uno does (DTR resets it).
 """
 
 from __future__ import annotations
@@ -30,11 +31,12 @@ from robotd.protocol import PROTOCOL_VERSION
 from .device import DeviceCounters, GroundTruth, SimDevice
 from .faults import ByteFaults
 from .plant import PlantParams, Pose
+from .pty_support import _MAX_IDLE as _MAX_IDLE  # re-exported: tests read it here
+from .pty_support import check_link_path, client_attached, idle_timeout, point_link
 from .wiring import Wiring
 
 T = TypeVar("T")
 log = logging.getLogger(__name__)
-_MAX_IDLE = 0.010  # s, longest sleep of the I/O thread between two looks at the clock
 _READ_SIZE = 4096
 
 
@@ -49,6 +51,9 @@ class SimBase:
         seed: seed of the byte fault generators.
         wiring: how motors and encoders reach the MCU's channels (default: correctly).
         telemetry_batches: the firmware offers TelemetryBatch (1.1.0); False: as 1.0.0.
+        reset_on_open: boot the device when a client opens the port (an Uno; the HIL harness
+            does by default). Off by default: tests of "link lost, same device" need it off.
+        start_mcu_us: the device clock at the start (a device up that long already).
     """
 
     def __init__(
@@ -63,13 +68,15 @@ class SimBase:
         protocol_version: int = PROTOCOL_VERSION,
         wiring: Wiring | None = None,
         telemetry_batches: bool = True,
+        reset_on_open: bool = False,
+        start_mcu_us: int = 0,
     ) -> None:
         self.params = params or PlantParams()
         self.link_path = Path(link_path) if link_path is not None else None
         self.realtime = realtime
         self.device = SimDevice(
             self.params, protocol_version=protocol_version, wiring=wiring or Wiring(),
-            telemetry_batches=telemetry_batches,
+            telemetry_batches=telemetry_batches, start_mcu_us=start_mcu_us,
         )
         self.to_host = ByteFaults(corrupt=corrupt, drop=drop, seed=seed)
         self.to_device = ByteFaults(seed=seed + 1)
@@ -80,6 +87,8 @@ class SimBase:
         self._master: int | None = None
         self._slave: int | None = None
         self._pty_path: str | None = None
+        self._reset_on_open = reset_on_open
+        self._client = False  # a client has the pty open (known while the slave is released)
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._calls: queue.SimpleQueue[tuple[Callable[[], Any], list[Any], threading.Event]] = (
@@ -204,6 +213,18 @@ class SimBase:
                 self.device.boot()
         self._wake()
 
+    def set_reset_on_open(self, on: bool = True) -> None:
+        """From now on, boot the device (or not) whenever a client opens the port. A client
+        that has it open now is not reset (to let a device run for a while before the first
+        reset-on-open reconnect)."""
+
+        def apply() -> None:
+            self._reset_on_open = on
+            if on and self._master is not None and self._slave is not None:
+                self._release_slave()
+
+        self._on_io(apply)
+
     def unplug(self) -> None:
         """Pull the USB cable: the pty closes, its path vanishes, the device powers off."""
         self._on_io(self._do_unplug)
@@ -220,6 +241,7 @@ class SimBase:
         """
         if self.realtime:
             raise RuntimeError("advance() is for realtime=False; a real-time SimBase runs itself")
+        self._watch_client()
         self._pump_input()
         with self._lock:
             self.device.advance(dt)
@@ -229,28 +251,50 @@ class SimBase:
     def _plug(self) -> None:
         link = self.link_path
         if link is not None:
-            _check_link_path(link)
+            check_link_path(link)
         master, slave = os.openpty()
         try:
             tty.setraw(slave)  # no echo, no line editing, 8-bit clean
             os.set_blocking(master, False)
             pty_path = os.ttyname(slave)
             if link is not None:
-                # Atomic re-point: a client never sees the symlink missing during replug.
-                tmp = link.with_name(f".{link.name}.{os.getpid()}.tmp")
-                with contextlib.suppress(FileNotFoundError):
-                    tmp.unlink()
-                os.symlink(pty_path, tmp)
-                try:
-                    os.replace(tmp, link)
-                except OSError:
-                    tmp.unlink()
-                    raise
+                point_link(link, pty_path)
         except BaseException:
             os.close(master)
             os.close(slave)
             raise
         self._master, self._slave, self._pty_path = master, slave, pty_path
+        if self._reset_on_open:
+            self._release_slave()
+
+    def _release_slave(self) -> None:
+        """Close our own slave fd: then the master polls POLLHUP exactly while no client has
+        the slave open (Linux sets TTY_OTHER_CLOSED at the slave's last close and clears it at
+        its next open), which is how a client's open is seen. Termios (raw) stay with the pty.
+        The price: the master reads EIO while no client is there (`_pump_input` allows it)."""
+        assert self._master is not None and self._slave is not None
+        os.close(self._slave)
+        self._slave = None
+        self._client = client_attached(self._master)
+
+    @property
+    def _watching(self) -> bool:  # clients' opens are seen: the slave is released
+        return self._master is not None and self._slave is None
+
+    def _watch_client(self) -> None:
+        """A client that opened the port since the last look resets the device: it boots
+        (Hello, clock and counts from 0); what it had not sent yet is lost with its RAM."""
+        if not self._watching:
+            return
+        assert self._master is not None
+        client = client_attached(self._master)
+        if client and not self._client and self._reset_on_open:
+            with self._lock:
+                if self.powered:
+                    self.device.take_output()
+                    self.device.boot()
+            self._tx_pending.clear()
+        self._client = client
 
     def _unplug(self) -> None:
         link = self.link_path
@@ -335,7 +379,9 @@ class SimBase:
         with self._lock:
             data = self.to_host.apply(self.device.take_output())
             master = self._master
-        if master is None:
+        if master is None or (self._watching and not self._client):
+            # No port, or nobody has it open: the bytes go nowhere (a USB-serial chip drops
+            # them; a pty would keep them for the next client, which a reset makes stale).
             self._tx_pending.clear()
             return data
         out = bytes(self._tx_pending) + data
@@ -370,12 +416,17 @@ class SimBase:
     def _serve(self) -> None:
         while not self._stop.is_set():
             self._run_calls()
+            # Before the client's first bytes reach the device: they go to the booted one.
+            self._watch_client()
             with self._lock:
                 device = self.device
                 device.advance_to_us(max(device.sim_us, self._sim_now_us()))
                 timeout = idle_timeout(device)
             self._flush_output()
-            fds = [self._wake_r] + ([self._master] if self._master is not None else [])
+            # A master with no client polls readable (HUP) for ever: not waited on, looked at
+            # by `_watch_client` each pass (at most _MAX_IDLE apart).
+            listen = self._master is not None and (self._client or not self._watching)
+            fds = [self._wake_r] + ([self._master] if listen and self._master is not None else [])
             try:
                 readable, _, _ = select.select(fds, [], [], timeout)
             except (OSError, ValueError):
@@ -411,30 +462,3 @@ class SimBase:
                 result.append(e)
             finally:
                 done.set()
-
-
-def _check_link_path(link: Path) -> None:
-    """The stable path may be made (or re-pointed): never over a file or a device that is not
-    a symlink (a board's /dev/ttyACM0), never a path that names no file."""
-    if link.name in ("", ".", ".."):
-        raise ValueError(f"link path {str(link)!r} names no file")
-    if os.path.lexists(link) and not link.is_symlink():
-        raise FileExistsError(errno.EEXIST, "exists and is not a symlink: the simulated base "
-                              "only replaces a link (of an earlier base)", str(link))
-    if not link.parent.is_dir():
-        raise FileNotFoundError(errno.ENOENT, "no such directory", str(link.parent))
-
-
-def idle_timeout(device: SimDevice) -> float:
-    """How long the real-time thread may sleep: until the device's next timer (a sample, the
-    watchdog, a batch frame due between samples), at most :data:`_MAX_IDLE`; unpowered, no
-    timer runs and it waits for a call, the stop or the idle bound."""
-    if not device.powered:
-        return _MAX_IDLE
-    due = [device.next_telemetry_us]
-    if not device.watchdog_tripped:
-        due.append(device.last_command_us + device.watchdog_ms * 1000)
-    batch_due = None if device.stall_telemetry else device.batcher.due_us()
-    if batch_due is not None:
-        due.append(batch_due)
-    return min(_MAX_IDLE, max(0.0, (min(due) - device.sim_us) / 1e6))
