@@ -1,4 +1,7 @@
-"""Live robotctl commands: status, echo, cmd-vel, teleop, goto, stop, gains, list."""
+"""Live robotctl commands: status, echo, cmd-vel, teleop, goto, stop, gains, list.
+
+goto lives in cmd_goto (registered here, in its place among these), teleop in teleop.
+"""
 
 from __future__ import annotations
 
@@ -11,7 +14,7 @@ import time
 from typing import Any
 
 from robotctl.argtypes import bus_key, finite, positive
-from robotctl.cli import EXIT_FAILED, EXIT_OK, UsageError
+from robotctl.cli import EXIT_OK, UsageError
 from robotctl.confirm import CONFIRM_TIMEOUT_S, Watch
 from robotctl.session import (
     Unreachable,
@@ -26,6 +29,18 @@ from robotd.contract import KEYS
 
 RESEND_PERIOD_S = 0.1  # well inside the daemon's 0.5 s cmd_vel deadman
 STATUS_WAIT_S = 1.2  # status is published at 1 Hz
+CONFIG_TIMEOUT_S = 1.0  # the daemon answers a change once its next control tick applied it
+
+
+def count(text: str) -> int:
+    """A number of messages, >= 1 (0 or less would end echo at once, saying nothing)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1: {text!r}")
+    return value
 
 
 def _decode(sample: Any) -> Any:
@@ -48,14 +63,40 @@ def _latest(session: Any, key_expr: str, wait: float) -> Any | None:
         sub.undeclare()
 
 
+class NoAnswer(ValueError):
+    """A queryable took the query but no reply came within the timeout: the daemon may be
+    slow, not refusing, and a change it was asked for may still be applied. A ValueError, so
+    that callers that do not tell it apart yet still catch it."""
+
+
+ZENOH_TIMEOUT = b"Timeout"
+"""The payload of the error reply Zenoh makes itself when a query's timeout runs out."""
+
+
+def _is_zenoh_timeout(reply: Any) -> bool:
+    """Whether an error reply is Zenoh's "no reply in time" rather than the queryable's own
+    reply_err (which may say anything, "Timeout" too). Zenoh makes it in two places: this
+    session's timer (no replier_id at all), or the query clean-up of the routing node in
+    between (the robotd it runs in, or a router), which names its runtime, entity 0, as the
+    replier; a queryable's replies name the queryable, an entity above 0."""
+    if reply.err.payload.to_bytes() != ZENOH_TIMEOUT:
+        return False
+    replier = reply.replier_id
+    return replier is None or replier.eid == 0
+
+
 def _query_json(session: Any, key_expr: str, payload: Any = None, timeout: float = 1.0) -> Any:
-    """One reply of a query; raises Unreachable when nobody answers, ValueError on reply_err."""
+    """One reply of a query; raises Unreachable when no queryable gave any reply (none there,
+    or it dropped the query), NoAnswer when one took it but did not reply within `timeout`,
+    ValueError on the queryable's reply_err or a reply that is not JSON."""
     kwargs: dict[str, Any] = {"timeout": timeout}
     if payload is not None:
         kwargs["payload"] = json.dumps(payload)
     for reply in session.get(key_expr, **kwargs):
         if reply.ok is not None:
             return json.loads(reply.ok.payload.to_bytes())  # not JSON: a ValueError too
+        if _is_zenoh_timeout(reply):
+            raise NoAnswer(f"no answer from {key_expr} within {timeout:g} s")
         raise ValueError(reply.err.payload.to_bytes().decode("utf-8", "replace"))
     raise Unreachable(f"no reply from {key_expr} within {timeout} s")
 
@@ -277,88 +318,6 @@ def cmd_stop(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def _event_kind(event: Any) -> str:
-    return str(event.get("kind", "")) if isinstance(event, dict) else ""
-
-
-def cmd_goto(args: argparse.Namespace) -> int:
-    goal: dict[str, float] = {"x": args.x, "y": args.y}
-    if args.theta is not None:
-        goal["theta"] = args.theta
-    events: queue.Queue[Any] = queue.Queue()
-    odoms: queue.Queue[Any] = queue.Queue()
-    with open_session(args) as session:
-        require_alive(session, args)
-        subs = [
-            session.declare_subscriber(key(args, "events"), lambda s: events.put(_decode(s))),
-            session.declare_subscriber(key(args, "odom"), lambda s: odoms.put(_decode(s))),
-        ]
-        try:
-            with Watch(session, key(args, "")) as watch:
-                put_json(session, key(args, "goal"), goal)
-                why = watch.until(lambda odom: _same_goal(odom.get("goal"), goal), "goal",
-                                  accepted="goal_accepted")
-            if why is not None:
-                return fail(f"goal not taken by {args.name}: {why}")
-            print(f"goal sent to {args.name}: {json.dumps(goal)}")
-            if not args.wait:
-                return EXIT_OK
-            return _wait_goal(args, goal, events, odoms, session)
-        except KeyboardInterrupt:  # in the confirmation too: the goal may already be driving
-            put_json(session, key(args, "stop"), {})
-            print("\ninterrupted: stop sent")
-            return EXIT_FAILED
-        finally:
-            for sub in subs:
-                sub.undeclare()
-
-
-def _same_goal(active: Any, goal: dict[str, float]) -> bool:
-    return isinstance(active, dict) and all(active.get(k) == v for k, v in goal.items())
-
-
-def _wait_goal(
-    args: argparse.Namespace,
-    goal: dict[str, float],
-    events: queue.Queue[Any],
-    odoms: queue.Queue[Any],
-    session: Any,
-) -> int:
-    deadline = time.monotonic() + args.timeout
-    last_print = 0.0
-    # Events of other goals come on the same key (the one ours preempted is aborted just
-    # before ours is accepted): ours begins with its goal_accepted, and the first end after
-    # it is ours (a later goal would abort ours first).
-    accepted = f"x={goal['x']!r} y={goal['y']!r} "
-    ours = False
-    while time.monotonic() < deadline:
-        try:
-            event = events.get(timeout=0.1)
-        except queue.Empty:
-            event = None
-        kind = _event_kind(event)
-        if kind == "goal_accepted" and str(event.get("text", "")).startswith(accepted):
-            ours = True
-        elif ours and kind == "goal_reached":
-            print(f"\nreached: {json.dumps(event)}")
-            return EXIT_OK
-        elif ours and kind == "goal_aborted":
-            print(f"\naborted: {json.dumps(event)}")
-            return EXIT_FAILED
-        odom = None
-        while not odoms.empty():
-            odom = odoms.get_nowait()
-        if isinstance(odom, dict) and time.monotonic() - last_print > 0.5 and not args.json:
-            x, y = _number(odom.get("x")), _number(odom.get("y"))
-            dist = ("?" if x is None or y is None
-                    else f"{math.hypot(goal['x'] - x, goal['y'] - y):.3f}")
-            print(f"\r{_fmt_pose(odom)}  distance {dist} m   ", end="", flush=True)
-            last_print = time.monotonic()
-    put_json(session, key(args, "stop"), {})  # not reached in time: it does not drive on
-    print(f"\ntimed out after {args.timeout} s: goal not reached, stop sent")
-    return EXIT_FAILED
-
-
 # ---------------------------------------------------------------------------- gains
 
 WHEELS = ("left", "right")
@@ -405,12 +364,17 @@ def cmd_gains(args: argparse.Namespace) -> int:
         require_alive(session, args)
         if change is None:
             try:
-                config = _query_json(session, key(args, "config"))
+                config = _query_json(session, key(args, "config"), timeout=CONFIG_TIMEOUT_S)
             except ValueError as exc:
                 return fail(f"no readable config from {args.name}: {exc}")
         else:
             try:
-                config = _query_json(session, key(args, "config"), payload=change)
+                config = _query_json(session, key(args, "config"), payload=change,
+                                     timeout=CONFIG_TIMEOUT_S)
+            except NoAnswer:  # taken, not refused: a slow daemon may still apply it
+                return fail(f"no answer from robotd '{args.name}' within {CONFIG_TIMEOUT_S:g} s:"
+                            " the gain change may or may not be applied; `robotctl gains get`"
+                            " tells")
             except json.JSONDecodeError as exc:  # an answer, but not one we can read
                 return fail(f"the reply to the gain change is not JSON ({exc}): it may or "
                             "may not have been applied; `robotctl gains get` says")
@@ -440,7 +404,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     echoable = ", ".join(k.name for k in KEYS if k.direction in ("in", "out"))
     p.add_argument("key", type=bus_key, help=f"bus key, e.g. {echoable}")
     p.add_argument("--json", action="store_true", help="one JSON document per line")
-    p.add_argument("--count", type=int, default=None, help="stop after N messages")
+    p.add_argument("--count", type=count, default=None, help="stop after N (>= 1) messages")
     p.add_argument("--timeout", type=positive, default=None, help="stop after S seconds")
     p.set_defaults(func=cmd_echo)
 
@@ -455,14 +419,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--angular-step", type=positive, default=0.25, help="rad/s per key press")
     p.set_defaults(func=_teleop)
 
-    p = sub.add_parser("goto", help="send a go-to-pose goal")
-    p.add_argument("x", type=finite, help="goal x in odom, m")
-    p.add_argument("y", type=finite, help="goal y in odom, m")
-    p.add_argument("theta", type=finite, nargs="?", default=None, help="goal heading, rad")
-    p.add_argument("--wait", action="store_true", help="wait until reached (exit 0) or aborted")
-    p.add_argument("--timeout", type=positive, default=60.0, help="give up after S seconds")
-    p.add_argument("--json", action="store_true", help="no progress line")
-    p.set_defaults(func=cmd_goto)
+    from robotctl import cmd_goto  # here, not at the top: cmd_goto imports this module
+
+    cmd_goto.add_parser(sub)
 
     p = sub.add_parser("stop", help="stop now and drop the goal")
     p.set_defaults(func=cmd_stop)

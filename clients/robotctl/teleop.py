@@ -2,20 +2,30 @@
 
 The key handling is a pure state machine (`TeleopState.press`) so it can be tested without a
 terminal; `run_teleop` is the shell: raw tty, a 10 Hz re-send loop, zero velocity on exit.
+What the daemon does with the commands (`RobotView`, from its ``odom`` and ``events``) is shown
+beside what teleop asks for: a put succeeds whether the daemon obeys or not, and the daemon
+refuses cmd_vel while its e-stop is latched and limits it to its own maxima.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import os
+import queue
 import select
 import sys
 import termios
 import time
 import tty
+from collections import deque
 from dataclasses import dataclass, replace
+from typing import Any
 
-from robotctl.session import key, open_session, put_json, require_alive
+from robotctl.cli import EXIT_FAILED, EXIT_OK
+from robotctl.cmd_live import _number
+from robotctl.confirm import CONFIRM_TIMEOUT_S, Watch
+from robotctl.session import fail, key, open_session, put_json, require_alive
 
 # Escape sequences of the arrow keys (normal and application cursor mode, as tmux sends).
 ARROWS = {
@@ -118,21 +128,117 @@ def _sequence_end(text: str, i: int) -> int | None:
     return j + 1 if j < len(text) else None
 
 
-def render(state: TeleopState, name: str) -> str:
-    return (
-        f"\r\x1b[K{name}: v={state.linear:+.2f} m/s  w={state.angular:+.2f} rad/s  "
-        f"step {state.linear_step:.3g} m/s, {state.angular_step:.3g} rad/s   [{HELP}]"
-    )
+REFUSAL_PREFIX = "cmd_vel rejected: "  # how the daemon words an event of kind rejected
+RECENT_SENDS = 5
+"""Commands remembered as teleop's own (0.5 s of sends): odometry lags the newest by a tick."""
+
+
+@dataclass(frozen=True)
+class RobotView:
+    """What the daemon says it does: its latest odom, and a refusal of cmd_vel that stands.
+
+    A refusal stands until an odom stamped after it shows the daemon in velocity mode obeying
+    a command teleop sent; the two come on separate subscriptions, so their order is taken
+    from the daemon's stamps (both its Unix time), not from when they arrived here.
+    """
+
+    odom: dict[str, Any] | None = None
+    refused: str | None = None
+    refused_at: float = -math.inf
+    silent_s: float = 0.0  # seconds without odometry, when longer than the confirmation bound
+
+    def refusal(self, event: dict[str, Any]) -> RobotView:
+        if event.get("kind") != "rejected" or event.get("key") != "cmd_vel":
+            return self
+        text = str(event.get("text", ""))
+        text = text.removeprefix(REFUSAL_PREFIX) or "no reason given"
+        stamp = _number(event.get("stamp"))
+        return replace(self, refused=text,
+                       refused_at=self.refused_at if stamp is None else max(self.refused_at, stamp))
+
+    def seen(self, odom: dict[str, Any], sent: set[tuple[float, float]]) -> RobotView:
+        view = replace(self, odom=odom, silent_s=0.0)
+        stamp = _number(odom.get("stamp"))
+        after = stamp is None or stamp > self.refused_at  # unstamped: no order, never stuck
+        obeying = (odom.get("mode") in ("velocity", "idle")
+                   and (odom.get("cmd_v"), odom.get("cmd_w")) in sent)
+        if self.refused is not None and obeying and after:
+            view = replace(view, refused=None, refused_at=-math.inf)
+        return view
+
+    def gone(self, silent_s: float) -> RobotView:
+        return replace(self, silent_s=silent_s)
+
+
+def _speed(value: Any) -> str:
+    number = _number(value)
+    return "?" if number is None else f"{round(number, 2) + 0.0:+.2f}"  # no "-0.00" at rest
+
+
+def render_line(state: TeleopState, name: str, view: RobotView) -> str:
+    """The status line, without the redraw prefix: asked for, refused, what the robot does.
+
+    The refusal comes before the robot's part so that a narrow terminal, which cuts the line,
+    still shows it; the step sizes, least needed, give way to it."""
+    parts = [f"{name}: v={state.linear:+.2f} m/s  w={state.angular:+.2f} rad/s"]
+    if view.refused is not None:
+        parts.append(f"REFUSED: {view.refused}")
+    odom = view.odom
+    if view.silent_s:
+        parts.append(f"robot: no odometry for {view.silent_s:.0f} s")
+    elif odom is None:
+        parts.append("robot ?")
+    else:  # after the daemon's limiter: what the wheels are asked for
+        parts.append(f"robot {odom.get('mode', '?')} v={_speed(odom.get('limited_v'))} "
+                     f"w={_speed(odom.get('limited_w'))}")
+    if view.refused is None:
+        parts.append(f"step {state.linear_step:.3g} m/s, {state.angular_step:.3g} rad/s")
+    return "  ".join(parts)
+
+
+def render(state: TeleopState, name: str, view: RobotView, columns: int = 0) -> str:
+    """The redraw of the status line, cut to ``columns`` (0: not known): a line that wraps
+    could not be redrawn in place with a carriage return."""
+    line = render_line(state, name, view)
+    if columns > 1:
+        line = line[: columns - 1]
+    return f"\r\x1b[K{line}"
+
+
+def _columns() -> int:
+    try:
+        return os.get_terminal_size(sys.stdout.fileno()).columns
+    except OSError:
+        return 0
+
+
+def _follow(view: RobotView, watch: Watch, sent: set[tuple[float, float]]) -> RobotView:
+    """``view`` updated with everything the daemon published since the last call. The events
+    are read here, not with ``Watch.refusal``, as their stamps are needed (see RobotView)."""
+    while True:
+        try:
+            view = view.refusal(watch.events.get_nowait())
+        except queue.Empty:
+            break
+    odom = watch.drain_odom()
+    if watch.silent_for() > CONFIRM_TIMEOUT_S:  # the daemon gone, or the bus broken
+        return view.gone(watch.silent_for())
+    return view if odom is None else view.seen(odom, sent)
 
 
 def run_teleop(args: argparse.Namespace) -> int:
     state = TeleopState(linear_step=args.linear_step, angular_step=args.angular_step)
+    view = RobotView()
+    sent: deque[tuple[float, float]] = deque(maxlen=RECENT_SENDS)
     fd = sys.stdin.fileno()
     saved = termios.tcgetattr(fd)
-    with open_session(args) as session:
+    with open_session(args) as session, Watch(session, key(args, "")) as watch:
         require_alive(session, args)
         try:
             tty.setcbreak(fd)
+            # Once, and only now: a key typed on seeing it must find the terminal in cbreak
+            # mode (it is read at once, not echoed and held for a newline).
+            sys.stdout.write(f"{HELP}\n")
             next_send = time.monotonic()
             keys = KeyReader()
             while not state.quit:
@@ -143,7 +249,9 @@ def run_teleop(args: argparse.Namespace) -> int:
                 if time.monotonic() >= next_send:
                     put_json(session, key(args, "cmd_vel"),
                              {"linear": state.linear, "angular": state.angular})
-                    sys.stdout.write(render(state, args.name))
+                    sent.append((state.linear, state.angular))
+                    view = _follow(view, watch, set(sent))
+                    sys.stdout.write(render(state, args.name, view, _columns()))
                     sys.stdout.flush()
                     next_send += 0.1
         except KeyboardInterrupt:
@@ -153,4 +261,7 @@ def run_teleop(args: argparse.Namespace) -> int:
             for _ in range(3):
                 put_json(session, key(args, "cmd_vel"), {"linear": 0.0, "angular": 0.0})
             sys.stdout.write("\nstopped\n")
-    return 0
+    if view.refused is not None:  # the user may have missed the status line: say it again
+        fail(f"{args.name} refused cmd_vel until teleop ended: {view.refused}")
+        return EXIT_FAILED
+    return EXIT_OK
