@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import re
 from pathlib import Path
 
@@ -68,8 +69,13 @@ def png_path(path: str) -> str:
     """Where a plot goes, checked before anything runs (an experiment, the robot driving),
     so that its results are not lost to a bad path."""
     if Path(path).suffix.lower() != ".png":
-        raise argparse.ArgumentTypeError(f"--plot writes a PNG (name ending .png): {path!r}")
-    parent = Path(path).expanduser().resolve().parent
-    if not parent.is_dir():
-        raise argparse.ArgumentTypeError(f"no such directory for the plot: {parent}")
+        raise argparse.ArgumentTypeError(f"a plot is a PNG (name ending .png): {path!r}")
+    target = Path(path).expanduser().resolve()
+    if not target.parent.is_dir():
+        raise argparse.ArgumentTypeError(f"no such directory for the plot: {target.parent}")
+    if target.exists() and not target.is_file():
+        raise argparse.ArgumentTypeError(f"the plot's path is not a file: {path!r}")
+    if not os.access(target.parent, os.W_OK) or (target.exists()
+                                                 and not os.access(target, os.W_OK)):
+        raise argparse.ArgumentTypeError(f"cannot write the plot there: {path!r}")
     return path

@@ -6,6 +6,8 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
+from robotctl.tune_plots import save_figure
+
 if TYPE_CHECKING:
     from robotctl.cmd_calibrate import Run
 
@@ -47,6 +49,4 @@ def plot_runs(before: list[Run], after: list[Run], path: str) -> None:
         ax.set_ylabel("y, m")
         ax.grid(True, alpha=0.3)
         ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    save_figure(fig, path, dpi=100)

@@ -319,11 +319,11 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         except CommandFailed:
             _report(args, result)  # the correction measured is not lost with the file
             raise
-    if args.plot:
+    _report(args, result)
+    if args.plot:  # after the report: a plot that cannot be written loses none of it
         from robotctl.calibrate_plot import plot_runs
 
         plot_runs(before, after, args.plot)
-    _report(args, result)
     return EXIT_OK
 
 
@@ -358,11 +358,14 @@ def _as_dict(errors: Any) -> dict[str, float]:
 
 
 def _apply(session: Any, args: argparse.Namespace, new: dict[str, float]) -> dict[str, Any]:
-    from robotctl.cmd_live import _query_json
+    from robotctl.cmd_live import NoAnswer, _query_json
 
     change = {"controller": {"geometry": new}}
     try:
         reply = _query_json(session, key(args, "config"), payload=change, timeout=2.0)
+    except NoAnswer as exc:  # taken, not refused: a slow daemon may still apply it
+        raise CommandFailed(f"{exc}: the geometry may or may not be applied; `robotctl status` "
+                            "and the daemon's config query tell") from None
     except ValueError as exc:
         raise CommandFailed(f"geometry change refused: {exc}") from None
     return {"change": change, "revision": reply.get("revision") if isinstance(reply, dict)

@@ -18,7 +18,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from robotctl.argtypes import is_robot_name, positive, robot_name
+from robotctl.argtypes import is_robot_name, png_path, positive, robot_name
 from robotctl.cli import EXIT_FAILED, EXIT_OK, CommandFailed
 from robotd.logs.reader import (
     LogError,
@@ -100,8 +100,9 @@ def cmd_info(args: argparse.Namespace) -> int:
 
 
 REPLAY_MAX_GAP_S = 5.0
-"""A message due more than this after now is a jump of the log's clock (an NTP step, a file
-joined across hours): skipped, where replay had slept through it, looking hung."""
+"""A message due more than this after now (in the log's seconds) is a jump of the log's clock
+(an NTP step, a file joined across hours): skipped, where replay had slept through it, looking
+hung."""
 REPLAY_MAX_LAG_S = 0.5
 """A message overdue by more than this: the log's clock stepped back (or this machine fell
 behind): the spacing restarts from it, where every later message had gone out at once."""
@@ -125,7 +126,9 @@ class ReplayClock:
         if self._first is None:
             self._first, self._start = log_time, now
         due = self._start + (log_time - self._first) / 1e9 / self.speed - now
-        if due > REPLAY_MAX_GAP_S or due < -REPLAY_MAX_LAG_S:
+        # The gap in the log's own seconds: at --speed 0.01 a tick's 0.1 s is a 10 s wait,
+        # which had counted as a jump, and the whole log went out at once.
+        if due * self.speed > REPLAY_MAX_GAP_S or due < -REPLAY_MAX_LAG_S:
             self._start -= due
             return 0.0, due
         return max(0.0, due), None
@@ -346,7 +349,9 @@ def cmd_recover(args: argparse.Namespace) -> int:
             print(f"robotctl: {path}: finished, but {exc}: recovering what comes before",
                   file=sys.stderr)
         else:
-            print(f"{path}: a finished, readable MCAP file: nothing to recover")
+            why = "a finished, readable MCAP file: nothing to recover"
+            print(json.dumps({"file": str(path), "recovered": False, "reason": why})
+                  if args.json else f"{path}: {why}")
             return EXIT_OK
     report = salvage(path, args.output)
     if args.json:
@@ -424,7 +429,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("plot", help="plot trajectory, wheel speeds, PWM and PID terms")
     p.add_argument("files", nargs="+", metavar="FILE",
                    help="MCAP file(s): several files of a run are plotted as one")
-    p.add_argument("-o", "--output", required=True, help="PNG file to write")
+    p.add_argument("-o", "--output", required=True, type=png_path, metavar="PNG",
+                   help="PNG file to write")
     p.set_defaults(func=_named_errors(cmd_plot))
 
     p = sub.add_parser(

@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 from robotctl.argtypes import finite, non_negative, png_path, positive
@@ -34,6 +35,7 @@ from robotctl.tune_experiment import (
     run_experiment,
 )
 from robotctl.tune_plots import plot_relay, plot_step, plot_ultimate
+from robotd.contract import MAX_TUNE_DURATION, MAX_TUNE_HYSTERESIS, MAX_TUNE_TARGET
 
 if TYPE_CHECKING:
     from robotd.tuning_trace import Trace
@@ -53,8 +55,29 @@ def _pwm(text: str) -> float:
 
 def _speed(text: str) -> float:
     value = finite(text)
-    if value == 0 or abs(value) > 100:
-        raise argparse.ArgumentTypeError(f"wheel speed must be non-zero, |v| <= 100 rad/s: {text}")
+    if value == 0 or abs(value) > MAX_TUNE_TARGET:
+        raise argparse.ArgumentTypeError(
+            f"wheel speed must be non-zero, |v| <= {MAX_TUNE_TARGET:g} rad/s: {text}")
+    return value
+
+
+def _at_most(limit: float, what: str, *, zero: bool = False) -> Callable[[str], float]:
+    """A bound of robotd's own, checked before anything drives (exit 2): past it the daemon
+    refused the experiment with exit 1, or step's --band failed after the wheel had run."""
+
+    def parse(text: str) -> float:
+        value = non_negative(text) if zero else positive(text)
+        if value > limit:
+            raise argparse.ArgumentTypeError(f"{what} must be <= {limit:g}: {text!r}")
+        return value
+
+    return parse
+
+
+def _band(text: str) -> float:
+    value = positive(text)
+    if value >= 1.0:
+        raise argparse.ArgumentTypeError(f"the settling band is a fraction in (0, 1): {text!r}")
     return value
 
 
@@ -80,12 +103,15 @@ def _print_gains(gains: dict[str, Any], chosen: str | None) -> None:
 def _apply(
     session: Any, args: argparse.Namespace, gains: Any, reference_tau: float | None = None
 ) -> dict[str, Any]:
-    from robotctl.cmd_live import _query_json
+    from robotctl.cmd_live import NoAnswer, _query_json
     from robotd.tuning_session import config_change
 
     change = config_change(args.wheel, gains.parallel, reference_tau)
     try:
         reply = _query_json(session, key(args, "config"), payload=change, timeout=2.0)
+    except NoAnswer as exc:  # taken, not refused: a slow daemon may still apply it
+        raise ExperimentFailed(f"{exc}: the gains may or may not be applied; `robotctl gains "
+                               "get` tells") from None
     except ValueError as exc:
         raise ExperimentFailed(f"gain change refused: {exc}") from None
     return {
@@ -121,8 +147,6 @@ def cmd_step(args: argparse.Namespace) -> int:
             result = step_result(trace, args.band)
         except (ExperimentFailed, ValueError) as exc:
             return fail(str(exc))
-    if args.plot:
-        plot_step(trace, result, args.plot)
     if args.json:
         print(
             json.dumps(
@@ -135,7 +159,7 @@ def cmd_step(args: argparse.Namespace) -> int:
                 }
             )
         )
-        return EXIT_OK
+        return _plot(args, lambda path: plot_step(trace, result, path))
     m = result.metrics
     print(f"step {args.wheel} 0 -> {args.speed:g} rad/s: {len(trace.samples)} ticks ({trace.end})")
     print(
@@ -149,9 +173,7 @@ def cmd_step(args: argparse.Namespace) -> int:
     )
     print(f"  steady-state error  {result.steady_state_error:+.3f} rad/s")
     print(f"  ({TABLE_OF_EFFECTS})")
-    if args.plot:
-        print(f"plot: {args.plot}")
-    return EXIT_OK
+    return _plot(args, lambda path: plot_step(trace, result, path))
 
 
 def cmd_tune(args: argparse.Namespace) -> int:
@@ -191,8 +213,6 @@ def _tune_relay(args: argparse.Namespace) -> int:
                 applied = _apply(session, args, result.gains[args.rule], tau)
         except (ExperimentFailed, ValueError) as exc:
             return fail(str(exc))
-    if args.plot:
-        plot_relay(trace, result, args.plot)
     if args.json:
         print(
             json.dumps(
@@ -206,7 +226,7 @@ def _tune_relay(args: argparse.Namespace) -> int:
                 }
             )
         )
-        return EXIT_OK
+        return _plot(args, lambda path: plot_relay(trace, result, path))
     r, mdl = result.relay, result.model
     print(f"relay {args.wheel}: {len(trace.samples)} ticks, {r.cycles} cycles used ({trace.end})")
     if mdl is not None:
@@ -226,9 +246,7 @@ def _tune_relay(args: argparse.Namespace) -> int:
         )
     else:
         print(f"not applied: add --apply (--rule {args.rule})")
-    if args.plot:
-        print(f"plot: {args.plot}")
-    return EXIT_OK
+    return _plot(args, lambda path: plot_relay(trace, result, path))
 
 
 def _tune_ultimate(args: argparse.Namespace) -> int:
@@ -273,8 +291,6 @@ def _tune_ultimate(args: argparse.Namespace) -> int:
                 applied = _apply(session, args, result.gains[args.rule])
         except (ExperimentFailed, ValueError) as exc:
             return fail(str(exc))
-    if args.plot:
-        plot_ultimate(traces, result, args.plot)
     if args.json:
         print(
             json.dumps(
@@ -286,7 +302,7 @@ def _tune_ultimate(args: argparse.Namespace) -> int:
                 }
             )
         )
-        return EXIT_OK
+        return _plot(args, lambda path: plot_ultimate(traces, result, path))
     print(
         f"ultimate {args.wheel}: {len(traces)} trials, peak ratio per Kp: "
         + ", ".join(f"{k:.1f}:{r:.2f}" for k, r in result.trials)
@@ -297,8 +313,16 @@ def _tune_ultimate(args: argparse.Namespace) -> int:
         print(
             f"applied {args.rule} to the {args.wheel} wheel (config revision {applied['revision']})"
         )
+    return _plot(args, lambda path: plot_ultimate(traces, result, path))
+
+
+def _plot(args: argparse.Namespace, draw: Callable[[str], None]) -> int:
+    """The plot, once the results are out: one that cannot be written loses none of them (it
+    had come first, and a directory named x.png ended the run in a traceback)."""
     if args.plot:
-        print(f"plot: {args.plot}")
+        draw(args.plot)
+        if not args.json:
+            print(f"plot: {args.plot}")
     return EXIT_OK
 
 
@@ -314,9 +338,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("wheel", choices=("left", "right"))
     p.add_argument("speed", type=_speed, metavar="SPEED", help="wheel speed, rad/s")
-    p.add_argument("--duration", type=positive, default=3.0, help="seconds (default 3)")
+    p.add_argument("--duration", type=_at_most(MAX_TUNE_DURATION, "--duration"), default=3.0,
+                   help=f"seconds (default 3, at most {MAX_TUNE_DURATION:g})")
     p.add_argument("--amplitude", type=_pwm, default=255.0, help="|PWM| cap (default 255)")
-    p.add_argument("--band", type=positive, default=0.05, help="settling band (default 0.05)")
+    p.add_argument("--band", type=_band, default=0.05,
+                   help="settling band, a fraction of the step in (0, 1) (default 0.05)")
     p.add_argument("--plot", type=png_path, metavar="PNG", help="save a plot")
     p.add_argument("--json", action="store_true", help="print JSON")
     p.set_defaults(func=cmd_step)
@@ -339,15 +365,16 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--hysteresis",
-        type=non_negative,
+        type=_at_most(MAX_TUNE_HYSTERESIS, "--hysteresis", zero=True),
         default=0.3,
         help="relay band, rad/s (default 0.3: above the encoder's resolution)",
     )
     p.add_argument(
         "--duration",
-        type=positive,
+        type=_at_most(MAX_TUNE_DURATION, "--duration"),
         default=None,
-        help="seconds (default 8 for relay, 4 per ultimate trial)",
+        help=f"seconds (default 8 for relay, 4 per ultimate trial; at most "
+        f"{MAX_TUNE_DURATION:g})",
     )
     p.add_argument(
         "--controller",

@@ -6,6 +6,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from robotctl.cli import CommandFailed
+
 if TYPE_CHECKING:
     from robotd.tuning_session import RelayTuning, StepResult, UltimateTuning
     from robotd.tuning_trace import Trace
@@ -22,11 +24,21 @@ def _figure(rows: int) -> tuple[Any, Any]:
 
 
 def _save(fig: Any, path: str | Path) -> None:
+    save_figure(fig, path, dpi=110)
+
+
+def save_figure(fig: Any, path: str | Path, dpi: int) -> None:
+    """Write the figure as a PNG, or CommandFailed naming the path (the disk full, the
+    directory gone or unwritable since the arguments were checked)."""
     import matplotlib.pyplot as plt
 
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    try:
+        fig.tight_layout()
+        fig.savefig(path, dpi=dpi, format="png")
+    except OSError as exc:
+        raise CommandFailed(f"could not write the plot {path}: {exc.strerror or exc}") from None
+    finally:
+        plt.close(fig)
 
 
 def plot_step(trace: Trace, result: StepResult, path: str | Path) -> None:

@@ -17,6 +17,7 @@ from typing import Any, Literal, Self, TypeVar
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 from pydantic_core import PydanticCustomError
 
+from robotd.contract import MAX_TUNE_DURATION, MAX_TUNE_HYSTERESIS, MAX_TUNE_TARGET
 from robotd.core.params import MAX_ANGULAR, MAX_LINEAR
 from robotd.core.tick_io import Tune
 
@@ -127,9 +128,6 @@ def parse_input(model: type[_M], raw: bytes) -> _M:
 
 # ---------------------------------------------------------------- tune (input)
 
-MAX_TARGET = 100.0
-"""rad/s: far beyond any wheel of this class (~21 rad/s at full PWM): a typo guard."""
-MAX_DURATION = 60.0
 MAX_PWM = 255
 
 
@@ -149,13 +147,16 @@ class TuneRequest(BaseModel):
         "target; ultimate: P-only control with gain kp (the course's experiment); spin: "
         "open-loop PWM amplitude in the sign of target, aborted beyond |target| (wiring check)"
     )
-    target: float = Field(ge=-MAX_TARGET, le=MAX_TARGET, description="wheel speed, rad/s, non-zero")
+    target: float = Field(ge=-MAX_TUNE_TARGET, le=MAX_TUNE_TARGET,
+                          description="wheel speed, rad/s, non-zero")
     amplitude: float = Field(
         gt=0, le=MAX_PWM, description="PWM: relay swing around its bias; |PWM| cap otherwise"
     )
-    duration: float = Field(gt=0, le=MAX_DURATION, description="s; the experiment then ends")
+    duration: float = Field(gt=0, le=MAX_TUNE_DURATION,
+                            description="s; the experiment then ends")
     kp: float | None = Field(default=None, gt=0, le=1e4, description="ultimate: the P gain")
-    hysteresis: float = Field(default=0.0, ge=0, le=10.0, description="relay band, rad/s")
+    hysteresis: float = Field(default=0.0, ge=0, le=MAX_TUNE_HYSTERESIS,
+                              description="relay band, rad/s")
     bias: float | None = Field(
         default=None, ge=-MAX_PWM, le=MAX_PWM, description="relay centre PWM (default: feedforward)"
     )

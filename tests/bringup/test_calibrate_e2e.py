@@ -102,7 +102,7 @@ def test_refused_while_a_goal_is_active(tmp_path: Path) -> None:
         (["--size", "50"], "must be in 0.2..5 m"),
         (["--runs", "9"], "runs must be 1..5"),
         (["--straight-measured", "1.0"], "--straight-measured goes with --measured"),
-        (["--truth", "--plot", "out.jpg"], "writes a PNG"),
+        (["--truth", "--plot", "out.jpg"], "a plot is a PNG"),
         # checked before the robot drives (it had driven 24 s, then lost the correction)
         (["--truth", "--write", "/nonexistent/robotd.toml"], "--write: no such directory"),
         (["--truth", "--plot", "/nonexistent/u.png"], "--plot: no such directory"),

@@ -133,10 +133,17 @@ def test_plot_without_plottable_topics(capsys: pytest.CaptureFixture[str], tmp_p
 
 def test_plot_unwritable_output(capsys: pytest.CaptureFixture[str], run_file: Path,
                                 tmp_path: Path) -> None:
+    """Checked as the arguments are read (exit 2); `-o out.txt` had ended in matplotlib's
+    traceback."""
     (tmp_path / "file").write_text("x")
-    target = tmp_path / "file" / "out.png"
-    rc, _, err = run(capsys, "plot", str(run_file), "-o", str(target))
-    assert rc == 1 and str(target) in err and "Traceback" not in err
+    (tmp_path / "dir.png").mkdir()
+    for target, why in ((tmp_path / "file" / "out.png", "no such directory"),
+                        (tmp_path / "out.txt", "a plot is a PNG"),
+                        (tmp_path / "dir.png", "not a file")):
+        with pytest.raises(SystemExit) as info:  # argparse's exit, before any file is read
+            run(capsys, "plot", str(run_file), "-o", str(target))
+        err = capsys.readouterr().err
+        assert info.value.code == 2 and why in err and "Traceback" not in err, err
 
 
 def test_recover_truncated_file(capsys: pytest.CaptureFixture[str], run_file: Path,
@@ -155,6 +162,10 @@ def test_recover_truncated_file(capsys: pytest.CaptureFixture[str], run_file: Pa
     assert n > 0 and f"recovered {n} messages" in out
     rc, out, _ = run(capsys, "recover", str(fixed))
     assert rc == 0 and "nothing to recover" in out
+    rc, out, _ = run(capsys, "recover", "--json", str(fixed))  # was that line, as text
+    assert rc == 0 and json.loads(out) == {
+        "file": str(fixed), "recovered": False,
+        "reason": "a finished, readable MCAP file: nothing to recover"}
     rc, out, _ = run(capsys, "info", str(fixed))
     assert rc == 0
 
@@ -307,6 +318,12 @@ def test_replay_keeps_the_files_spacing_scaled_and_skips_clock_steps() -> None:
         assert [clock.wait(t, 10.0)[0] for t in times] == pytest.approx(waits)
     clock = ReplayClock(None)
     assert [clock.wait(t, 10.0) for t in times] == [(0.0, None)] * 3
+    # Slowed down, a tick's 0.1 s is a 10 s wait: no jump (each had counted as one, and the
+    # whole log went out at once)
+    clock = ReplayClock(0.01)
+    waits = [clock.wait(t, 10.0) for t in times]
+    assert [step for _, step in waits] == [None] * 3
+    assert [wait for wait, _ in waits] == pytest.approx([0.0, 10.0, 30.0])
     clock = ReplayClock(1.0)  # sent as due: the clock of the replay follows
     assert clock.wait(first, 10.0) == (0.0, None)
     assert clock.wait(first + 3600 * 10**9, 10.0) == (0.0, 3600.0)  # an hour ahead: now

@@ -2,6 +2,7 @@
 
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 from hypothesis import given
@@ -97,6 +98,13 @@ def test_pid_section_and_change_payload() -> None:
         ["echo", ""],
         ["echo", "x?y"],
         ["replay", "run.mcap", "--as", "*"],
+        # robotd's own bounds, before anything drives: the daemon had refused them (exit 1),
+        # and step's --band failed after the wheel had run for its whole duration
+        ["step", "left", "5", "--band", "1.5"],
+        ["step", "left", "5", "--duration", "100"],
+        ["tune", "left", "--duration", "61"],
+        ["tune", "left", "--hysteresis", "20"],
+        ["step", "left", "5", "--plot", "/"],
     ],
 )
 def test_wrong_usage_exits_2_with_a_message(argv: list[str]) -> None:
@@ -157,3 +165,30 @@ def test_status_says_a_latched_estop_and_twins() -> None:
     quiet = format_status("bot", {"mode": "idle", "estop": {"latched": False}, "twins": []},
                           None)
     assert not [line for line in quiet if line.startswith(("e-stop", "twins"))]
+
+
+def test_a_plot_path_that_is_a_directory_is_wrong_usage(tmp_path: Path) -> None:
+    """`--plot d.png` naming a directory ran the experiment, then ended in a traceback with
+    its results unprinted."""
+    (tmp_path / "d.png").mkdir()
+    for command in (["step", "left", "5"], ["calibrate", "--measured", "0.01,0.02,-0.01,0.03"]):
+        proc = subprocess.run([sys.executable, "-m", "robotctl", *command, "--plot",
+                               str(tmp_path / "d.png")], capture_output=True, text=True,
+                              timeout=30)
+        assert proc.returncode == 2 and "not a file" in proc.stderr, proc.stderr
+
+
+def test_a_plot_that_cannot_be_written_is_a_clear_failure(tmp_path: Path) -> None:
+    """The disk full or the directory gone since the arguments were read."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from robotctl.cli import CommandFailed
+    from robotctl.tune_plots import save_figure
+
+    fig, _ = plt.subplots()
+    with pytest.raises(CommandFailed, match=r"could not write the plot .*gone/x\.png"):
+        save_figure(fig, tmp_path / "gone" / "x.png", dpi=50)
+    assert not plt.get_fignums()  # closed all the same
