@@ -10,6 +10,7 @@ refuses cmd_vel while its e-stop is latched and limits it to its own maxima.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import os
 import queue
@@ -25,7 +26,7 @@ from typing import Any
 from robotctl.cli import EXIT_FAILED, EXIT_OK
 from robotctl.cmd_live import _number
 from robotctl.confirm import CONFIRM_TIMEOUT_S, Watch
-from robotctl.session import fail, key, open_session, put_json, require_alive
+from robotctl.session import Unreachable, fail, key, open_session, put_json, require_alive
 
 # Escape sequences of the arrow keys (normal and application cursor mode, as tmux sends).
 ARROWS = {
@@ -226,7 +227,25 @@ def _follow(view: RobotView, watch: Watch, sent: set[tuple[float, float]]) -> Ro
     return view if odom is None else view.seen(odom, sent)
 
 
+def within_daemon_limits(state: TeleopState, config: Any) -> TeleopState:
+    """Teleop's maxima no higher than the daemon's velocity limits (its ``config`` reply):
+    asked beyond them, "s" or "down" had changed nothing the robot did until the asked
+    speed came back under the daemon's limit. Kept as they are where the reply has none."""
+    controller = config.get("config", {}).get("controller") if isinstance(config, dict) else None
+    limits = controller.get("limits") if isinstance(controller, dict) else None
+    out = state
+    for axis, name in (("linear", "max_linear"), ("angular", "max_angular")):
+        given = limits.get(axis) if isinstance(limits, dict) else None
+        top = given.get("max_velocity") if isinstance(given, dict) else None
+        if isinstance(top, int | float) and not isinstance(top, bool) and math.isfinite(top) \
+                and top > 0:
+            out = replace(out, **{name: min(getattr(state, name), float(top))})
+    return out
+
+
 def run_teleop(args: argparse.Namespace) -> int:
+    from robotctl.cmd_live import _query_json
+
     state = TeleopState(linear_step=args.linear_step, angular_step=args.angular_step)
     view = RobotView()
     sent: deque[tuple[float, float]] = deque(maxlen=RECENT_SENDS)
@@ -234,6 +253,9 @@ def run_teleop(args: argparse.Namespace) -> int:
     saved = termios.tcgetattr(fd)
     with open_session(args) as session, Watch(session, key(args, "")) as watch:
         require_alive(session, args)
+        with contextlib.suppress(Unreachable, ValueError):  # no config: teleop's own maxima
+            state = within_daemon_limits(state, _query_json(session, key(args, "config"),
+                                                            timeout=1.0))
         try:
             tty.setcbreak(fd)
             # Once, and only now: a key typed on seeing it must find the terminal in cbreak

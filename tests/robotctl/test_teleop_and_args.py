@@ -192,3 +192,20 @@ def test_a_plot_that_cannot_be_written_is_a_clear_failure(tmp_path: Path) -> Non
     with pytest.raises(CommandFailed, match=r"could not write the plot .*gone/x\.png"):
         save_figure(fig, tmp_path / "gone" / "x.png", dpi=50)
     assert not plt.get_fignums()  # closed all the same
+
+
+def test_teleop_asks_no_more_than_the_daemons_limits() -> None:
+    """Asked beyond them (teleop's own 1 m/s against the daemon's 0.5), "s" had changed
+    nothing the robot did until the asked speed came back under the daemon's limit."""
+    from robotctl.teleop import within_daemon_limits
+
+    config = {"config": {"controller": {"limits": {"linear": {"max_velocity": 0.5},
+                                                   "angular": {"max_velocity": 9.0}}}}}
+    state = within_daemon_limits(TeleopState(), config)
+    assert (state.max_linear, state.max_angular) == (0.5, 4.0)  # the lower of the two
+    for _ in range(30):
+        state = state.press("up")
+    assert state.press("down").linear == 0.45
+    for odd in ({}, [], {"config": {"controller": {"limits": {"linear": {"max_velocity": None}}}}},
+                {"config": {"controller": {"limits": {"linear": {"max_velocity": True}}}}}):
+        assert within_daemon_limits(TeleopState(), odd) == TeleopState()
