@@ -18,7 +18,7 @@ from robotd.link_sections import SerialSettings
 from robotd.logs.budget import Budget
 from robotd.logs.schemas import log_schemas
 from robotd.logs.sink import McapLogSink
-from robotd.protocol import BATCH_FRAME_PERIOD_MS_RANGE, ConfigureBatch
+from robotd.protocol import BATCH_FRAME_PERIOD_MS_RANGE, BATCH_STEP_US_MAX, ConfigureBatch
 
 log = logging.getLogger("robotd")
 
@@ -104,10 +104,14 @@ def banner(settings: Settings, port: str, simulated: bool) -> None:
 
 def batch_request(serial: SerialSettings, period: float) -> ConfigureBatch | None:
     """The ConfigureBatch robotd asks for: one frame per control period, when batches are wanted
-    and the period spans at least two telemetry samples and fits the protocol's range."""
+    and the period spans at least two telemetry samples and fits the protocol's range. Not for
+    samples further apart than a batch's step holds (65.5 ms): every sample would then be sent
+    alone by the step rule, one sampling period late (spec, ConfigureBatch, rule 3)."""
     frame_ms = round(period * 1000)
     lo, hi = BATCH_FRAME_PERIOD_MS_RANGE
     if not serial.telemetry_batches or frame_ms < 2 * serial.telemetry_period_ms:
+        return None
+    if serial.telemetry_period_ms * 1000 > BATCH_STEP_US_MAX:
         return None
     if not lo <= frame_ms <= hi or serial.batch_lead_ms >= frame_ms:
         return None

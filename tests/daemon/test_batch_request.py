@@ -21,6 +21,8 @@ def test_one_frame_per_control_period_sent_25_ms_ahead() -> None:
     (SerialSettings(telemetry_period_ms=60), 0.1, "not two samples per period"),
     (SerialSettings(), 2.0, "longer than the protocol's 1000 ms"),
     (SerialSettings(batch_lead_ms=50), 0.04, "a lead as long as the period"),
+    # a step over 65535 us fits no batch: each sample went alone, one sampling period late
+    (SerialSettings(telemetry_period_ms=70, watchdog_ms=1000), 0.2, "samples beyond a step"),
 ])
 def test_no_batches_where_they_cannot_serve(serial: SerialSettings, period: float,
                                             why: str) -> None:

@@ -20,6 +20,7 @@ from .framing import (
 )
 from .messages import (
     BATCH_FRAME_PERIOD_MS_RANGE,
+    BATCH_STEP_US_MAX,
     BAUD,
     DEFAULT_TELEMETRY_PERIOD_MS,
     DEFAULT_WATCHDOG_MS,
@@ -59,6 +60,7 @@ from .session import LinkSession
 
 __all__ = [
     "BATCH_FRAME_PERIOD_MS_RANGE",
+    "BATCH_STEP_US_MAX",
     "BAUD",
     "DEFAULT_TELEMETRY_PERIOD_MS",
     "DEFAULT_WATCHDOG_MS",

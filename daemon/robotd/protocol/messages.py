@@ -33,6 +33,7 @@ DEFAULT_TELEMETRY_PERIOD_MS = 20
 DEFAULT_WATCHDOG_MS = 300
 PWM_LIMIT = 255  # |MotorCommand| above this is clamped by the firmware and flagged
 MAX_BATCH = 8  # samples in one TelemetryBatch
+BATCH_STEP_US_MAX = 0xFFFF  # a batch sample's step from the next: a u16 of µs
 BATCH_FRAME_PERIOD_MS_RANGE = (10, 1000)  # ConfigureBatch.frame_period_ms when not 0 (off)
 
 

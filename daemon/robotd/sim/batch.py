@@ -10,11 +10,10 @@ from __future__ import annotations
 
 from typing import Any
 
-from robotd.protocol import MAX_BATCH, batch_step
+from robotd.protocol import BATCH_STEP_US_MAX, MAX_BATCH, batch_step
 
 Sample = tuple[Any, ...]
 
-_STEP_US_MAX = 0xFFFF
 _STEP_COUNTS = (-0x8000, 0x7FFF)
 
 
@@ -22,7 +21,7 @@ def _fits(older: Sample, newer: Sample) -> bool:
     """Can `older` be written as a step back from `newer` (u16 µs, i16 counts)?"""
     dt, d_left, d_right = batch_step(older, newer)
     lo, hi = _STEP_COUNTS
-    return dt <= _STEP_US_MAX and lo <= d_left <= hi and lo <= d_right <= hi
+    return dt <= BATCH_STEP_US_MAX and lo <= d_left <= hi and lo <= d_right <= hi
 
 
 class Batcher:
