@@ -46,6 +46,13 @@ def test_the_fields_keep_what_was_given() -> None:
     assert older.max_deceleration is None and older.resolved.max_deceleration == -2.0
     again = SpeedLimiter(**dataclasses.asdict(older))
     assert again == older and again.resolved == older.resolved
+    # A log of before holds min_acceleration beside what it filled in: it reads back.
+    logged = SpeedLimiter(max_velocity=0.5, max_acceleration=1.0, min_acceleration=-2.0,
+                          max_deceleration=-2.0, max_acceleration_reverse=-2.0,
+                          max_deceleration_reverse=1.0)
+    assert logged.resolved == older.resolved
+    with pytest.raises(ValueError, match="cannot be combined with max_deceleration"):
+        SpeedLimiter(max_acceleration=1.0, min_acceleration=-2.0, max_deceleration=-1.0)
     s = SpeedLimiter(max_velocity=0.5)
     assert s.min_velocity is None and s.resolved.min_velocity == -0.5
     changed = dataclasses.replace(s, max_velocity=0.3)
@@ -66,7 +73,7 @@ def test_the_fields_keep_what_was_given() -> None:
         ({"max_velocity": "fast"}, "max_velocity"),
         ({"max_velocity": True}, "max_velocity"),
         ({"min_acceleration": 1.0}, "min_acceleration"),
-        ({"min_acceleration": -1.0, "max_deceleration": -1.0}, "min_acceleration"),
+        ({"min_acceleration": -1.0, "max_deceleration": -2.0}, "min_acceleration"),
     ],
 )
 def test_parameter_validation_names_the_field(kwargs: dict[str, object], name: str) -> None:

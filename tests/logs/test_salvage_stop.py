@@ -165,3 +165,32 @@ def test_a_stopped_salvage_writes_nothing_and_says_so(tmp_path: Path) -> None:
     report = salvage_module.salvage(directory / f"{stem}{ACTIVE_SUFFIX}", stop=stop)
     assert report.output is None and report.stopped and report.error is not None
     assert sorted(p.name for p in directory.iterdir()) == [f"{stem}{ACTIVE_SUFFIX}"]
+
+
+def test_recover_never_replaces_a_file_made_at_its_output_while_it_ran(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """`-o` was checked free at the start only, and the final rename replaced a file made there
+    meanwhile; a Ctrl-C during it left the temporary behind."""
+    directory, stem, _logged = leftover(tmp_path)
+    source, out = directory / f"{stem}{ACTIVE_SUFFIX}", directory / "out.mcap"
+    real = salvage_module._rewrite
+
+    def rewrite_then_someone_writes(*args: Any, **kw: Any) -> Any:
+        result = real(*args, **kw)
+        out.write_bytes(b"someone else's")
+        return result
+
+    monkeypatch.setattr(salvage_module, "_rewrite", rewrite_then_someone_writes)
+    report = salvage_module.salvage(source, out)
+    assert report.output is None and "File exists" in str(report.error), report
+    assert out.read_bytes() == b"someone else's"
+    assert not (directory / f"out.mcap{SALVAGE_SUFFIX}").exists()
+
+    def interrupted(*args: Any, **kw: Any) -> Any:
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(salvage_module, "_rewrite", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        salvage_module.salvage(source, directory / "again.mcap")
+    assert sorted(p.name for p in directory.iterdir()) == sorted([f"{stem}{ACTIVE_SUFFIX}",
+                                                                  "out.mcap"])

@@ -389,3 +389,8 @@ def test_recover_a_finished_file_whose_chunk_is_damaged(
     assert "nothing to recover" not in out and "Traceback" not in err
     assert "finished, but" in err and "recovering what comes before" in err
     assert rc == 1 and "nothing recovered: no whole message before" in err  # none before it
+    rc, out, _ = run(capsys, "recover", "--json", str(damaged))  # it named a file it removed
+    report = json.loads(out)
+    assert rc == 1 and report["output"] is None and report["messages"] == 0
+    assert report["error"].startswith("no whole message before")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["robotd-d.mcap"]

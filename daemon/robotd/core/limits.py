@@ -18,7 +18,8 @@ and control_toolbox ``rate_limiter.hpp``, read 2026):
 - Older API (ROS 1, early ROS 2): ``min_acceleration`` (<= 0) with ``max_acceleration``: dv in
   [min_acceleration dt, max_acceleration dt] whatever the sign of v0. It fills
   ``max_deceleration`` = ``max_acceleration_reverse`` = min_acceleration and
-  ``max_deceleration_reverse`` = max_acceleration (combining it with those is an error).
+  ``max_deceleration_reverse`` = max_acceleration (other values of those beside it are an
+  error).
 
 Unset (None or NaN) means unlimited; an unset ``min_*`` defaults to ``-max_*``; an unset
 ``max_acceleration`` disables every acceleration limit, as in ROS. Defaults of the
@@ -215,8 +216,12 @@ def _resolve(given: dict[str, float | None]) -> SpeedBounds:
     """Every unset limit as ROS fills it in (the module's docstring), from the given ones."""
     raw = dict(given)
     if raw["min_acceleration"] is not None:
-        newer = ("max_deceleration", "max_acceleration_reverse", "max_deceleration_reverse")
-        clash = [n for n in newer if raw[n] is not None]
+        # What it fills in; given as well, only a different value clashes: a log written
+        # before 2026-12-24 holds the older API's keys beside the ones it filled in.
+        filled = {"max_deceleration": raw["min_acceleration"],
+                  "max_acceleration_reverse": raw["min_acceleration"],
+                  "max_deceleration_reverse": raw["max_acceleration"]}
+        clash = [n for n, v in filled.items() if raw[n] is not None and raw[n] != v]
         if clash:
             raise ValueError(
                 f"min_acceleration (older API) cannot be combined with {', '.join(clash)}"

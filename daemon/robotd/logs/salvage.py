@@ -33,7 +33,7 @@ from mcap.writer import CompressionType, Writer
 from robotd import __version__
 from robotd.logs import ACTIVE_SUFFIX, MAX_CHUNK_BYTES, MCAP_MAGIC
 from robotd.logs.chunks import ZSTD_FRAME_HEADER_MAX, chunk_problem
-from robotd.logs.staging import fsync_directory, reserve, temporary_path
+from robotd.logs.staging import fsync_directory, publish, reserve, temporary_path
 
 
 @dataclass(frozen=True)
@@ -314,13 +314,15 @@ def salvage(path: Path | str, output: Path | str | None = None, *,
                                  f"cannot write {output or exc.filename}: {exc.strerror or exc}")
         temporary = temporary_path(target)
         try:
-            with stream:  # closed (its lock released) only after the rename
+            with stream:  # closed (its lock released) only once it has its name
                 messages, first, last = _rewrite(reading, stream, source.name, stop)
-                os.replace(temporary, target)
+                publish(temporary, target)
             fsync_directory(target.parent)
-        except (OSError, _Stopped) as exc:
+        except BaseException as exc:  # Ctrl-C in `recover` too: no temporary left behind
             with contextlib.suppress(OSError):
                 temporary.unlink()
+            if not isinstance(exc, OSError | _Stopped):
+                raise
             if isinstance(exc, _Stopped):
                 return SalvageReport(source, None, 0, reading.chunks, reading.good_bytes,
                                      size - reading.good_bytes, STOPPED, stopped=True)

@@ -75,6 +75,26 @@ def reserve(target: Path) -> IO[bytes]:
     raise FileExistsError(errno.EEXIST, os.strerror(errno.EEXIST), str(temporary))
 
 
+def publish(temporary: Path, target: Path) -> None:
+    """Put the whole temporary under `target`, never over a file that appeared there since the
+    salvage began (FileExistsError): a hard link refuses an existing name, where a rename
+    replaces it (`recover -o` had replaced a file made meanwhile)."""
+    try:
+        os.link(temporary, target, follow_symlinks=False)
+    except FileExistsError:
+        raise
+    except OSError as exc:
+        if exc.errno not in (errno.EPERM, errno.EOPNOTSUPP, errno.EMLINK):
+            raise
+        # A file system without hard links (a vfat stick): the name is looked at again and
+        # the temporary renamed, leaving only that instant for a file to appear.
+        if os.path.lexists(target):
+            raise FileExistsError(errno.EEXIST, os.strerror(errno.EEXIST), str(target)) from None
+        os.replace(temporary, target)
+        return
+    os.unlink(temporary)
+
+
 def fsync_directory(directory: Path) -> None:
     """Make a rename in `directory` durable (before the sink removes the source)."""
     with contextlib.suppress(OSError):
