@@ -78,4 +78,4 @@ def png_path(path: str) -> str:
     if not os.access(target.parent, os.W_OK) or (target.exists()
                                                  and not os.access(target, os.W_OK)):
         raise argparse.ArgumentTypeError(f"cannot write the plot there: {path!r}")
-    return path
+    return str(Path(path).expanduser())  # what was checked: "~/x.png" reached savefig as is

@@ -307,7 +307,11 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
                         "passes drifted, set radius_factor_left and _right back to 1.0 and "
                         "calibrate afresh")
             if args.apply:
-                result["applied"] = _apply(session, args, new)
+                try:
+                    result["applied"] = _apply(session, args, new)
+                except CommandFailed:
+                    _report(args, result)  # what was measured is not lost with the refusal
+                    raise
                 if args.verify and args.measured is None:
                     after = drive_umbmark(Driver(session, args, watch), args.size, args.runs)
                     result["after"] = {"errors": _as_dict(_errors(after)),

@@ -9,6 +9,7 @@ a pulled plug) is what ``recover`` is for; the others point there.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import functools
 import json
 import math
@@ -354,15 +355,14 @@ def cmd_recover(args: argparse.Namespace) -> int:
                   if args.json else f"{path}: {why}")
             return EXIT_OK
     report = salvage(path, args.output)
+    if report.output is not None and report.messages == 0:  # no message is no recovery
+        report.output.unlink(missing_ok=True)  # and the report names no file it removed
+        report = dataclasses.replace(
+            report, output=None, error=f"no whole message before {report.error or 'the end'}")
     if args.json:
         print(json.dumps(report.to_dict(), indent=2))
     if report.output is None:
         print(f"robotctl: {path}: nothing recovered: {report.error}", file=sys.stderr)
-        return EXIT_FAILED
-    if report.messages == 0:  # a file of no message is no recovery
-        report.output.unlink(missing_ok=True)
-        print(f"robotctl: {path}: nothing recovered: no whole message before "
-              f"{report.error or 'the end'}", file=sys.stderr)
         return EXIT_FAILED
     if not args.json:
         span = ""

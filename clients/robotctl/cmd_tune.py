@@ -193,7 +193,7 @@ def _tune_relay(args: argparse.Namespace) -> int:
         "duration": args.duration,
         "hysteresis": args.hysteresis,
     }
-    applied = None
+    applied, apply_error = None, None
     with open_session(args) as session:
         require_alive(session, args)
         period = _period(_status(session, args))
@@ -206,13 +206,13 @@ def _tune_relay(args: argparse.Namespace) -> int:
         try:
             trace = run_experiment(session, args, payload, period)
             result = relay_result(trace, args.controller)
-            if args.apply:
-                # The fitted wheel time constant drives the PID's reference model: the step
-                # then follows the wheel's own response instead of overshooting (tuning.md).
-                tau = None if result.model is None else result.model.time_constant
-                applied = _apply(session, args, result.gains[args.rule], tau)
         except (ExperimentFailed, ValueError) as exc:
             return fail(str(exc))
+        if args.apply:
+            # The fitted wheel time constant drives the PID's reference model: the step
+            # then follows the wheel's own response instead of overshooting (tuning.md).
+            tau = None if result.model is None else result.model.time_constant
+            applied, apply_error = _try_apply(session, args, result.gains[args.rule], tau)
     if args.json:
         print(
             json.dumps(
@@ -223,10 +223,11 @@ def _tune_relay(args: argparse.Namespace) -> int:
                     "samples": len(trace.samples),
                     "result": result.as_dict(),
                     "applied": applied,
+                    "apply_error": apply_error,
                 }
             )
         )
-        return _plot(args, lambda path: plot_relay(trace, result, path))
+        return _finish(args, lambda path: plot_relay(trace, result, path), apply_error)
     r, mdl = result.relay, result.model
     print(f"relay {args.wheel}: {len(trace.samples)} ticks, {r.cycles} cycles used ({trace.end})")
     if mdl is not None:
@@ -244,15 +245,15 @@ def _tune_relay(args: argparse.Namespace) -> int:
         print(
             f"applied {args.rule} to the {args.wheel} wheel (config revision {applied['revision']})"
         )
-    else:
+    elif apply_error is None:
         print(f"not applied: add --apply (--rule {args.rule})")
-    return _plot(args, lambda path: plot_relay(trace, result, path))
+    return _finish(args, lambda path: plot_relay(trace, result, path), apply_error)
 
 
 def _tune_ultimate(args: argparse.Namespace) -> int:
     from robotd.tuning_session import encoder_resolution, ultimate_search
 
-    applied = None
+    applied, apply_error = None, None
     with open_session(args) as session:
         require_alive(session, args)
         status = _status(session, args)
@@ -287,10 +288,10 @@ def _tune_ultimate(args: argparse.Namespace) -> int:
                 args.controller,
                 resolution=resolution,
             )
-            if args.apply:
-                applied = _apply(session, args, result.gains[args.rule])
         except (ExperimentFailed, ValueError) as exc:
             return fail(str(exc))
+        if args.apply:
+            applied, apply_error = _try_apply(session, args, result.gains[args.rule])
     if args.json:
         print(
             json.dumps(
@@ -299,10 +300,11 @@ def _tune_ultimate(args: argparse.Namespace) -> int:
                     "wheel": args.wheel,
                     "result": result.as_dict(),
                     "applied": applied,
+                    "apply_error": apply_error,
                 }
             )
         )
-        return _plot(args, lambda path: plot_ultimate(traces, result, path))
+        return _finish(args, lambda path: plot_ultimate(traces, result, path), apply_error)
     print(
         f"ultimate {args.wheel}: {len(traces)} trials, peak ratio per Kp: "
         + ", ".join(f"{k:.1f}:{r:.2f}" for k, r in result.trials)
@@ -313,7 +315,23 @@ def _tune_ultimate(args: argparse.Namespace) -> int:
         print(
             f"applied {args.rule} to the {args.wheel} wheel (config revision {applied['revision']})"
         )
-    return _plot(args, lambda path: plot_ultimate(traces, result, path))
+    return _finish(args, lambda path: plot_ultimate(traces, result, path), apply_error)
+
+
+def _try_apply(session: Any, args: argparse.Namespace, gains: Any,
+               reference_tau: float | None = None) -> tuple[dict[str, Any] | None, str | None]:
+    """(what was applied, None) or (None, why not): a refused or unanswered change is said
+    after the results, which it had kept from being printed at all (an 8 s relay for nothing)."""
+    try:
+        return _apply(session, args, gains, reference_tau), None
+    except ExperimentFailed as exc:
+        return None, str(exc)
+
+
+def _finish(args: argparse.Namespace, draw: Callable[[str], None],
+            apply_error: str | None) -> int:
+    code = _plot(args, draw)
+    return fail(f"--apply: {apply_error}") if apply_error is not None else code
 
 
 def _plot(args: argparse.Namespace, draw: Callable[[str], None]) -> int:

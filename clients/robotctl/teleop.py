@@ -19,6 +19,7 @@ import sys
 import termios
 import time
 import tty
+import unicodedata
 from collections import deque
 from dataclasses import dataclass, replace
 from typing import Any
@@ -151,7 +152,7 @@ class RobotView:
     def refusal(self, event: dict[str, Any]) -> RobotView:
         if event.get("kind") != "rejected" or event.get("key") != "cmd_vel":
             return self
-        text = str(event.get("text", ""))
+        text = _printable(str(event.get("text", "")))
         text = text.removeprefix(REFUSAL_PREFIX) or "no reason given"
         stamp = _number(event.get("stamp"))
         return replace(self, refused=text,
@@ -162,13 +163,19 @@ class RobotView:
         stamp = _number(odom.get("stamp"))
         after = stamp is None or stamp > self.refused_at  # unstamped: no order, never stuck
         obeying = (odom.get("mode") in ("velocity", "idle")
-                   and (odom.get("cmd_v"), odom.get("cmd_w")) in sent)
+                   and (_number(odom.get("cmd_v")), _number(odom.get("cmd_w"))) in sent)
         if self.refused is not None and obeying and after:
             view = replace(view, refused=None, refused_at=-math.inf)
         return view
 
     def gone(self, silent_s: float) -> RobotView:
         return replace(self, silent_s=silent_s)
+
+
+def _printable(text: str) -> str:
+    """Text from the bus as a terminal line may show it: an escape or a newline from another
+    publisher had cleared teleop's screen and broken its redraw in place."""
+    return "".join("?" if unicodedata.category(c)[0] == "C" else c for c in text)
 
 
 def _speed(value: Any) -> str:
@@ -190,7 +197,8 @@ def render_line(state: TeleopState, name: str, view: RobotView) -> str:
     elif odom is None:
         parts.append("robot ?")
     else:  # after the daemon's limiter: what the wheels are asked for
-        parts.append(f"robot {odom.get('mode', '?')} v={_speed(odom.get('limited_v'))} "
+        parts.append(f"robot {_printable(str(odom.get('mode', '?')))} "
+                     f"v={_speed(odom.get('limited_v'))} "
                      f"w={_speed(odom.get('limited_w'))}")
     if view.refused is None:
         parts.append(f"step {state.linear_step:.3g} m/s, {state.angular_step:.3g} rad/s")

@@ -209,3 +209,36 @@ def test_teleop_asks_no_more_than_the_daemons_limits() -> None:
     for odd in ({}, [], {"config": {"controller": {"limits": {"linear": {"max_velocity": None}}}}},
                 {"config": {"controller": {"limits": {"linear": {"max_velocity": True}}}}}):
         assert within_daemon_limits(TeleopState(), odd) == TeleopState()
+
+
+def test_a_refused_apply_is_said_after_the_results(monkeypatch: pytest.MonkeyPatch,
+                                                   capsys: pytest.CaptureFixture[str]) -> None:
+    """A refused or unanswered --apply had ended tune before its K_u, P_u and gains were
+    printed: an 8 s relay for nothing."""
+    import argparse
+
+    from robotctl import cmd_tune
+    from robotctl.tune_experiment import ExperimentFailed
+
+    def refused(*_args: object, **_kw: object) -> None:
+        raise ExperimentFailed("no answer from robot/bot/config within 2 s")
+
+    monkeypatch.setattr(cmd_tune, "_apply", refused)
+    applied, error = cmd_tune._try_apply(None, argparse.Namespace(), gains=None)
+    assert applied is None and error == "no answer from robot/bot/config within 2 s"
+    args = argparse.Namespace(plot=None, json=False)
+    print("K_u = 1.0")  # the results, printed first by the command
+    assert cmd_tune._finish(args, lambda _path: None, error) == 1
+    out, err = capsys.readouterr()
+    assert out == "K_u = 1.0\n" and err == f"robotctl: --apply: {error}\n"
+    assert cmd_tune._finish(args, lambda _path: None, None) == 0
+
+
+def test_a_plot_path_is_returned_as_it_was_checked(monkeypatch: pytest.MonkeyPatch,
+                                                   tmp_path: Path) -> None:
+    """`--plot=~/x.png` was checked expanded and handed on as typed: the step drove, then
+    the plot failed."""
+    from robotctl.argtypes import png_path
+
+    monkeypatch.setenv("HOME", str(tmp_path))
+    assert png_path("~/x.png") == str(tmp_path / "x.png")

@@ -137,3 +137,17 @@ def test_the_status_line_shows_the_limited_speed_and_the_refusal() -> None:
     assert refused.seen(later, {(0.8, 0.0)}).refused is None
     assert "robot ?" in render_line(asked, "bot", RobotView())
     assert "no odometry" in render_line(asked, "bot", view.gone(3.0))
+
+
+def test_what_other_publishers_put_on_the_bus_cannot_break_the_status_line() -> None:
+    """A refusal quoting a key of escapes and a newline had cleared teleop's screen; a list
+    for cmd_v had ended teleop in a TypeError."""
+    from robotctl.teleop import RobotView, TeleopState, render_line
+
+    view = RobotView().refusal({"kind": "rejected", "key": "cmd_vel", "stamp": 1.0,
+                                "text": "cmd_vel rejected: \x1b[2Jbad key\nY\x07"})
+    view = view.seen({"mode": "velo\x1b[31mcity", "stamp": 2.0, "cmd_v": [0.1],
+                      "cmd_w": {"x": 1}}, {(0.1, 0.0)})
+    line = render_line(TeleopState(), "bot", view)
+    assert line.isprintable(), repr(line)
+    assert "REFUSED: ?[2Jbad key?Y?" in line and "robot velo?[31mcity" in line
