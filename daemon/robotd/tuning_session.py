@@ -172,6 +172,11 @@ class RelayTuning:
         }
 
 
+MIN_RELAY_TICKS = 2.5
+"""A relay limit cycle (with hysteresis) of at most this many loop periods is the sampling's,
+not the wheel's: no gains from it then."""
+
+
 def relay_result(
     trace: Trace, controller: str = "PI", cycles: int = 6, use_model: bool = True
 ) -> RelayTuning:
@@ -187,6 +192,19 @@ def relay_result(
     half = len(u) // 2
     d = float(np.ptp(u[half:]) / 2.0) if np.ptp(u[half:]) > 0 else trace.tune.amplitude
     r = relay_analysis(t, y, d, trace.tune.hysteresis, cycles=cycles)
+    hysteresis = trace.tune.hysteresis
+    if hysteresis > 0 and r.pu <= MIN_RELAY_TICKS * trace.period:
+        # The relay switches on ticks: a wheel that crosses the whole band within one cycles
+        # at the loop's own shortest period, which says nothing of the wheel. A 20 ms motor
+        # at 10 Hz gave a describing-function K_u five times too high (--apply made the loop
+        # unstable), and model fits of 10-30 ms motors a gain 6-50x the true one. (Without
+        # hysteresis every relay cycles so: the 70 ms motor too, and its fit holds.)
+        raise ValueError(
+            f"the relay's cycle ({r.pu:.3g} s) is the loop's shortest, "
+            f"{r.pu / trace.period:.1f} ticks of {trace.period:g} s, though its band is "
+            f"{hysteresis:g} rad/s: this wheel responds faster than the loop can identify, "
+            "and gains from it would be unsafe. Tune it at a shorter controller.period, or "
+            "set the gains by hand")
     model: WheelModel | None = None
     if use_model:
         try:

@@ -114,6 +114,37 @@ def test_course_params_validation(kwargs: dict[str, float], name: str) -> None:
         CourseGoToParams(**{"radius": 5.0, "track": 20.0, **kwargs})
 
 
+@pytest.mark.parametrize(("kwargs", "words"), [
+    ({"k_v": 2.0, "k_w": 1.5}, "k_v must be <= k_w"),
+    ({"k_v": 3.0, "k_w": 3.0, "max_angular": 3.0}, "k_v must be < max_angular"),
+])
+def test_course_gains_that_circle_the_goal_are_refused(kwargs: dict[str, float],
+                                                       words: str) -> None:
+    """k_v 2 against k_w 1.5 had orbited the goal at 2.8 cm until the progress check aborted
+    it: the bearing moves as k_v sin(alpha) - w, which is 0 at some alpha != 0 then."""
+    with pytest.raises(ValueError, match=words):
+        CourseGoToParams(**{"radius": 5.0, "track": 20.0, **kwargs})
+    CourseGoToParams(radius=5.0, track=20.0, k_v=1.5, k_w=1.5)  # equal: no orbit
+
+
+def test_course_goal_with_gains_at_the_bound_is_reached_from_anywhere() -> None:
+    """k_v = k_w, the largest k_v allowed: every goal around is reached (none circles)."""
+    params = CourseGoToParams(radius=0.033, track=0.16, k_v=1.5, k_w=1.5, max_linear=0.3,
+                              max_angular=2.0, position_tolerance=0.02)
+    for k in range(24):
+        angle = 2 * PI * k / 24
+        x, y, th = 0.0, 0.0, 0.0
+        goal = (0.2 * math.cos(angle), 0.2 * math.sin(angle))
+        for _step in range(2000):  # 20 s at 10 ms
+            s = go_to_pose_course(Pose(x, y, th), *goal, params)
+            if s.reached:
+                break
+            th += s.w * 0.01
+            x += s.v * math.cos(th) * 0.01
+            y += s.v * math.sin(th) * 0.01
+        assert s.reached, (k, goal, (x, y, th))
+
+
 def test_course_goto_rejects_bad_goal() -> None:
     with pytest.raises(ValueError, match="goal_y"):
         go_to_pose_course(Pose(), 1.0, float("nan"), COURSE)

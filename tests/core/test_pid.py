@@ -180,6 +180,16 @@ def test_derivative_filter_attenuates_noise(filt: dict[str, float]) -> None:
     assert filtered < raw / 3
 
 
+def test_the_filter_attenuates_a_starts_kick_too() -> None:
+    """Seeded with the first raw derivative, the filter passed the kick of a start from rest
+    (derivative on error) whole, then held it: D 100, 90.9, 82.6, ... at tau 1 s."""
+    pid = Pid(PidParams(kp=1.0, kd=1.0, derivative_filter_tau=1.0))
+    ds = [pid.step(1.0, 0.0, 0.01).d for _ in range(200)]
+    raw_kick = 1.0 * 1.0 / 0.01
+    assert ds[0] == pytest.approx(raw_kick * 0.01 / 1.01)  # filtered from 0, as at rest
+    assert sum(d * 0.01 for d in ds) <= raw_kick * 0.01  # no more than the unfiltered kick
+
+
 def test_filter_n_gives_tau() -> None:
     assert PidParams(kp=2.0, kd=0.4, derivative_filter_n=10).filter_tau == pytest.approx(0.02)
 

@@ -217,3 +217,18 @@ def test_a_fit_that_is_no_first_order_response_is_refused() -> None:
         fit_wheel_model(noise)
     good = simulate(Tune("left", "step", 8.0, 120.0, 3.0, 0.0)).trace
     assert 0.02 < fit_wheel_model(good).time_constant < 5.0
+
+
+@pytest.mark.parametrize("time_constant", [0.01, 0.02, 0.03, 0.05])
+def test_a_wheel_faster_than_the_loop_gives_no_gains(time_constant: float) -> None:
+    """A 20 ms motor at 10 Hz: the fit ran to its edge, the describing function read K_u
+    about five times too high from a two-tick limit cycle, and --apply made the loop
+    unstable (160 % overshoot); a 10-30 ms motor fitted a gain 6-50x the true one."""
+    fast = plant.MotorParams(time_constant=time_constant)
+    pp = plant.PlantParams(left=fast, right=fast)
+    tune = Tune("left", "relay", TARGET, 60.0, 8.0, 0.0, hysteresis=0.3)
+    trace = simulate(tune, plant_params=pp).trace
+    with pytest.raises(ValueError, match="responds faster than the loop can identify"):
+        relay_result(trace)
+    # the default motor (70 ms) is still tuned from its model
+    assert relay_tuning().basis == "model"

@@ -122,6 +122,15 @@ class CourseGoToParams:
             positive=("radius", "track", "k_v", "k_w", "max_linear", "max_angular"),
             at_least={"position_tolerance": MIN_POSITION_TOLERANCE},
         )
+        # The bearing to the goal moves as d(alpha)/dt = k_v sin(alpha) - w: with k_v above
+        # k_w (or above a saturated max_angular) that is 0 at some alpha != 0, and the robot
+        # circles the goal for ever (k_v 2 against k_w 1.5 orbited at 2.8 cm).
+        if self.k_v > self.k_w:
+            raise ValueError(f"k_v must be <= k_w, or the robot circles the goal: got "
+                             f"k_v={self.k_v!r}, k_w={self.k_w!r}")
+        if self.k_v >= self.max_angular:
+            raise ValueError(f"k_v must be < max_angular, or the robot circles the goal: got "
+                             f"k_v={self.k_v!r}, max_angular={self.max_angular!r}")
 
 
 class GoToStep(NamedTuple):

@@ -11,6 +11,7 @@ wheels, 374 counts per wheel revolution, 16 cm track), SI units.
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Mapping
 from typing import Any, Literal, Self
 
@@ -221,6 +222,37 @@ class ControllerParams(BaseModel):
                 merged[axis] = {**given, **value} if isinstance(value, Mapping) else value
             out["limits"] = merged
         return out
+
+    @model_validator(mode="after")
+    def _course_goto_is_valid(self) -> Self:
+        """The course's gains as its law checks them (``CourseGoToParams``), at load and at a
+        live change: built only at a goal, a k_v above k_w had passed until then."""
+        try:
+            self.course_goto()
+        except ValueError as exc:
+            raise ValueError(f"goal.course: {exc}") from None
+        return self
+
+    @model_validator(mode="after")
+    def _tolerances_the_odometry_resolves(self) -> Self:
+        """A goal's tolerances no finer than one encoder count: a 1 mrad heading tolerance
+        (a count turns the default robot 3.5 mrad) hunted about the heading at PWM +-25 until
+        the progress check aborted the goal."""
+        g, polar = self.geometry, self.goal.polar
+        travel = max(2 * math.pi * g.radius * g.radius_factor_left / g.counts_per_rev_left,
+                     2 * math.pi * g.radius * g.radius_factor_right / g.counts_per_rev_right)
+        turn = travel / g.track
+        if polar.heading_tolerance < turn:
+            raise ValueError(
+                f"goal.polar.heading_tolerance ({polar.heading_tolerance:g} rad) is finer than "
+                f"one encoder count turns the robot ({turn:.3g} rad): it is never met")
+        for name, tolerance in (("polar", polar.position_tolerance),
+                                ("course", self.goal.course.position_tolerance)):
+            if tolerance < travel:
+                raise ValueError(
+                    f"goal.{name}.position_tolerance ({tolerance:g} m) is finer than one "
+                    f"encoder count moves a wheel ({travel:.3g} m): it is never met")
+        return self
 
     @model_validator(mode="after")
     def _pid_limits_fit_pwm(self) -> Self:

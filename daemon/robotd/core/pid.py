@@ -242,9 +242,12 @@ class Pid:
             prev_m = measured if st.prev_measured is None else st.prev_measured
             d_raw = -pr.kd * (measured - prev_m) / dt
         tau = pr.filter_tau
-        if tau > 0 and st.d_filtered is not None:
+        if tau > 0:
             alpha = tau / (tau + dt)  # backward-Euler first-order low-pass
-            d = alpha * st.d_filtered + (1.0 - alpha) * d_raw
+            # From rest after a reset: seeded with the first raw derivative, the filter had
+            # passed a start's kick (on error) whole and then held it, ~11x its sum at tau 1 s.
+            held = 0.0 if st.d_filtered is None else st.d_filtered
+            d = alpha * held + (1.0 - alpha) * d_raw
         else:
             d = d_raw
 
