@@ -114,13 +114,15 @@ def test_a_reboot_on_reconnect_is_seen_after_40_minutes_of_uptime(sim_link: Fact
                 h.link.send_motor(255, 255)
                 await asyncio.sleep(0.05)
             await h.wait_for(lambda: h.sim.snapshot().pwm == (0, 0))  # the watchdog
-            before = len(got)
             counts = got[-1].telemetry.left
             assert counts > 1000 and got[-1].telemetry.mcu_us > 0x8000_0000
             h.sim.set_reset_on_open(True)
             t0 = time.monotonic()
             h.sim.stall_telemetry(True)
             await h.wait_state(up=False, after=t0)
+            # counted once the link is down: samples still came between the watchdog and the
+            # stall (two busy cores had put one of them first among "after")
+            before = len(got)
             h.sim.stall_telemetry(False)
             await h.wait_state(up=True, after=t0)
             await h.wait_for(lambda: len(got) > before + 5)
