@@ -328,6 +328,8 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         from robotctl.calibrate_plot import plot_runs
 
         plot_runs(before, after, args.plot)
+        if not args.json:
+            print(f"plot: {args.plot}")
     return EXIT_OK
 
 
@@ -393,8 +395,10 @@ def _report(args: argparse.Namespace, result: dict[str, Any]) -> None:
         print(f"  outside robotd's bounds ({result['outside_bounds']}): robotd would refuse it")
     elif "applied" in result:
         print(f"  applied live (config revision {result['applied']['revision']})")
-    else:
+    elif "written" not in result:
         print("  not applied: add --apply (live) or --write robotd.toml")
+    if "written" in result:
+        print(f"  written to {result['written']} (robotd reads it at its next start)")
     if "after" in result:
         print(f"  after: E_max {result['after']['e_max']:.4f} m")
 

@@ -45,7 +45,7 @@ from robotd.outputs import BusOutput, LogOutput
 from robotd.protocol import Configure
 from robotd.sdnotify import Notifier
 from robotd.snapshot import OutputAdapter, build_snapshot
-from robotd.startup import banner, batch_request, start_log_sink, start_sim
+from robotd.startup import banner, batch_request, bus_open_failure, start_log_sink, start_sim
 from robotd.status import status_payload
 from robotd.ticker import DeadlineTicker, Window
 from robotd.wiring_check import WiringCheck
@@ -146,14 +146,10 @@ class Daemon:
             try:
                 self.bus.open()
             except Exception as exc:
-                in_use = "address already in use" in str(exc).lower()
-                hint = (f"Another robotd (a second one named {self.settings.name!r}?) or a "
-                        "Zenoh router holds that port: stop it, or choose another with "
-                        "--listen tcp/127.0.0.1:PORT." if in_use
-                        else "Check the endpoints and the Zenoh config.")
+                hint, ours = bus_open_failure(exc, self.settings.name)
                 log.error("cannot open the Zenoh session (%s): %s. %s",
                           describe_endpoints(self.settings.zenoh), exc, hint)
-                return EXIT_USAGE if in_use else EXIT_FAILED
+                return EXIT_USAGE if ours else EXIT_FAILED
             other = await self._elect()
             if other is not None:
                 log.error("another robotd named %r is already running on this bus (instance "

@@ -88,6 +88,13 @@ def banner(settings: Settings, port: str, simulated: bool) -> None:
     log.info("robotd %s: robot %r, serial %s, control period %.3f s",
              __version__, name, where, settings.controller.period)
     log.info("%s; keys robot/%s/*", describe_endpoints(z), name)
+    if z.config_file is not None and not z.listen_set:
+        # Its endpoints are the file's (TLS, credentials): a plain tcp command would not
+        # reach them, and the banner had printed one.
+        log.info("drive it:   robotctl --name %s --zenoh-config OPERATOR.json5 cmd-vel 0.2 0 "
+                 "--duration 2 (an operator's config for the bus of %s: docs/deploy.md)",
+                 name, z.config_file)
+        return
     endpoint = next((e for e in z.listen if e.startswith("tcp/")), None) or (
         z.connect[0] if z.connect else "tcp/127.0.0.1:7447"
     )
@@ -116,3 +123,17 @@ def batch_request(serial: SerialSettings, period: float) -> ConfigureBatch | Non
     if not lo <= frame_ms <= hi or serial.batch_lead_ms >= frame_ms:
         return None
     return ConfigureBatch(frame_period_ms=frame_ms, lead_ms=serial.batch_lead_ms)
+
+
+def bus_open_failure(exc: Exception, name: str) -> tuple[str, bool]:
+    """What to do about a Zenoh session that would not open, and whether it is the settings'
+    fault (exit 2: systemd does not restart it, as restarting never mends it)."""
+    text = str(exc).lower()
+    if "address already in use" in text:
+        return (f"Another robotd (a second one named {name!r}?) or a Zenoh router holds that "
+                "port: stop it, or choose another with --listen tcp/127.0.0.1:PORT.", True)
+    if "unsupported protocol" in text:  # a secure file's TLS only, against a tcp endpoint
+        return ("The Zenoh config allows only its own protocols (a secure one: tls): give "
+                "tls/... endpoints, or no --listen/--connect (and no listen/connect in "
+                "robotd.toml) so that the file's are used.", True)
+    return "Check the endpoints and the Zenoh config.", False

@@ -74,6 +74,14 @@ def test_a_correction_beyond_robotds_bounds_is_neither_applied_nor_written(
         applied = robotctl(endpoint, *measured, "--apply")
         computed = robotctl(endpoint, *measured)  # compute only: shown, not refused
         after = robotctl(endpoint, "calibrate", "--measured=0,0,0,0", "--json")
+        # within the bounds: the file and the plot are said (they had gone unmentioned)
+        other = tmp_path / "other.toml"
+        other.write_text("")
+        said = robotctl(endpoint, "calibrate", "--size", "1", "--measured=0,0.001,0,0.001",
+                        "--write", str(other), "--plot", str(tmp_path / "p.png"))
+    assert said.returncode == 0, said.stderr
+    assert f"written to {other}" in said.stdout and f"plot: {tmp_path / 'p.png'}" in said.stdout
+    assert "not applied" not in said.stdout
     for done in (written, applied):
         assert done.returncode == 1, done.stdout + done.stderr
         assert "outside robotd's bounds" in done.stderr and "radius_factor_left" in done.stderr

@@ -218,6 +218,9 @@ def test_the_example_config_edited_as_documented_serves_the_secure_bus(tmp_path:
         with session(d.client_config("viewer")) as viewer:
             _sub = viewer.declare_subscriber(f"{KEYS}/odom", odom)
             wait_for(lambda: len(odom.items) >= 3)
+        # Its banner had said `--connect tcp/127.0.0.1:7447`, which reaches nothing here.
+        banner = robotd.stderr_path.read_text()
+        assert "--zenoh-config OPERATOR.json5" in banner and "--connect tcp/" not in banner
 
 
 def test_a_plain_tcp_listener_on_top_of_the_secure_file_fails_closed(tmp_path: Path) -> None:
@@ -228,5 +231,5 @@ def test_a_plain_tcp_listener_on_top_of_the_secure_file_fails_closed(tmp_path: P
     done = subprocess.run([str(ROBOTD), "--sim", "--config", str(toml), "--listen",
                            f"tcp/127.0.0.1:{free_port()}", "--log-dir", str(tmp_path / "logs")],
                           capture_output=True, text=True, timeout=60, check=False)
-    assert done.returncode != 0
-    assert "Unsupported protocol: tcp" in done.stderr
+    assert done.returncode == 2  # a configuration error: systemd does not restart it for ever
+    assert "Unsupported protocol: tcp" in done.stderr and "give tls/... endpoints" in done.stderr
