@@ -642,3 +642,17 @@ def test_a_tolerance_under_what_odometry_resolves_is_refused(goal: dict[str, obj
     aborted it, 10 s later."""
     with pytest.raises(ValueError, match="tolerance"):
         ControllerParams.model_validate({"goal": goal})
+
+
+def test_a_speed_no_wheel_reaches_is_a_glitch_not_a_reason_to_drive() -> None:
+    """Samples 1 us apart with 1000 counts read 16.8e6 rad/s; right after a re-anchor that
+    speed seeded the limiter (limited_v 0.5 in idle) and the PIDs' reference model: an idle
+    robot at rest got PWM 192, 255, -255, -255, -255."""
+    ctl = Controller(ControllerParams())
+    samples = [(0, 0, 0), (1, 1000, 1000)] + [(k * 100_000, 1000, 1000) for k in range(1, 12)]
+    outs = [ctl.tick(TickInput(0.1 * (i + 1), Telemetry(us, left, right)))
+            for i, (us, left, right) in enumerate(samples)]
+    assert [(o.pwm_left, o.pwm_right) for o in outs] == [(0, 0)] * len(outs)
+    faults = [e.detail for o in outs for e in o.events if e.kind == "fault"]
+    assert len(faults) == 1 and "no measurement" in faults[0], faults
+    assert abs(outs[-1].x) < 1e-9  # the glitch's 1000 counts are not travel either

@@ -115,8 +115,8 @@ def test_course_params_validation(kwargs: dict[str, float], name: str) -> None:
 
 
 @pytest.mark.parametrize(("kwargs", "words"), [
-    ({"k_v": 2.0, "k_w": 1.5}, "k_v must be <= k_w"),
-    ({"k_v": 3.0, "k_w": 3.0, "max_angular": 3.0}, "k_v must be < max_angular"),
+    ({"k_v": 2.0, "k_w": 1.5}, r"k_v must be < min\(k_w\*pi/2, max_angular\) = 2,"),
+    ({"k_v": 2.0, "k_w": 1.2, "max_angular": 5.0}, r"= 1.88496"),
 ])
 def test_course_gains_that_circle_the_goal_are_refused(kwargs: dict[str, float],
                                                        words: str) -> None:
@@ -124,12 +124,13 @@ def test_course_gains_that_circle_the_goal_are_refused(kwargs: dict[str, float],
     it: the bearing moves as k_v sin(alpha) - w, which is 0 at some alpha != 0 then."""
     with pytest.raises(ValueError, match=words):
         CourseGoToParams(**{"radius": 5.0, "track": 20.0, **kwargs})
-    CourseGoToParams(radius=5.0, track=20.0, k_v=1.5, k_w=1.5)  # equal: no orbit
 
 
-def test_course_goal_with_gains_at_the_bound_is_reached_from_anywhere() -> None:
-    """k_v = k_w, the largest k_v allowed: every goal around is reached (none circles)."""
-    params = CourseGoToParams(radius=0.033, track=0.16, k_v=1.5, k_w=1.5, max_linear=0.3,
+
+def test_course_goal_with_gains_just_under_the_bound_is_reached_from_anywhere() -> None:
+    """k_v just under k_w pi/2 and max_angular: every goal around is reached (it spirals in,
+    none circles); a k_v above k_w is no orbit by itself."""
+    params = CourseGoToParams(radius=0.033, track=0.16, k_v=1.95, k_w=1.5, max_linear=0.3,
                               max_angular=2.0, position_tolerance=0.02)
     for k in range(24):
         angle = 2 * PI * k / 24

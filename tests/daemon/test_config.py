@@ -390,7 +390,7 @@ def test_pwm_max_is_the_firmwares_clamp_at_most(tmp_path: Path) -> None:
     ("[status]\nperiod = 1e-6\n", "status.period: Input should be greater than or equal to 0.1"),
     ("[controller.goal.polar]\nheading_tolerance = 0.001\n",
      "heading_tolerance (0.001 rad) is finer than one encoder count turns the robot (0.00346"),
-    ("[controller.goal.course]\nk_v = 2.0\n", "k_v must be <= k_w"),
+    ("[controller.goal.course]\nk_v = 2.0\n", "k_v must be < min(k_w*pi/2, max_angular)"),
     ("[controller.pid_left]\noutput_min = 300.0\n",
      "controller: pid_left.output_min (300) must be < pwm_max (255)"),
 ])

@@ -268,7 +268,7 @@ class Controller(InputSteps):
             self._apply_command(c, inp.now, events)
         if inp.epoch != s.epoch:
             self._device_rebooted(inp.epoch, events)
-        speeds_known = self._odometry_update(inp)
+        speeds_known = self._odometry_update(inp, events)
         if not self._link_state(inp, events):
             self._abort_goal("link down", events)
             self._end_tune("tune_aborted", "link down", events)

@@ -31,6 +31,11 @@ if TYPE_CHECKING:
     from robotd.core.params import ControllerParams
 
 
+
+PLAUSIBLE_WHEEL_SPEED = 1000.0
+"""rad/s a wheel is measured at most (``max_wheel_speed``'s bound, ~10,000 rpm): beyond it a
+sample is a glitch, not a speed."""
+
 class InputSteps:
     """The input handling of the controller (a base of ``Controller``)."""
 
@@ -151,7 +156,7 @@ class InputSteps:
         else:
             events.append(Event("rejected", f"unknown command {c!r}"))
 
-    def _odometry_update(self, inp: TickInput) -> bool:
+    def _odometry_update(self, inp: TickInput, events: list[Event]) -> bool:
         """The pose and speeds from this tick's samples; whether the speeds were measured
         before them (False: the odometry was re-anchored and has not measured since)."""
         s, g = self._s, self._params.geometry
@@ -159,6 +164,7 @@ class InputSteps:
         tel = inp.telemetry
         if not inp.link_up or tel is None:
             return known
+        before = self._odometry.pose
         if inp.earlier:  # the pose follows every sample; speeds span the whole tick
             self._odometry.advance(
                 [(*g.wheel_counts(e.left, e.right), e.mcu_us) for e in inp.earlier])
@@ -167,6 +173,16 @@ class InputSteps:
         s.counts = (left, right)
         s.measured = (upd.w_left, upd.w_right)
         s.last_telemetry_now = inp.now
+        if max(abs(upd.w_left), abs(upd.w_right)) > PLAUSIBLE_WHEEL_SPEED:
+            # No wheel turns so fast: a count jump, or samples microseconds apart. As a speed
+            # it seeded the limiter and the PIDs' reference model on a resume, and an idle
+            # robot drove at full PWM for five ticks. Re-anchored as after a reboot instead:
+            # held at PWM 0 until two samples measure a speed again.
+            self._odometry.reset(before)
+            s.measured = (0.0, 0.0)
+            events.append(Event("fault", f"wheel speeds {upd.w_left:.3g}, {upd.w_right:.3g} "
+                                "rad/s are no measurement (an encoder glitch?): odometry "
+                                "re-anchored, pose kept, wheels held"))
         return known
 
     def _link_state(self, inp: TickInput, events: list[Event]) -> bool:

@@ -122,15 +122,17 @@ class CourseGoToParams:
             positive=("radius", "track", "k_v", "k_w", "max_linear", "max_angular"),
             at_least={"position_tolerance": MIN_POSITION_TOLERANCE},
         )
-        # The bearing to the goal moves as d(alpha)/dt = k_v sin(alpha) - w: with k_v above
-        # k_w (or above a saturated max_angular) that is 0 at some alpha != 0, and the robot
-        # circles the goal for ever (k_v 2 against k_w 1.5 orbited at 2.8 cm).
-        if self.k_v > self.k_w:
-            raise ValueError(f"k_v must be <= k_w, or the robot circles the goal: got "
-                             f"k_v={self.k_v!r}, k_w={self.k_w!r}")
-        if self.k_v >= self.max_angular:
-            raise ValueError(f"k_v must be < max_angular, or the robot circles the goal: got "
-                             f"k_v={self.k_v!r}, max_angular={self.max_angular!r}")
+        # The bearing to the goal moves as d(alpha)/dt = k_v sin(alpha) - w, the distance as
+        # -k_v d cos(alpha). With the goal abeam or behind, w is at most k_w pi/2 (step 3) or
+        # max_angular; a k_v that reaches it holds alpha there and the robot circles the goal
+        # for ever (k_v 2 against k_w 1.5, max_angular 2 orbited at 2.8 cm). Below it, any
+        # bearing held is ahead of abeam: the robot spirals in.
+        turn = min(self.k_w * HALF_PI, self.max_angular)
+        if self.k_v >= turn:
+            raise ValueError(
+                f"k_v must be < min(k_w*pi/2, max_angular) = {turn:.6g}, or the robot circles "
+                f"the goal: got k_v={self.k_v!r}, k_w={self.k_w!r}, "
+                f"max_angular={self.max_angular!r}")
 
 
 class GoToStep(NamedTuple):
