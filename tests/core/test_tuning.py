@@ -327,3 +327,16 @@ def test_course_table_of_gain_effects() -> None:
     with_d = metrics(kp=8.0, kd=1.0, derivative_on="measurement")
     assert with_d.overshoot < high.overshoot
     assert with_d.settling_time < high.settling_time
+
+
+def test_a_step_still_swinging_has_not_settled() -> None:
+    """Its last sample in the band had made it "settled" at the trace's end: a wheel swinging
+    4.7-11.9 rad/s about 8 was reported settled at 2.0 s."""
+    t = np.arange(0, 2.1, 0.1)
+    swinging = 8.0 + 3.6 * np.cos(np.pi * t / 0.2)  # a cycle of 0.4 s, 4 ticks
+    swinging[0], swinging[-1] = 0.0, 8.1  # from rest; the last sample happens to be in band
+    m = step_metrics(t, swinging, setpoint=8.0, reference="setpoint")
+    assert m.settling_time is None
+    steady = np.where(t < 0.5, swinging, 8.0)  # settled for the last 16 samples: it counts
+    assert step_metrics(t, steady, setpoint=8.0, reference="setpoint").settling_time == \
+        pytest.approx(0.5)

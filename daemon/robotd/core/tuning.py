@@ -337,6 +337,10 @@ class StepMetrics:
     peak_time: float
 
 
+MIN_SETTLED_SAMPLES = 3
+"""A step has settled only if its last this many samples (at least) lie in the band."""
+
+
 def _first_crossing(t: np.ndarray, yn: np.ndarray, level: float) -> float | None:
     above = np.nonzero(yn >= level)[0]
     if above.size == 0:
@@ -391,7 +395,9 @@ def step_metrics(
     outside = np.nonzero(np.abs(yn - 1.0) > settling_band)[0]
     if outside.size == 0:
         settling: float | None = 0.0
-    elif outside[-1] == ya.size - 1:
+    elif outside[-1] >= ya.size - MIN_SETTLED_SAMPLES:
+        # In the band for fewer samples than that at the end is no settling: a wheel still
+        # swinging 4.7-11.9 rad/s had "settled" at 2.0 s as its last sample fell in the band.
         settling = None
     else:
         settling = float(ta[outside[-1] + 1]) - t0
