@@ -193,7 +193,8 @@ do_uninstall() {
     done
     # The configs install recorded; an older install may have shipped others than this checkout.
     local shipped rel
-    [ -f "$pristine" ] || say "no $pristine: configs are left in place"
+    # (with --purge they go below all the same: saying they stay had been wrong)
+    [ -f "$pristine" ] || ((purge)) || say "no $pristine: configs are left in place"
     while read -r shipped rel; do
         rm -f "$R$rel.dist"
         [ -e "$R$rel" ] || continue

@@ -89,10 +89,13 @@ def alive_robots(
 
 
 def require_alive(session: zenoh.Session, args: argparse.Namespace) -> None:
-    if args.name not in alive_robots(session, args.name):
+    alive = alive_robots(session)  # all of them, in the one query: the others are named
+    if args.name not in alive:
+        others = (f"; on the bus: {', '.join(alive[:8])}{' ...' if len(alive) > 8 else ''} "
+                  "(--name NAME)" if alive else "")
         raise Unreachable(
             f"robotd '{args.name}' is not on the bus (no liveliness token robot/{args.name}/alive "
-            f"via {args.zenoh_config or ', '.join(endpoints(args))})"
+            f"via {args.zenoh_config or ', '.join(endpoints(args))}){others}"
         )
 
 

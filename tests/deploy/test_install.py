@@ -128,6 +128,7 @@ def test_an_edited_config_survives_reinstall_and_uninstall(tmp_path: Path, spy: 
 
     purged = run("--root", str(root), "--uninstall", "--purge", spy=spy)
     assert purged.returncode == 0, purged.stderr
+    assert "left in place" not in purged.stdout  # it said so, then removed them
     assert not [p for p in root.rglob("*") if p.is_file()]
     assert not (root / "etc/robotd").exists()
     assert not (root / "var/lib/robotd").exists()

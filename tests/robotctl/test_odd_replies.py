@@ -113,3 +113,13 @@ def test_check_of_an_odd_geometry(fake: FakeRobot) -> None:
     proc = fake.ctl("check", "--truth")
     assert proc.returncode == 1 and "Traceback" not in proc.stderr, proc.stderr
     assert "counts_per_rev_left is no positive number: 'abc'" in proc.stderr
+
+
+def test_a_name_not_on_the_bus_is_told_the_names_that_are(fake: FakeRobot) -> None:
+    """`robotd 'bot' is not on the bus` left a user whose robot is named otherwise guessing."""
+    proc = subprocess.run(
+        [sys.executable, "-m", "robotctl", "--name", "bot", "--connect", fake.endpoint,
+         "status"], capture_output=True, text=True, timeout=60, check=False)
+    assert proc.returncode == 1
+    assert "robotd 'bot' is not on the bus" in proc.stderr
+    assert "on the bus: odd (--name NAME)" in proc.stderr, proc.stderr
