@@ -46,6 +46,11 @@ QUEUE_LIMIT = 4096
 """Inbound items waiting for the loop; beyond this, samples are dropped and counted (a stop
 or an e-stop is never dropped: each also raises a flag the loop checks every tick)."""
 
+QUERIES_WAITING_LIMIT = 16
+"""Queries (config, status) waiting for the loop at most; more are answered "busy" on Zenoh's
+thread. A config change costs the loop ~0.7 ms (merge, validation, a log record): 3000 sent
+in 0.37 s had held it 4.3 s without a tick, and an e-stop behind them took 3.9 s to act."""
+
 JSON = zenoh.Encoding.APPLICATION_JSON
 
 WAITS_FOR_TICK = frozenset({"cmd_vel", "tune/alive"})
@@ -97,6 +102,7 @@ def zenoh_config(settings: ZenohSettings) -> zenoh.Config:
 class BusStats:
     received: dict[str, int] = field(default_factory=dict)
     dropped_queue_full: int = 0
+    queries_refused_busy: int = 0
     oversized: int = 0
     publish_errors: int = 0
     wakeups: int = 0
@@ -121,6 +127,7 @@ class Bus:
         self._queue: deque[Inbound] = deque()
         self._lock = threading.Lock()
         self._wake_pending = False
+        self._queries_waiting = 0  # queries among the queued items (QUERIES_WAITING_LIMIT)
         self.stop_flag = threading.Event()
         """Set from the Zenoh thread on any ``stop`` sample; the loop clears it."""
         self.estop_flag = threading.Event()
@@ -304,6 +311,13 @@ class Bus:
                 if query is not None:
                     self.reply_err(query, {"error": "daemon overloaded, query dropped"})
                 return
+            if query is not None:
+                if self._queries_waiting >= QUERIES_WAITING_LIMIT:
+                    self.stats.queries_refused_busy += 1
+                    self.reply_err(query, {"error": f"daemon busy: {QUERIES_WAITING_LIMIT} "
+                                           "queries waiting; ask again"})
+                    return
+                self._queries_waiting += 1
             self._queue.append(item)
             schedule = not self._wake_pending and (
                 short not in WAITS_FOR_TICK or query is not None
@@ -327,6 +341,7 @@ class Bus:
         with self._lock:
             items = list(self._queue)
             self._queue.clear()
+            self._queries_waiting = 0
         for item in items:
             self.stats.received[item.key] = self.stats.received.get(item.key, 0) + 1
         if items:

@@ -13,6 +13,7 @@ from __future__ import annotations
 import asyncio
 import json
 import time
+from collections import deque
 from collections.abc import Callable, Mapping
 from typing import Any, Protocol
 
@@ -60,6 +61,7 @@ class CommandPort:
         self.revision = 0
         self._pending_params: ControllerParams | None = None
         self._waiting: list[Answer] = []
+        self._config_times: deque[float] = deque()  # the accepted changes of the last second
         self.motion_count = 0
         """Motion commands (cmd_vel, goal, tune) accepted so far, from every source and client:
         a front-end keeps the count after its client's last one, and a client that went away
@@ -168,10 +170,17 @@ class CommandPort:
         try:
             if set(change) != {"controller"} or not isinstance(change["controller"], Mapping):
                 raise PayloadError('expected {"controller": {...}}')
+            now = self._clock()
+            while self._config_times and now - self._config_times[0] >= 1.0:
+                self._config_times.popleft()
+            if len(self._config_times) >= CONFIG_CHANGES_PER_SECOND:
+                raise PayloadError(f"too many config changes: at most "
+                                   f"{CONFIG_CHANGES_PER_SECOND} a second; try again")
             params = merge_controller_change(self.live_params(), change["controller"])
         except PayloadError as exc:
             self.reject_config(source, str(exc))
             raise
+        self._config_times.append(now)
         self._pending_params = params
         self.revision += 1
         self._announce("config_changed", f"config revision {self.revision} accepted",
@@ -261,6 +270,12 @@ def owes_stop(last_cmd_vel: float | None, now: float, cmd_timeout: float, *, own
         return False
     return last_cmd_vel is None or now - last_cmd_vel <= cmd_timeout
 
+
+CONFIG_CHANGES_PER_SECOND = 10
+"""Accepted config changes a second, from all sources together: each costs the loop 0.7-2.5
+ms (the merge, a revision, its event and log record, Foxglove's parameters re-sent), and a
+flood of valid ones (5000 Foxglove parameter sets, 3000 config queries) had held it seconds
+without a tick, the e-stop with it."""
 
 REASON_MAX_CHARS = 200
 """A latch's or a release's reason at most: it goes into every status and event."""

@@ -226,3 +226,45 @@ def test_a_twin_seen_during_the_election_is_announced_once_master() -> None:
     seen, twins = asyncio.run(main())
     assert twins == {twin}
     assert seen == [(twin, True), (twin, False)]
+
+
+def test_queries_beyond_the_limit_are_answered_busy_on_zenohs_thread() -> None:
+    """Every query waited for the loop: 3000 config queries held it 4.3 s without a tick."""
+    from robotd.bus import QUERIES_WAITING_LIMIT
+
+    settings = _settings()
+    extra = 5
+
+    async def main() -> list[bytes]:
+        drained = asyncio.Event()
+        bus: Bus
+
+        def handler(items: list[Inbound]) -> None:
+            for item in items:
+                if item.query is not None:
+                    bus.reply(item.query, {"ok": True})
+            drained.set()
+
+        bus = Bus(settings, "unit", asyncio.get_running_loop(), handler)
+        bus.open()
+        bus.declare()
+        client = zenoh.open(client_config(settings.listen[0]))
+        try:
+            querier = client.declare_querier("robot/unit/config", timeout=10.0)
+            _until(lambda: querier.matching_status.matching, "the bus's queryable")
+            replies: list[bytes] = []
+            # The loop is blocked (sync code): the queries pile up on Zenoh's side.
+            handlers = [querier.get() for _ in range(QUERIES_WAITING_LIMIT + extra)]
+            _until(lambda: bus.stats.queries_refused_busy == extra, "the extra ones refused")
+            await asyncio.wait_for(drained.wait(), 20)
+            for h in handlers:
+                replies.extend(r.ok.payload.to_bytes() if r.ok is not None
+                               else b"ERR " + r.err.payload.to_bytes() for r in h)
+            return replies
+        finally:
+            client.close()
+            bus.close()
+
+    replies = asyncio.run(main())
+    busy = [r for r in replies if r.startswith(b"ERR") and b"daemon busy" in r]
+    assert len(busy) == extra and replies.count(b'{"ok": true}') == QUERIES_WAITING_LIMIT

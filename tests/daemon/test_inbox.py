@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import pytest
+
 from robotd.core.tick_io import CmdVel, Goal, Stop, TuneAlive
 from robotd.inbox import EstopState, Inbox, InboxParams
 
@@ -199,3 +201,27 @@ def test_a_keep_alive_is_never_refused_never_motion_and_one_a_tick() -> None:
     assert [(type(c), c.t) for c in batch] == [(TuneAlive, 1.4), (Stop, 1.5)]  # stops last
     assert inbox.counters.as_dict() == {"dropped_flood": 0, "discarded_latched": 0,
                                         "discarded_stopped": 0, "refused_priority": 0}
+
+
+def test_config_changes_are_capped_a_second_across_sources() -> None:
+    """Each costs the loop 0.7-2.5 ms: 5000 Foxglove parameter sets (or 3000 config queries)
+    had held it seconds without a tick, and an e-stop behind them took 3.9 s."""
+    from robotd.commands import CONFIG_CHANGES_PER_SECOND, CommandPort
+    from robotd.config import Settings
+    from robotd.messages import PayloadError
+
+    settings = Settings()
+    now = [100.0]
+    announced: list[tuple[str, str]] = []
+    port = CommandPort(Inbox(), settings, lambda: settings.controller,
+                       lambda kind, text, **_kw: announced.append((kind, text)),
+                       lambda topic, payload: None, clock=lambda: now[0])
+    change = {"controller": {"cmd_timeout": 0.4}}
+    for k in range(CONFIG_CHANGES_PER_SECOND):
+        port.propose_config("foxglove" if k % 2 else "zenoh", change, lambda *_a: None)
+    with pytest.raises(PayloadError, match="too many config changes: at most 10 a second"):
+        port.propose_config("web", change, lambda *_a: None)
+    assert port.revision == CONFIG_CHANGES_PER_SECOND
+    now[0] += 1.0  # a second later: accepted again
+    port.propose_config("zenoh", change, lambda *_a: None)
+    assert port.revision == CONFIG_CHANGES_PER_SECOND + 1

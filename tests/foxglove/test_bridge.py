@@ -218,3 +218,34 @@ def test_bad_parameter_sets_in_a_loop_stay_within_the_handovers_bound() -> None:
         assert bridge.handover.dropped == QUEUE_LIMIT * 2  # not dropped
     finally:
         loop.close()
+
+
+def test_a_flood_of_parameter_sets_resends_the_parameters_once_a_tick() -> None:
+    """Each set became a config change (or a refusal) that re-sent every parameter to every
+    client, 2.5 ms each: 5000 sets held the loop 3 s without a tick."""
+    from foxglove import Parameter
+
+    from robotd.commands import CONFIG_CHANGES_PER_SECOND
+
+    port = Port()
+    loop = asyncio.new_event_loop()
+    try:
+        bridge = FoxgloveBridge(port.settings, port.port, loop, logging.getLogger("test"))
+        bridge.control = True
+        sent: list[int] = []
+        bridge.server = type("Server", (), {  # type: ignore[assignment]
+            "publish_parameter_values": lambda _self, values: sent.append(len(values))})()
+        for k in range(200):
+            bridge.set_parameters(1, [Parameter("controller.cmd_timeout",
+                                                value=0.5 if k % 2 else 0.6)])
+        loop.run_until_complete(asyncio.sleep(0))  # the hand-over's drain
+        assert port.port.revision == CONFIG_CHANGES_PER_SECOND  # the rest refused, counted
+        assert sent == []  # nothing re-sent per set ...
+        for event in (e for e in port.events if e[0] == "config_changed"):
+            bridge.on_event({"kind": event[0], "text": event[1]})
+        bridge.send_parameters()  # what each tick does first
+        bridge.send_parameters()
+        assert len(sent) == 1  # ... but once, at the next tick
+    finally:
+        bridge.server = None
+        loop.close()

@@ -118,6 +118,7 @@ class FoxgloveBridge:
         # Read by the SDK's threads, replaced whole on the loop: never mutated in place.
         self._live_params = commands.live_params()
         self._params = params.flatten(self._live_params)
+        self._params_unsent = False  # changed or refused since the parameters were sent
         self.handover: Handover[Item] = Handover(loop, self._on_items, QUEUE_LIMIT)
         self.context = foxglove.Context()
         self.tf = FrameTransformsChannel("/tf", context=self.context)
@@ -182,6 +183,7 @@ class FoxgloveBridge:
     # ------------------------------------------------------------------ output adapter (loop)
 
     def on_tick(self, snap: Snapshot) -> None:
+        self.send_parameters()
         out = snap.output
         x, y, theta = out.x, out.y, out.theta
         self._pose = (x, y, theta)
@@ -205,6 +207,14 @@ class FoxgloveBridge:
             if update is not None:
                 self.scene.log(update, log_time=ns)
 
+    def send_parameters(self) -> None:
+        """The parameters to every client, if changed or refused since: once a tick at most.
+        Sent per change or refusal, a client's flood of sets had re-sent every parameter to
+        every client thousands of times, holding the loop."""
+        if self._params_unsent and self.server is not None:
+            self._params_unsent = False
+            self.server.publish_parameter_values(self.parameters(list(self._params)))
+
     def on_status(self, status: dict[str, Any]) -> None:
         self._log_json("/status", status)
         dropped = self.handover.dropped
@@ -221,8 +231,7 @@ class FoxgloveBridge:
             self._params = params.flatten(self._live_params)
             # /tf's wheel offsets and angles and the drawn robot follow a new geometry
             self.body = self.scene_state.body = self._body(self._live_params.geometry)
-            if self.server is not None:
-                self.server.publish_parameter_values(self.parameters(list(self._params)))
+            self._params_unsent = True
 
     def _log_json(self, topic: str, payload: dict[str, Any]) -> None:
         channel = self.json[topic]
@@ -328,8 +337,7 @@ class FoxgloveBridge:
             self.commands.propose_config(SOURCE, item.change, lambda _reply, _error: None)
         except PayloadError as exc:  # announced by the port (config_rejected)
             self._tell(item.client, "parameters", str(exc))
-            if self.server is not None:  # the client was answered otherwise: set it right
-                self.server.publish_parameter_values(self.parameters(list(self._params)))
+            self._params_unsent = True  # the client was answered otherwise: set it right
 
     def _refuse(self, client: int, key: str, text: str) -> None:
         self.commands.reject(SOURCE, key, f"client {client}: {text}")
