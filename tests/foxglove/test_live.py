@@ -346,8 +346,9 @@ def test_bad_client_input_is_refused_and_motors_stay_still(live: Live) -> None:
     wheels = live.bus.rec["wheels"].since(t0)
     assert wheels and all(w["left"]["pwm"] == 0 and w["right"]["pwm"] == 0 for w in wheels)
     assert all(o["mode"] in STILL for o in live.bus.rec["odom"].since(t0))
-    status = wait_for(lambda: next(iter(live.bus.rec["status"].since(t0)), None), 5)
-    assert status["errors"]["rejected_total"] >= 5
+    # The first status since t0 may predate some refusals (1 Hz): one soon counts them all.
+    wait_for(lambda: any(s["errors"]["rejected_total"] >= 5
+                         for s in live.bus.rec["status"].since(t0)), 5)
 
 
 def test_a_stalled_client_loses_messages_not_ticks(live: Live) -> None:
