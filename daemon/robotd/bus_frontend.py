@@ -66,7 +66,7 @@ class ZenohFrontEnd:
             return
         if key == "estop":
             self.bus.estop_flag.clear()
-            port.estop(SOURCE, _reason(item.payload))  # never refused for its payload
+            port.estop(SOURCE, _reason(item.payload), at=item.received)  # any payload
             return
         if key == "tune/alive":
             port.tune_alive(SOURCE, at=item.received)  # any payload, as a stop

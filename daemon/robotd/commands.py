@@ -106,8 +106,10 @@ class CommandPort:
         if not merged:
             self._record("/stop", {"size": size})
 
-    def estop(self, source: Source, reason: str | None = None) -> None:
-        self.inbox.estop(source, None if reason is None else _text(reason), self._clock(),
+    def estop(self, source: Source, reason: str | None = None, at: float | None = None) -> None:
+        """``at``: when it arrived (default now): a release that arrived after it but is
+        handled first in the same drain, or before it, is told apart by it."""
+        self.inbox.estop(source, None if reason is None else _text(reason), self._arrival(at),
                          time.time())
 
     def release(self, source: Source, reason: str | None = None,

@@ -128,6 +128,7 @@ class Inbox:
         self._last_cmd_vel: dict[str, float] = {}
         self._held: dict[str, float] = {}  # the streams as the last batch left them
         self._released_at = float("-inf")
+        self._latched_at = float("-inf")
         self._stopped_at = float("-inf")
         self.counters = InboxCounters()
 
@@ -183,11 +184,12 @@ class Inbox:
         return ACCEPTED
 
     def estop(self, source: str, reason: str | None, now: float, stamp: float) -> None:
-        """Latch (idempotent: a second estop keeps the first one's source and time)."""
-        del now  # the latch holds until released, whatever the time
+        """Latch at ``now`` (host monotonic s, when it was sent or arrived; idempotent: a
+        second estop keeps the first one's source and time)."""
         if self._estop.latched:
             return
         self._estop = EstopState(True, stamp, source, reason)
+        self._latched_at = now
         dropped = self._drop_motion()
         self._stop_pending = True
         text = f"e-stop latched by {source}" + (f": {reason}" if reason else "")
@@ -202,6 +204,13 @@ class Inbox:
                                         source))
             return
         was = self._estop
+        if now < self._latched_at:
+            # Sent before the latch, handled after it (a bus release queued while a web page's
+            # E-STOP acted at once): it had undone an e-stop pressed after it.
+            self._notices.append(Notice(
+                "release", f"release from {source} refused: sent before the e-stop latched by "
+                f"{was.source}, which holds", source))
+            return
         self._estop = EstopState()
         # Nothing from before the release may resume: streams start over.
         self._last_cmd_vel.clear()

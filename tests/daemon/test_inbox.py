@@ -225,3 +225,31 @@ def test_config_changes_are_capped_a_second_across_sources() -> None:
     now[0] += 1.0  # a second later: accepted again
     port.propose_config("zenoh", change, lambda *_a: None)
     assert port.revision == CONFIG_CHANGES_PER_SECOND + 1
+
+
+def test_a_release_sent_before_the_latch_does_not_undo_it() -> None:
+    """A bus release queued while a web page's E-STOP acted at once was handled after the
+    latch and undid it: an e-stop pressed after the release was gone."""
+    inbox = Inbox()
+    inbox.estop("web", "bumped", now=2.0, stamp=1e9)
+    inbox.release("zenoh", None, now=1.0)  # sent at 1.0, handled now
+    assert inbox.estop_state.latched
+    notices = [n.text for n in inbox.take(2.1).notices]
+    assert any("refused: sent before the e-stop latched by web" in t for t in notices), notices
+    inbox.release("zenoh", None, now=2.0)  # sent with the latch, or after it: it releases
+    assert not inbox.estop_state.latched
+
+
+def test_a_bus_estop_is_stamped_with_its_arrival() -> None:
+    """A release that arrived after a bus e-stop, handled in the same drain, still releases."""
+    from robotd.commands import CommandPort
+    from robotd.config import Settings
+
+    settings = Settings()
+    now = [10.0]
+    port = CommandPort(Inbox(), settings, lambda: settings.controller,
+                       lambda kind, text, **_kw: None, lambda topic, payload: None,
+                       clock=lambda: now[0])
+    port.estop("zenoh", "bump", at=9.0)
+    port.release("zenoh", None, at=9.5)
+    assert not port.inbox.estop_state.latched
