@@ -53,6 +53,9 @@ KEYS: tuple[Key, ...] = (
 
 ROBOT_NAME_PATTERN = r"^[A-Za-z0-9_-]{1,64}$"
 
+"""A robot's name: one key chunk, no Zenoh wildcard or separator (``*``, ``$``, ``/``, ``?``,
+``#`` would address other robots' keys or none)."""
+
 # Bounds of a `tune` request, here (no models) so that robotctl checks its arguments against
 # them before anything drives, without building the models at its start.
 MAX_TUNE_TARGET = 100.0
@@ -61,8 +64,6 @@ MAX_TUNE_DURATION = 60.0
 """s an experiment runs at most."""
 MAX_TUNE_HYSTERESIS = 10.0
 """rad/s: the relay's band at most."""
-"""A robot's name: one key chunk, no Zenoh wildcard or separator (``*``, ``$``, ``/``, ``?``,
-``#`` would address other robots' keys or none)."""
 
 
 def names(direction: Direction) -> tuple[str, ...]:
