@@ -6,6 +6,7 @@ import argparse
 import math
 import os
 import re
+from collections.abc import Callable
 from pathlib import Path
 
 from robotd.contract import ROBOT_NAME_PATTERN
@@ -34,6 +35,20 @@ def non_negative(text: str) -> float:
     if value < 0:
         raise argparse.ArgumentTypeError(f"must be >= 0: {text!r}")
     return value
+
+
+def at_most(limit: float, unit: str = "", *, zero: bool = False) -> Callable[[str], float]:
+    """A number > 0 (>= 0 with ``zero``) and at most ``limit``: a bound of robotd's own is
+    checked before anything drives (exit 2), not refused by the daemon afterwards."""
+
+    def parse(text: str) -> float:
+        value = non_negative(text) if zero else positive(text)
+        if value > limit:
+            raise argparse.ArgumentTypeError(
+                f"must be <= {limit:g}{' ' + unit if unit else ''}: {text!r}")
+        return value
+
+    return parse
 
 
 def fraction(text: str) -> float:

@@ -21,7 +21,7 @@ import sys
 import time
 from typing import Any
 
-from robotctl.argtypes import positive
+from robotctl.argtypes import at_most, positive
 from robotctl.cli import EXIT_FAILED, EXIT_OK, CommandFailed
 from robotctl.session import TuneKeepAlive, key, open_session, put_json, require_alive
 from robotctl.watch import Watch
@@ -60,15 +60,6 @@ def _check_pwm(text: str) -> float:
     if value > MAX_CHECK_PWM:
         raise argparse.ArgumentTypeError(f"check PWM must be <= {MAX_CHECK_PWM}: {text!r}")
     return value
-
-
-def _bounded(limit: float, unit: str) -> Any:
-    def parse(text: str) -> float:
-        value = positive(text)
-        if value > limit:
-            raise argparse.ArgumentTypeError(f"must be <= {limit:g} {unit}: {text!r}")
-        return value
-    return parse
 
 
 def _live_geometry(session: Any, args: argparse.Namespace) -> dict[str, Any]:
@@ -257,9 +248,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--pwm", type=_check_pwm, default=60.0,
                    help=f"PWM of each spin (default 60, at most {MAX_CHECK_PWM})")
-    p.add_argument("--duration", type=_bounded(3.0, "s"), default=0.5,
+    p.add_argument("--duration", type=at_most(3.0, "s"), default=0.5,
                    help="s per spin (default 0.5, at most 3)")
-    p.add_argument("--max-speed", type=_bounded(100.0, "rad/s"), default=8.0,
+    p.add_argument("--max-speed", type=at_most(100.0, "rad/s"), default=8.0,
                    help="rad/s: the daemon stops a wheel turning faster (default 8)")
     how = p.add_mutually_exclusive_group()
     how.add_argument("--answers", type=_answers, default=None, metavar="LEFT,RIGHT",

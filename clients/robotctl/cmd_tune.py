@@ -23,7 +23,7 @@ import sys
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
-from robotctl.argtypes import finite, non_negative, png_path, positive
+from robotctl.argtypes import at_most, finite, png_path, positive
 from robotctl.cli import EXIT_OK, UsageError
 from robotctl.session import fail, key, open_session, require_alive
 from robotctl.tune_experiment import (
@@ -59,19 +59,6 @@ def _speed(text: str) -> float:
         raise argparse.ArgumentTypeError(
             f"wheel speed must be non-zero, |v| <= {MAX_TUNE_TARGET:g} rad/s: {text}")
     return value
-
-
-def _at_most(limit: float, what: str, *, zero: bool = False) -> Callable[[str], float]:
-    """A bound of robotd's own, checked before anything drives (exit 2): past it the daemon
-    refused the experiment with exit 1, or step's --band failed after the wheel had run."""
-
-    def parse(text: str) -> float:
-        value = non_negative(text) if zero else positive(text)
-        if value > limit:
-            raise argparse.ArgumentTypeError(f"{what} must be <= {limit:g}: {text!r}")
-        return value
-
-    return parse
 
 
 def _band(text: str) -> float:
@@ -356,7 +343,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("wheel", choices=("left", "right"))
     p.add_argument("speed", type=_speed, metavar="SPEED", help="wheel speed, rad/s")
-    p.add_argument("--duration", type=_at_most(MAX_TUNE_DURATION, "--duration"), default=3.0,
+    p.add_argument("--duration", type=at_most(MAX_TUNE_DURATION, "s"), default=3.0,
                    help=f"seconds (default 3, at most {MAX_TUNE_DURATION:g})")
     p.add_argument("--amplitude", type=_pwm, default=255.0, help="|PWM| cap (default 255)")
     p.add_argument("--band", type=_band, default=0.05,
@@ -383,13 +370,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--hysteresis",
-        type=_at_most(MAX_TUNE_HYSTERESIS, "--hysteresis", zero=True),
+        type=at_most(MAX_TUNE_HYSTERESIS, "rad/s", zero=True),
         default=0.3,
         help="relay band, rad/s (default 0.3: above the encoder's resolution)",
     )
     p.add_argument(
         "--duration",
-        type=_at_most(MAX_TUNE_DURATION, "--duration"),
+        type=at_most(MAX_TUNE_DURATION, "s"),
         default=None,
         help=f"seconds (default 8 for relay, 4 per ultimate trial; at most "
         f"{MAX_TUNE_DURATION:g})",

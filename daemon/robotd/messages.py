@@ -18,7 +18,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 from pydantic_core import PydanticCustomError
 
 from robotd.contract import MAX_TUNE_DURATION, MAX_TUNE_HYSTERESIS, MAX_TUNE_TARGET
-from robotd.core.params import MAX_ANGULAR, MAX_LINEAR
+from robotd.core.params import MAX_ANGULAR, MAX_LINEAR, MAX_PWM
 from robotd.core.tick_io import Tune
 
 MAX_GOAL_DISTANCE = 1000.0
@@ -128,7 +128,6 @@ def parse_input(model: type[_M], raw: bytes) -> _M:
 
 # ---------------------------------------------------------------- tune (input)
 
-MAX_PWM = 255
 
 
 def _bad(message: str) -> PydanticCustomError:

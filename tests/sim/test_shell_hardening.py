@@ -13,7 +13,7 @@ import serial
 from robotd.core.params import Geometry
 from robotd.link_sections import SimSettings
 from robotd.protocol import ConfigureBatch, HelloRequest, MotorCommand, Ping, encode
-from robotd.sim import MotorParams, SimBase, SimDevice, pty_base
+from robotd.sim import MotorParams, SimBase, SimDevice, pty_base, pty_support
 from robotd.sim.plant import PlantParams, PlantState, WheelState, encoder_counts
 from robotd.sim.settings import sim_plant
 
@@ -82,7 +82,7 @@ def test_unplugged_the_thread_sleeps_instead_of_spinning(
     sim_base.unplug()
     monkeypatch.setattr(pty_base.select, "select", counting)
     _wait(lambda: len(timeouts) >= 5, "five passes of the I/O thread")
-    assert min(timeouts[1:]) == pty_base._MAX_IDLE
+    assert min(timeouts[1:]) == pty_support._MAX_IDLE
 
 
 def test_a_batch_due_between_samples_wakes_the_thread_on_time() -> None:
@@ -98,10 +98,10 @@ def test_a_batch_due_between_samples_wakes_the_thread_on_time() -> None:
         due = device.batcher.due_us()
         if due is not None and due < device.next_telemetry_us:
             batch_first.append(pty_base.idle_timeout(device)
-                               == min(pty_base._MAX_IDLE, (due - device.sim_us) / 1e6))
+                               == min(pty_support._MAX_IDLE, (due - device.sim_us) / 1e6))
     assert batch_first and all(batch_first)
     device.power_off()
-    assert pty_base.idle_timeout(device) == pty_base._MAX_IDLE
+    assert pty_base.idle_timeout(device) == pty_support._MAX_IDLE
 
 
 def test_a_host_flooding_the_pty_does_not_stop_the_devices_clock(sim_base: SimBase) -> None:

@@ -12,7 +12,7 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 from robotd.core import experiments
-from robotd.core.params import MAX_ANGULAR, MAX_GOAL_COORDINATE, MAX_LINEAR
+from robotd.core.params import MAX_ANGULAR, MAX_GOAL_COORDINATE, MAX_LINEAR, MAX_WHEEL_SPEED
 from robotd.core.tick_io import (
     CmdVel,
     Command,
@@ -30,11 +30,6 @@ if TYPE_CHECKING:
     from robotd.core.odometry import Odometry
     from robotd.core.params import ControllerParams
 
-
-
-PLAUSIBLE_WHEEL_SPEED = 1000.0
-"""rad/s a wheel is measured at most (``max_wheel_speed``'s bound, ~10,000 rpm): beyond it a
-sample is a glitch, not a speed."""
 
 class InputSteps:
     """The input handling of the controller (a base of ``Controller``)."""
@@ -173,7 +168,7 @@ class InputSteps:
         s.counts = (left, right)
         s.measured = (upd.w_left, upd.w_right)
         s.last_telemetry_now = inp.now
-        if max(abs(upd.w_left), abs(upd.w_right)) > PLAUSIBLE_WHEEL_SPEED:
+        if max(abs(upd.w_left), abs(upd.w_right)) > MAX_WHEEL_SPEED:
             # No wheel turns so fast: a count jump, or samples microseconds apart. As a speed
             # it seeded the limiter and the PIDs' reference model on a resume, and an idle
             # robot drove at full PWM for five ticks. Re-anchored as after a reboot instead:

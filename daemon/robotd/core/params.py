@@ -17,7 +17,12 @@ from typing import Any, Literal, Self
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from robotd.core.goto import MIN_POSITION_TOLERANCE, CourseGoToParams, PolarGoToParams
+from robotd.core.goto import (
+    MAX_GOAL_GAIN,
+    MIN_POSITION_TOLERANCE,
+    CourseGoToParams,
+    PolarGoToParams,
+)
 from robotd.core.limits import MAX_ANGULAR, MAX_LINEAR, BodyLimiter, SpeedLimiter
 from robotd.core.odometry import Method
 from robotd.core.pid import AntiWindup, PidParams
@@ -28,6 +33,9 @@ MAX_PWM = 255
 """The firmware's (and the simulator's) clamp of a MotorCommand (``protocol.PWM_LIMIT``): a
 larger pwm_max would let the PID wind up behind a clamp it does not know of, with /wheels
 showing PWM the motor never got."""
+MAX_WHEEL_SPEED = 1000.0
+"""rad/s: bound of ``max_wheel_speed`` (~10,000 rpm), and of a measured wheel speed: beyond it
+a sample is a glitch, not a speed."""
 MAX_GOAL_COORDINATE = 1e6
 """m: bound of a goal's x and y in the core (the bus takes goals within 1000 m of the pose)."""
 
@@ -120,8 +128,8 @@ class CourseGoalParams(BaseModel):
 
     model_config = _STRICT
 
-    k_v: float = Field(default=0.5, gt=0, le=100.0)
-    k_w: float = Field(default=1.5, gt=0, le=100.0)
+    k_v: float = Field(default=0.5, gt=0, le=MAX_GOAL_GAIN)
+    k_w: float = Field(default=1.5, gt=0, le=MAX_GOAL_GAIN)
     max_linear: float = Field(default=0.3, gt=0, le=MAX_LINEAR)
     max_angular: float = Field(default=2.0, gt=0, le=MAX_ANGULAR)
     position_tolerance: float = Field(default=0.02, ge=MIN_POSITION_TOLERANCE, le=1.0)
@@ -191,7 +199,7 @@ class ControllerParams(BaseModel):
         description="largest |PWM| commanded; below 255 for a motor run under its supply",
     )
     max_wheel_speed: float | None = Field(
-        default=None, gt=0, le=1000.0,
+        default=None, gt=0, le=MAX_WHEEL_SPEED,
         description="rad/s; wheel targets are scaled together to respect it",
     )
     standstill_speed: float = Field(

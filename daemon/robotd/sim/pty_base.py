@@ -31,7 +31,6 @@ from robotd.protocol import PROTOCOL_VERSION
 from .device import DeviceCounters, GroundTruth, SimDevice
 from .faults import ByteFaults
 from .plant import PlantParams, Pose
-from .pty_support import _MAX_IDLE as _MAX_IDLE  # re-exported: tests read it here
 from .pty_support import check_link_path, client_attached, idle_timeout, point_link
 from .wiring import Wiring
 
@@ -424,7 +423,7 @@ class SimBase:
                 timeout = idle_timeout(device)
             self._flush_output()
             # A master with no client polls readable (HUP) for ever: not waited on, looked at
-            # by `_watch_client` each pass (at most _MAX_IDLE apart).
+            # by `_watch_client` each pass (at most pty_support._MAX_IDLE apart).
             listen = self._master is not None and (self._client or not self._watching)
             fds = [self._wake_r] + ([self._master] if listen and self._master is not None else [])
             try:
