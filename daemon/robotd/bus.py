@@ -59,6 +59,13 @@ streams that come every tick or so and act only at one (teleop, an experiment's 
 Every other input changes state others see at once (a stop, the e-stop latch and its release,
 a goal or tune and its answer)."""
 
+PUT_WHEN_WATCHED = frozenset({"odom", "wheels", "sim/truth"})
+"""Outputs put only while the matching listener says a subscriber matches: the streams of
+every tick, where it saves an encoding and a put a tick. Zenoh tells a new match after it may
+already have routed that subscriber's session's first command (measured: 163 commands of 300
+sent right after a subscribe arrived before the listener spoke), so the rare outputs (events,
+status) are always put: a refusal or an acceptance answering that command must not be lost."""
+
 WAKE_BACKLOG = 32
 """Samples waiting that wake the loop anyway: a flood is parsed between ticks, as it comes,
 not all inside the next tick before its motor command (a 1 kHz flood is 100 per tick)."""
@@ -352,11 +359,12 @@ class Bus:
     def publish(self, short: str, payload: Mapping[str, Any]) -> None:
         """Publish one JSON payload on an output key; never raises (counted instead).
 
-        Nothing is encoded or put while no subscriber matches the key (Zenoh tracks its
-        publishers' matching subscribers, across routers too, and tells each change to a
-        listener): a key nobody watches costs two dict lookups, not a JSON encoding and a
-        put, per tick. Asking Zenoh instead costs ~60 µs per key at 10 Hz, cold."""
-        if not self._watched.get(short):
+        A stream of every tick (:data:`PUT_WHEN_WATCHED`) is not encoded or put while no
+        subscriber matches it (Zenoh tracks its publishers' matching subscribers, across
+        routers too, and tells each change to a listener): a key nobody watches costs two
+        dict lookups, not a JSON encoding and a put, per tick. Asking Zenoh instead costs ~60
+        µs per key at 10 Hz, cold."""
+        if short in PUT_WHEN_WATCHED and not self._watched.get(short):
             return
         pub = self._publishers.get(short)
         if pub is None:

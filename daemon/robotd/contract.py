@@ -52,7 +52,6 @@ KEYS: tuple[Key, ...] = (
 
 
 ROBOT_NAME_PATTERN = r"^[A-Za-z0-9_-]{1,64}$"
-
 """A robot's name: one key chunk, no Zenoh wildcard or separator (``*``, ``$``, ``/``, ``?``,
 ``#`` would address other robots' keys or none)."""
 

@@ -268,3 +268,48 @@ def test_queries_beyond_the_limit_are_answered_busy_on_zenohs_thread() -> None:
     replies = asyncio.run(main())
     busy = [r for r in replies if r.startswith(b"ERR") and b"daemon busy" in r]
     assert len(busy) == extra and replies.count(b'{"ok": true}') == QUERIES_WAITING_LIMIT
+
+
+def test_an_event_answering_a_new_subscribers_first_command_reaches_it() -> None:
+    """robotctl subscribes to ``events`` and sends its command at once. Zenoh's matching
+    listener tells the bus of that subscriber after the command may already have arrived, so an
+    event put only while the listener had spoken was lost: ``goto`` on a latched robot saw no
+    refusal and said "the daemon did not obey"."""
+    settings = _settings()
+    rounds = 40
+
+    async def main() -> tuple[int, int]:
+        bus: Bus
+
+        def handler(items: list[Inbound]) -> None:
+            for item in items:
+                if item.key == "goal":
+                    bus.publish("events", {"kind": "rejected", "key": "goal"})
+
+        bus = Bus(settings, "ev", asyncio.get_running_loop(), handler)
+        bus.open()
+        bus.declare()
+        client = zenoh.open(client_config(settings.listen[0]))
+        answered = 0
+        try:
+            goal = client.declare_publisher("robot/ev/goal")
+            _until(lambda: goal.matching_status.matching, "the bus's goal subscriber")
+            for _ in range(rounds):
+                got: list[bytes] = []
+                sub = client.declare_subscriber("robot/ev/events",
+                                                lambda s, got=got: got.append(b""))
+                goal.put(b"{}")  # right after the subscribe, as robotctl does
+                deadline = time.monotonic() + 2
+                while not got and time.monotonic() < deadline:
+                    await asyncio.sleep(0.005)
+                answered += bool(got)
+                sub.undeclare()
+                # the next round subscribes anew: wait until the bus has seen this one go
+                await asyncio.wait_for(_wait_for(lambda: not bus._watched["events"]), 20)
+            return answered, bus.stats.publish_errors
+        finally:
+            client.close()
+            bus.close()
+
+    answered, errors = asyncio.run(main())
+    assert (answered, errors) == (rounds, 0)
