@@ -27,7 +27,8 @@ from typing import Any
 
 from robotctl.argtypes import finite, png_path, positive
 from robotctl.cli import EXIT_OK, CommandFailed, UsageError
-from robotctl.cmd_check import _live_geometry, refuse_while_driving
+from robotctl.cmd_check import refuse_while_driving
+from robotctl.live_config import live_geometry
 from robotctl.session import key, open_session, put_json, require_alive
 from robotctl.watch import Watch
 
@@ -273,8 +274,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     after: list[Run] = []
     with open_session(args) as session:
         require_alive(session, args)
-        geometry = _live_geometry(session, args)
-        live = {k: float(geometry.get(k, 1.0)) for k in GEOMETRY_KEYS}
+        live = live_geometry(session, args, GEOMETRY_KEYS)
         with Watch(session, args) as watch:
             if args.measured is not None:
                 errors = _typed_errors(args.measured)

@@ -23,11 +23,13 @@ from typing import Any
 
 from robotctl.argtypes import at_most, positive
 from robotctl.cli import EXIT_FAILED, EXIT_OK, CommandFailed
+from robotctl.live_config import live_geometry
 from robotctl.session import TuneKeepAlive, key, open_session, put_json, require_alive
 from robotctl.watch import Watch
 from robotctl.wiring import (
     ANSWER_HELP,
     SIDES,
+    WIRING_KEYS,
     Diagnosis,
     Seen,
     Spin,
@@ -40,6 +42,11 @@ from robotctl.wiring import parse_answer as _parse_one
 START_TIMEOUT_S = 2.0
 END_GRACE_S = 2.0
 MAX_CHECK_PWM = 127  # the daemon's spin bound: half of pwm_max 255
+
+COUNTS_PER_REV = tuple(f"counts_per_rev_{side}" for side in SIDES)
+"""The live geometry's numbers the spin check needs: its stall threshold scales with them."""
+GEOMETRY_FLAGS = ("invert_left", "invert_right", *WIRING_KEYS)
+"""The live geometry's flags the diagnosis reads: the fix is given against them."""
 
 
 def _answers(text: str) -> list[Seen | None]:
@@ -60,26 +67,6 @@ def _check_pwm(text: str) -> float:
     if value > MAX_CHECK_PWM:
         raise argparse.ArgumentTypeError(f"check PWM must be <= {MAX_CHECK_PWM}: {text!r}")
     return value
-
-
-def _live_geometry(session: Any, args: argparse.Namespace) -> dict[str, Any]:
-    from robotctl.cmd_live import _query_json
-
-    try:
-        reply = _query_json(session, key(args, "config"), timeout=1.0)
-    except ValueError as exc:
-        raise CommandFailed(f"robotd did not give its config: {exc}") from None
-    config = reply.get("config", {}) if isinstance(reply, dict) else {}
-    controller = config.get("controller") if isinstance(config, dict) else None
-    geometry = controller.get("geometry") if isinstance(controller, dict) else None
-    if not isinstance(geometry, dict):
-        raise CommandFailed(f"robotd's config has no controller.geometry: {reply!r}")
-    for side in SIDES:
-        value = geometry.get(f"counts_per_rev_{side}", 374)
-        if not isinstance(value, int | float) or isinstance(value, bool) or not value > 0:
-            raise CommandFailed(f"robotd's controller.geometry.counts_per_rev_{side} is no "
-                                f"positive number: {value!r}")
-    return geometry
 
 
 def _is_spin_event(event: dict[str, Any]) -> bool:
@@ -215,8 +202,8 @@ def cmd_check(args: argparse.Namespace) -> int:
         status = fetch_status(session, args) or {}
         if args.truth and not is_simulated(status):
             raise CommandFailed("--truth needs the simulated base (robotd --sim)")
-        geometry = _live_geometry(session, args)
-        cpr = min(float(geometry.get(f"counts_per_rev_{s}", 374)) for s in SIDES)
+        geometry = live_geometry(session, args, COUNTS_PER_REV, GEOMETRY_FLAGS)
+        cpr = min(geometry[name] for name in COUNTS_PER_REV)
         threshold = max(8.0, 0.02 * cpr)
         with Watch(session, args) as watch:
             refuse_while_driving(watch)

@@ -27,6 +27,7 @@ from typing import Any
 from robotctl.cli import EXIT_FAILED, EXIT_OK
 from robotctl.cmd_live import _number
 from robotctl.confirm import CONFIRM_TIMEOUT_S, Watch
+from robotctl.live_config import controller_section, positive_number
 from robotctl.session import Unreachable, fail, key, open_session, put_json, require_alive
 
 # Escape sequences of the arrow keys (normal and application cursor mode, as tmux sends).
@@ -239,15 +240,12 @@ def within_daemon_limits(state: TeleopState, config: Any) -> TeleopState:
     """Teleop's maxima no higher than the daemon's velocity limits (its ``config`` reply):
     asked beyond them, "s" or "down" had changed nothing the robot did until the asked
     speed came back under the daemon's limit. Kept as they are where the reply has none."""
-    controller = config.get("config", {}).get("controller") if isinstance(config, dict) else None
-    limits = controller.get("limits") if isinstance(controller, dict) else None
+    limits = controller_section(config, "limits")
     out = state
     for axis, name in (("linear", "max_linear"), ("angular", "max_angular")):
-        given = limits.get(axis) if isinstance(limits, dict) else None
-        top = given.get("max_velocity") if isinstance(given, dict) else None
-        if isinstance(top, int | float) and not isinstance(top, bool) and math.isfinite(top) \
-                and top > 0:
-            out = replace(out, **{name: min(getattr(state, name), float(top))})
+        top = positive_number(limits.get(axis) if limits is not None else None, "max_velocity")
+        if top is not None:
+            out = replace(out, **{name: min(getattr(state, name), top)})
     return out
 
 

@@ -13,6 +13,7 @@ import time
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
+from robotctl.live_config import controller_section, positive_number
 from robotctl.session import TuneKeepAlive, Unreachable, key, put_json
 
 if TYPE_CHECKING:
@@ -170,10 +171,7 @@ def _counts_per_rev(session: Any, args: argparse.Namespace) -> float | None:
         reply = _query_json(session, key(args, "config"), timeout=1.0)
     except (Unreachable, ValueError):
         return None
-    config = reply.get("config", reply) if isinstance(reply, dict) else {}
-    geometry = (config.get("controller") or {}).get("geometry") or {}
-    value = geometry.get(f"counts_per_rev_{args.wheel}")
-    return float(value) if isinstance(value, int | float) and value > 0 else None
+    return positive_number(controller_section(reply, "geometry"), f"counts_per_rev_{args.wheel}")
 
 
 def is_simulated(status: dict[str, Any]) -> bool:
