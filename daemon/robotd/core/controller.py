@@ -192,15 +192,7 @@ class Controller(InputSteps):
 
     def _new_odometry(self, pose: Pose) -> Odometry:
         g = self._params.geometry
-        return Odometry(
-            g.radius,
-            g.track,
-            # a wheel radius * f travels as far per count as radius with C / f counts
-            g.counts_per_rev_left / g.radius_factor_left,
-            g.counts_per_rev_right / g.radius_factor_right,
-            g.odometry_method,
-            pose,
-        )
+        return Odometry(g.radius, g.track, *g.odometry_counts_per_rev(), g.odometry_method, pose)
 
     # -- the tick --------------------------------------------------------------------------------
 

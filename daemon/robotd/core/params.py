@@ -78,6 +78,17 @@ class Geometry(BaseModel):
     swap_encoders: bool = False
     odometry_method: Method = "exact"
 
+    def odometry_counts_per_rev(self) -> tuple[float, float]:
+        """(left, right) counts per revolution of a wheel of ``radius``, what the odometry
+        counts with: a wheel of radius * f travels as far per count as one of radius with
+        C / f counts."""
+        return (self.counts_per_rev_left / self.radius_factor_left,
+                self.counts_per_rev_right / self.radius_factor_right)
+
+    def travel_per_count(self) -> float:
+        """m one encoder count moves a wheel, the larger of the two: what the odometry resolves."""
+        return 2 * math.pi * self.radius / min(self.odometry_counts_per_rev())
+
     def wiring(self) -> dict[str, bool]:
         """The wiring keys (``robotctl check`` finds them), by name."""
         return {k: bool(getattr(self, k)) for k in WIRING_KEYS}
@@ -247,8 +258,7 @@ class ControllerParams(BaseModel):
         (a count turns the default robot 3.5 mrad) hunted about the heading at PWM +-25 until
         the progress check aborted the goal."""
         g, polar = self.geometry, self.goal.polar
-        travel = max(2 * math.pi * g.radius * g.radius_factor_left / g.counts_per_rev_left,
-                     2 * math.pi * g.radius * g.radius_factor_right / g.counts_per_rev_right)
+        travel = g.travel_per_count()
         turn = travel / g.track
         if polar.heading_tolerance < turn:
             raise ValueError(
