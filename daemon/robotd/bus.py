@@ -43,8 +43,11 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 QUEUE_LIMIT = 4096
-"""Inbound items waiting for the loop; beyond this, samples are dropped and counted (a stop
-or an e-stop is never dropped: each also raises a flag the loop checks every tick)."""
+"""Inbound items waiting for the loop; beyond this, samples are dropped and counted. A stop
+or an e-stop is never dropped: the newest of each is kept aside and handed over after the
+queue, where it came."""
+
+NEVER_DROPPED = ("stop", "estop")
 
 QUERIES_WAITING_LIMIT = 16
 """Queries (config, status) waiting for the loop at most; more are answered "busy" on Zenoh's
@@ -135,10 +138,9 @@ class Bus:
         self._lock = threading.Lock()
         self._wake_pending = False
         self._queries_waiting = 0  # queries among the queued items (QUERIES_WAITING_LIMIT)
-        self.stop_flag = threading.Event()
-        """Set from the Zenoh thread on any ``stop`` sample; the loop clears it."""
-        self.estop_flag = threading.Event()
-        """Set from the Zenoh thread on any ``estop`` sample; the loop clears it."""
+        self._kept_past_full: dict[str, Inbound] = {}
+        """The newest stop and e-stop that came while the queue was full (under the lock)."""
+        self._inputs = frozenset(INPUTS)
         self.stats = BusStats()
         self._session: zenoh.Session | None = None
         self._publishers: dict[str, zenoh.Publisher] = {}
@@ -197,10 +199,12 @@ class Bus:
         session = self._session
         assert session is not None
         try:
-            for short in INPUTS:
-                self._entities.append(
-                    session.declare_subscriber(self.key(short), self._sample_callback(short))
-                )
+            # One subscriber for every input: Zenoh calls each subscriber's callback on its
+            # own thread, so samples one client put in order on two keys (a release, then an
+            # e-stop) reached the queue in either order (259 of 1000 pairs inverted; one
+            # subscriber, 0). Remote only: our own outputs under the prefix are not inputs.
+            self._entities.append(session.declare_subscriber(
+                self.key("**"), self._sample_callback, allowed_origin=zenoh.Locality.REMOTE))
             for short in QUERYABLES:
                 self._entities.append(
                     session.declare_queryable(
@@ -208,7 +212,10 @@ class Bus:
                     )
                 )
             for short in OUTPUTS:
-                pub = session.declare_publisher(self.key(short), encoding=JSON)
+                # Remote only, as the inputs' subscriber: that one, under the same prefix,
+                # would otherwise count as a match of every output.
+                pub = session.declare_publisher(self.key(short), encoding=JSON,
+                                                allowed_destination=zenoh.Locality.REMOTE)
                 self._publishers[short] = pub
                 self._entities.append(
                     pub.declare_matching_listener(self._matching_callback(short))
@@ -259,15 +266,10 @@ class Bus:
 
     # ------------------------------------------------------------ inbound (Zenoh threads)
 
-    def _sample_callback(self, short: str) -> Callable[[zenoh.Sample], None]:
-        def callback(sample: zenoh.Sample) -> None:
-            if short == "stop":
-                self.stop_flag.set()
-            elif short == "estop":
-                self.estop_flag.set()
+    def _sample_callback(self, sample: zenoh.Sample) -> None:
+        short = str(sample.key_expr)[len(self.prefix):]
+        if short in self._inputs:  # not another daemon's outputs, nor a put on a wildcard
             self._enqueue(short, sample.payload, None)
-
-        return callback
 
     def _instance_callback(self, sample: zenoh.Sample) -> None:
         zid = str(sample.key_expr).rsplit("/", 1)[-1]
@@ -314,6 +316,9 @@ class Bus:
         item = Inbound(short, payload, size, time.monotonic(), query)
         with self._lock:
             if len(self._queue) >= QUEUE_LIMIT:
+                if short in NEVER_DROPPED and query is None:
+                    self._kept_past_full[short] = item
+                    return  # a wake-up is pending: the queue is full
                 self.stats.dropped_queue_full += 1
                 if query is not None:
                     self.reply_err(query, {"error": "daemon overloaded, query dropped"})
@@ -349,6 +354,9 @@ class Bus:
             items = list(self._queue)
             self._queue.clear()
             self._queries_waiting = 0
+            if self._kept_past_full:  # after the queue: they came after all of it
+                items += sorted(self._kept_past_full.values(), key=lambda it: it.received)
+                self._kept_past_full.clear()
         for item in items:
             self.stats.received[item.key] = self.stats.received.get(item.key, 0) + 1
         if items:

@@ -48,24 +48,16 @@ class ZenohFrontEnd:
                     self.bus.reply_err(item.query, {"error": "internal error"})
 
     def before_tick(self) -> None:
-        """The samples that waited for this tick (:meth:`robotd.bus.Bus.drain`), then the
-        stops and e-stops that raced past a full queue: all act at this tick."""
+        """The samples that waited for this tick (:meth:`robotd.bus.Bus.drain`): they act at
+        this tick."""
         self.bus.drain()
-        if self.bus.estop_flag.is_set():
-            self.bus.estop_flag.clear()
-            self.port.estop(SOURCE, "e-stop received while the input queue was full")
-        if self.bus.stop_flag.is_set():
-            self.bus.stop_flag.clear()
-            self.port.stop(SOURCE)
 
     def _handle(self, item: Inbound) -> None:
         key, port = item.key, self.port
         if key == "stop":
-            self.bus.stop_flag.clear()
             port.stop(SOURCE, item.size)  # any payload: a stop is never refused
             return
         if key == "estop":
-            self.bus.estop_flag.clear()
             port.estop(SOURCE, _reason(item.payload), at=item.received)  # any payload
             return
         if key == "tune/alive":

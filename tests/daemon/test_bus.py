@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import threading
 import time
 from collections.abc import Callable
 
@@ -40,11 +41,13 @@ def test_zenoh_config_file_is_the_base(tmp_path) -> None:  # type: ignore[no-unt
     assert json.loads(cfg.get_json("mode")) == "client"  # not given here: the file's
 
 
-def _until(pred: Callable[[], object], what: str, timeout: float = 20.0) -> None:
+def _until(pred: Callable[[], object], what: str | Callable[[], str],
+           timeout: float = 20.0) -> None:
     """Block (the event loop too, on purpose) until ``pred()`` holds."""
     deadline = time.monotonic() + timeout
     while not pred():
-        assert time.monotonic() < deadline, f"not within {timeout} s: {what}"
+        assert time.monotonic() < deadline, \
+            f"not within {timeout} s: {what if isinstance(what, str) else what()}"
         time.sleep(0.005)
 
 
@@ -86,7 +89,6 @@ def test_burst_is_one_wakeup_and_queries_are_answered_on_the_loop() -> None:
             pubs["goal"].put(b"x" * (MAX_PAYLOAD_BYTES + 1))
             # Still blocked: wait for all 52 to be queued (the hand-off's own deque).
             _until(lambda: len(bus._queue) == 52, "52 samples queued")
-            assert bus.stop_flag.is_set()  # raised on the Zenoh thread already
             assert batches == []
             await asyncio.wait_for(drained.wait(), 20)
             answers: list[tuple[bool, bytes]] = []
@@ -166,16 +168,18 @@ async def _wait_for(pred: Callable[[], object]) -> None:
 
 def test_publish_never_raises_after_close() -> None:
     async def main() -> None:
-        bus = Bus(_settings(), "unit2", asyncio.get_running_loop(), lambda items: None)
+        settings = _settings()
+        bus = Bus(settings, "unit2", asyncio.get_running_loop(), lambda items: None)
         bus.open()
+        client = zenoh.open(client_config(settings.listen[0]))
         try:
             bus.declare()  # the master: subscribers, queryables, publishers
-            # Nobody subscribes yet: the payload is not even encoded (no error for the NaN).
+            # Nobody subscribes yet (the bus's own subscriber of its inputs is no match):
+            # the payload is not even encoded (no error for the NaN).
             bus.publish("odom", {"x": float("nan")})
             assert bus.stats.publish_errors == 0
-            assert bus._session is not None
             got: list[bytes] = []
-            sub = bus._session.declare_subscriber(bus.key("odom"), lambda s: got.append(
+            sub = client.declare_subscriber(bus.key("odom"), lambda s: got.append(
                 s.payload.to_bytes()))
             # Zenoh's matching listener tells the bus, on its own thread.
             _until(lambda: bus._watched["odom"], "the bus to see its odom subscriber")
@@ -190,6 +194,7 @@ def test_publish_never_raises_after_close() -> None:
             bus.publish("odom", {"x": float("nan")})  # unwatched again: not encoded
             assert bus.stats.publish_errors == 1
         finally:  # a failed assertion must not leave the session (and its threads) open
+            client.close()
             bus.close()
         bus.close()  # idempotent
         bus.publish("odom", {"x": 1.0})
@@ -313,3 +318,94 @@ def test_an_event_answering_a_new_subscribers_first_command_reaches_it() -> None
 
     answered, errors = asyncio.run(main())
     assert (answered, errors) == (rounds, 0)
+
+
+def test_one_clients_samples_on_two_keys_keep_their_order() -> None:
+    """Each subscriber's callback ran on its own thread, so a release then an e-stop put by
+    one client reached the queue in either order: handled e-stop first (a no-op while latched),
+    the release then left the robot released (17 of 100 on a real daemon)."""
+    settings = _settings()
+    pairs = 300
+
+    async def main() -> list[str]:
+        got: list[str] = []
+        bus = Bus(settings, "ord", asyncio.get_running_loop(),
+                  lambda items: got.extend(f"{it.key}:{it.payload!r}" for it in items))
+        bus.open()
+        bus.declare()
+        client = zenoh.open(client_config(settings.listen[0]))
+        stop_busy = threading.Event()
+
+        def busy() -> None:  # holds the GIL in bursts, as the loop's ticks do
+            while not stop_busy.is_set():
+                deadline = time.perf_counter() + 0.002
+                while time.perf_counter() < deadline:
+                    pass
+                time.sleep(0.0005)
+
+        spinner = threading.Thread(target=busy)
+        spinner.start()
+        try:
+            pubs = {k: client.declare_publisher(f"robot/ord/{k}",
+                                                congestion_control=zenoh.CongestionControl.BLOCK)
+                    for k in ("release", "estop")}
+            _until(lambda: all(p.matching_status.matching for p in pubs.values()),
+                   "the bus's subscriber")
+            for i in range(pairs):
+                pubs["release"].put(str(i))
+                pubs["estop"].put(str(i))
+            await asyncio.wait_for(_wait_for(lambda: len(got) == 2 * pairs), 30)
+            return got
+        finally:
+            stop_busy.set()
+            spinner.join()
+            client.close()
+            bus.close()
+
+    got = asyncio.run(main())
+    expected = [f"{k}:{str(i).encode()!r}" for i in range(pairs) for k in ("release", "estop")]
+    assert got == expected
+
+
+def test_a_stop_and_an_estop_past_a_full_queue_come_last_with_their_payload() -> None:
+    """An e-stop past a full queue raised a flag that the handling of an earlier e-stop in the
+    same backlog cleared: e-stop, release, 4096 cmd_vel, e-stop ended released."""
+    from robotd.bus import QUEUE_LIMIT
+
+    settings = _settings()
+
+    async def main() -> tuple[list[Inbound], int]:
+        batches: list[list[Inbound]] = []
+        bus = Bus(settings, "full", asyncio.get_running_loop(), batches.append)
+        bus.open()
+        bus.declare()
+        client = zenoh.open(client_config(settings.listen[0]))
+        try:
+            pubs = {k: client.declare_publisher(f"robot/full/{k}",  # BLOCK: none lost on the way
+                                                congestion_control=zenoh.CongestionControl.BLOCK)
+                    for k in ("estop", "release", "cmd_vel", "stop")}
+            _until(lambda: all(p.matching_status.matching for p in pubs.values()),
+                   "the bus's subscriber")
+            # The loop is blocked (sync code) all along: nothing drains.
+            pubs["estop"].put("A")
+            pubs["release"].put("R")
+            for _ in range(QUEUE_LIMIT):
+                pubs["cmd_vel"].put("{}")
+            pubs["stop"].put("S")
+            pubs["estop"].put("B")
+            pubs["cmd_vel"].put("{}")  # dropped, as any other input past a full queue
+            _until(lambda: bus.stats.dropped_queue_full == 2 + 1
+                   and len(bus._kept_past_full) == 2,
+                   lambda: f"the queue full, stop and e-stop kept: {bus.stats}, {len(bus._queue)},"
+                   f" {list(bus._kept_past_full)}")
+            bus.drain()
+            return [it for batch in batches for it in batch], bus.stats.dropped_queue_full
+        finally:
+            client.close()
+            bus.close()
+
+    items, dropped = asyncio.run(main())
+    assert [(it.key, it.payload) for it in items[:2]] == [("estop", b"A"), ("release", b"R")]
+    assert len(items) == QUEUE_LIMIT + 2
+    assert [(it.key, it.payload) for it in items[-2:]] == [("stop", b"S"), ("estop", b"B")]
+    assert dropped == 2 + 1  # the cmd_vel beyond the limit (A and R took two places)

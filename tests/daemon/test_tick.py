@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import asyncio
 import json
-import threading
 import time
 from typing import Any
 
@@ -50,8 +49,6 @@ class FakeLink:
 
 class FakeBus:
     def __init__(self) -> None:
-        self.stop_flag = threading.Event()
-        self.estop_flag = threading.Event()
         self.published: list[tuple[str, dict[str, Any]]] = []
         self.replies: list[dict[str, Any]] = []
         self.stats = BusStats()
@@ -125,23 +122,6 @@ def test_a_cmd_vel_that_waited_for_the_tick_lives_from_its_arrival() -> None:
     later = Inbound("cmd_vel", b'{"linear":0.3,"angular":0}', 26, time.monotonic() + 60, None)
     d.zenoh.on_inbound([later])  # a stamp from the future is taken as now, never later
     assert d.inbox.take(0.7).commands[-1].t <= time.monotonic()
-
-
-def test_stop_flag_from_the_zenoh_thread_is_a_stop_even_without_the_sample() -> None:
-    d, _, bus = _daemon()
-    d.commands.cmd_vel("zenoh", 0.3, 0.0)
-    bus.stop_flag.set()  # the sample itself was dropped (queue full)
-    d.tick(0.1)
-    assert _modes(bus)[-1] == "stop"
-    assert not bus.stop_flag.is_set()
-
-
-def test_estop_flag_latches_even_without_the_sample() -> None:
-    d, _, bus = _daemon()
-    bus.estop_flag.set()
-    d.tick(0.1)
-    assert d.inbox.estop_state.latched
-    assert _events(bus, "estop")
 
 
 def test_a_flood_is_bounded_per_tick_and_stop_still_wins() -> None:
