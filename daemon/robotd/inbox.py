@@ -123,6 +123,7 @@ class Inbox:
         self._pending: list[tuple[str, Command]] = []
         self._motion: dict[str, int] = {}  # motion commands pending, by source
         self._notices: list[Notice] = []
+        self._repeats: dict[Notice, int] = {}  # no-op notices of this tick, by times sent
         self._stop_pending = False
         self._stop_queued = False
         self._last_cmd_vel: dict[str, float] = {}
@@ -197,17 +198,25 @@ class Inbox:
             text += f" ({dropped} pending commands discarded)"
         self._notices.append(Notice("estop", text, source))
 
+    def _notice_once(self, notice: Notice) -> None:
+        """A no-op's notice once a tick, with how many times it came: a flood of 3000 releases
+        while not latched had been 3000 events inside one tick, before its motor command
+        (0.8 s without a tick: the link went down)."""
+        times = self._repeats.get(notice, 0)
+        self._repeats[notice] = times + 1
+        if not times:
+            self._notices.append(notice)
+
     def release(self, source: str, reason: str | None, now: float) -> None:
         """Unlatch at ``now`` (host monotonic s, the clock of the commands' ``t``)."""
         if not self._estop.latched:
-            self._notices.append(Notice("release", f"release from {source}: not latched",
-                                        source))
+            self._notice_once(Notice("release", f"release from {source}: not latched", source))
             return
         was = self._estop
         if now < self._latched_at:
             # Sent before the latch, handled after it (a bus release queued while a web page's
             # E-STOP acted at once): it had undone an e-stop pressed after it.
-            self._notices.append(Notice(
+            self._notice_once(Notice(
                 "release", f"release from {source} refused: sent before the e-stop latched by "
                 f"{was.source}, which holds", source))
             return
@@ -229,10 +238,13 @@ class Inbox:
             stops = [c for c in commands if isinstance(c, Stop)] or [Stop(t=now)]
             commands = [*motion, *stops]
             self._stopped_at = max(self._stopped_at, *(c.t for c in stops))
-        batch = Batch(tuple(commands), tuple(self._notices))
+        notices = tuple(n._replace(text=f"{n.text} ({times} times)")
+                        if (times := self._repeats.get(n, 1)) > 1 else n for n in self._notices)
+        batch = Batch(tuple(commands), notices)
         self._pending = []
         self._motion.clear()
         self._notices = []
+        self._repeats.clear()
         self._stop_pending = False
         self._stop_queued = False
         self._forget_expired(now)

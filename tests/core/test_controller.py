@@ -656,3 +656,42 @@ def test_a_speed_no_wheel_reaches_is_a_glitch_not_a_reason_to_drive() -> None:
     faults = [e.detail for o in outs for e in o.events if e.kind == "fault"]
     assert len(faults) == 1 and "no measurement" in faults[0], faults
     assert abs(outs[-1].x) < 1e-9  # the glitch's 1000 counts are not travel either
+
+
+def test_a_count_spike_beyond_what_the_limits_command_is_a_glitch() -> None:
+    """One sample 3000 counts high read 484 rad/s, under the old 1000 rad/s bound, on wheels
+    the default limits drive at 25 rad/s at most: PWM -255, then +255 for a second, and the
+    robot swung 50 degrees while told to drive straight."""
+    params = ControllerParams()
+    assert 70 < params.glitch_wheel_speed < 80  # 3 x (0.5 + 4 x 0.08) / 0.033
+
+    def drive(spike_at: int | None) -> tuple[list[int], list[str], float]:
+        ctl = Controller(params)
+        pwms, faults = [], []
+        for i in range(40):
+            counts = 30 * i  # 5 rad/s, what 0.166 m/s asks of the wheels
+            spike = 3000 if i == spike_at else 0
+            out = ctl.tick(TickInput(0.1 * (i + 1), Telemetry(i * 100_000, counts + spike, counts),
+                                     True, (CmdVel(0.166, 0.0, 0.1 * (i + 1)),)))
+            pwms.append(out.pwm_left)
+            faults += [e.detail for e in out.events if e.kind == "fault"]
+        return pwms, faults, out.theta
+
+    calm, none, _ = drive(None)
+    pwms, faults, theta = drive(20)
+    assert none == [] and len(faults) == 1 and "beyond 74.5" in faults[0], faults
+    assert pwms[20] == 0  # held on the glitch, re-anchored on it
+    assert max(map(abs, pwms)) <= max(map(abs, calm)) < 200, (pwms, calm)
+    assert abs(theta) < 1e-9  # the 3000 counts are no travel either
+
+
+def test_a_pushed_robot_and_an_experiment_are_no_glitch() -> None:
+    """Tight limits would make a robot pushed at 1.5 m/s a glitch: a wheel at 2 m/s is the
+    floor. An experiment (a tune, the wiring check) keeps the physical bound."""
+    tight = ControllerParams.model_validate(
+        {"limits": {"linear": {"max_velocity": 0.1}, "angular": {"max_velocity": 0.5}}})
+    assert tight.glitch_wheel_speed == pytest.approx(2.0 / 0.033)
+    unlimited = ControllerParams(limits=BodyLimiter())
+    assert unlimited.glitch_wheel_speed == 1000.0
+    capped = ControllerParams(max_wheel_speed=10.0)
+    assert capped.glitch_wheel_speed == pytest.approx(2.0 / 0.033)  # max(30, 60.6)

@@ -105,6 +105,25 @@ def test_release_when_not_latched_is_announced_and_harmless() -> None:
     assert "not latched" in inbox.take(0.0).notices[0].text
 
 
+def test_a_flood_of_no_op_releases_is_one_notice_a_tick_per_source() -> None:
+    """3000 releases while not latched were 3000 events inside one tick, before its motor
+    command: the loop went 0.8 s without a tick."""
+    inbox = Inbox()
+    for i in range(3000):
+        inbox.release("zenoh", None, now=i * 1e-5)
+    inbox.release("web", None, now=0.05)
+    assert [n.text for n in inbox.take(0.1).notices] == [
+        "release from zenoh: not latched (3000 times)", "release from web: not latched"]
+    inbox.estop("web", None, now=1.0, stamp=0.0)
+    inbox.take(1.0)
+    for _ in range(5):  # sent before the latch, handled after it
+        inbox.release("zenoh", None, now=0.5)
+    notices = inbox.take(1.1).notices
+    assert len(notices) == 1 and notices[0].text.endswith("which holds (5 times)")
+    assert inbox.estop_state.latched
+    assert inbox.take(1.2).notices == ()  # counted afresh each tick
+
+
 def test_a_higher_priority_stream_holds_control_until_its_deadman_expires() -> None:
     inbox = Inbox(InboxParams(priorities={"web": 20, "zenoh": 10}, timeouts={"web": 0.5}))
     assert inbox.submit("web", CmdVel(0.1, 0.0, t=1.0)).accepted

@@ -168,7 +168,8 @@ class InputSteps:
         s.counts = (left, right)
         s.measured = (upd.w_left, upd.w_right)
         s.last_telemetry_now = inp.now
-        if max(abs(upd.w_left), abs(upd.w_right)) > MAX_WHEEL_SPEED:
+        bound = MAX_WHEEL_SPEED if s.tune is not None else self._params.glitch_wheel_speed
+        if max(abs(upd.w_left), abs(upd.w_right)) > bound:
             # No wheel turns so fast: a count jump, or samples microseconds apart. As a speed
             # it seeded the limiter and the PIDs' reference model on a resume, and an idle
             # robot drove at full PWM for five ticks. Re-anchored as after a reboot instead:
@@ -176,8 +177,8 @@ class InputSteps:
             self._odometry.reset(before)
             s.measured = (0.0, 0.0)
             events.append(Event("fault", f"wheel speeds {upd.w_left:.3g}, {upd.w_right:.3g} "
-                                "rad/s are no measurement (an encoder glitch?): odometry "
-                                "re-anchored, pose kept, wheels held"))
+                                f"rad/s (beyond {bound:.3g}) are no measurement (an encoder "
+                                "glitch?): odometry re-anchored, pose kept, wheels held"))
         return known
 
     def _link_state(self, inp: TickInput, events: list[Event]) -> bool:

@@ -13,6 +13,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Mapping
+from functools import cached_property
 from typing import Any, Literal, Self
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
@@ -34,8 +35,12 @@ MAX_PWM = 255
 larger pwm_max would let the PID wind up behind a clamp it does not know of, with /wheels
 showing PWM the motor never got."""
 MAX_WHEEL_SPEED = 1000.0
-"""rad/s: bound of ``max_wheel_speed`` (~10,000 rpm), and of a measured wheel speed: beyond it
-a sample is a glitch, not a speed."""
+"""rad/s: bound of ``max_wheel_speed`` (~10,000 rpm), and of a measured wheel speed during an
+experiment (a tune or the wiring check, whose targets and PWM the limits do not bound)."""
+GLITCH_MARGIN = 3.0
+"""A measured wheel speed beyond this many times the fastest the limits command is a glitch."""
+PUSHED_SPEED = 2.0
+"""m/s: a robot pushed by hand or rolling downhill; a wheel measured this fast is no glitch."""
 MAX_GOAL_COORDINATE = 1e6
 """m: bound of a goal's x and y in the core (the bus takes goals within 1000 m of the pose)."""
 
@@ -109,6 +114,10 @@ class Geometry(BaseModel):
         if self.invert_right != self.invert_motor_right:
             right = -right
         return (right, left) if self.swap_motors else (left, right)
+
+
+def _largest(low: float | None, high: float | None) -> float | None:
+    return None if low is None or high is None else max(abs(low), abs(high))
 
 
 def _int32(x: int) -> int:
@@ -284,6 +293,26 @@ class ControllerParams(BaseModel):
                 raise ValueError(f"{name}.output_max ({hi:g}) must be > -pwm_max "
                                  f"({-self.pwm_max})")
         return self
+
+    @cached_property
+    def glitch_wheel_speed(self) -> float:
+        """rad/s: a measured wheel speed beyond this is no measurement (a count jump, samples
+        microseconds apart) outside an experiment: GLITCH_MARGIN times the fastest wheel speed
+        the limits command, or a wheel at PUSHED_SPEED if faster, and MAX_WHEEL_SPEED at
+        most. A count 3000 too high read as 484 rad/s on 21 rad/s wheels, and swung the
+        robot 50 degrees at full PWM."""
+        g = self.geometry
+        fastest = self.max_wheel_speed
+        if fastest is None:
+            linear, angular = self.limits.linear.resolved, self.limits.angular.resolved
+            v = _largest(linear.min_velocity, linear.max_velocity)
+            w = _largest(angular.min_velocity, angular.max_velocity)
+            if v is None or w is None:  # no limit on an axis: any speed can be commanded
+                return MAX_WHEEL_SPEED
+            fastest = (v + w * g.track / 2) / (g.radius * min(g.radius_factor_left,
+                                                              g.radius_factor_right))
+        pushed = PUSHED_SPEED / g.radius
+        return min(MAX_WHEEL_SPEED, max(GLITCH_MARGIN * fastest, pushed))
 
     def wheel_pid(self, side: Literal["left", "right"]) -> PidParams:
         """That wheel's PID with output limits defaulted to, and kept within, +-pwm_max."""
