@@ -167,6 +167,11 @@ def test_buttons_and_map_goals(browser: Any, console: Served) -> None:
     wait_for(lambda: field(page, "estop").inner_text() == "released")
     x, y = map_point(page, 0.4, -0.3)
     page.touchscreen.tap(x, y)
+    go = page.get_by_role("button", name="Go", exact=True)
+    go.wait_for()  # proposed, not sent: a goal has no deadman
+    page.evaluate("new Promise(r => setTimeout(r, 200))")
+    assert not any(c[0] == "goal" for c in port.calls)
+    go.tap()
     goal = wait_for(lambda: next((c for c in port.calls if c[0] == "goal"), None))
     ppm = float(page.get_by_label("map", exact=True).get_attribute("data-ppm"))
     assert goal[2] == pytest.approx(0.4, abs=2 / ppm) and goal[3] == pytest.approx(-0.3,
@@ -177,9 +182,37 @@ def test_buttons_and_map_goals(browser: Any, console: Served) -> None:
     finger.down(*map_point(page, 0.0, 0.5))
     finger.move(*map_point(page, 0.0, 0.8))  # drag towards +y: heading pi/2
     finger.up()
+    # Clicked: Chromium takes a tap within a few ms of a CDP touch drag for no click (after a
+    # human's pause, 0.5 s, it does).
+    go.click()
     goal = wait_for(lambda: next((c for c in port.calls[n:] if c[0] == "goal"), None))
     assert goal[2] == pytest.approx(0.0, abs=2 / ppm) and goal[4] == pytest.approx(1.5708,
                                                                                   abs=0.05)
+    page.context.close()
+
+
+def test_a_swipe_on_the_map_sends_no_goal(browser: Any, console: Served) -> None:
+    """The page is taller than a phone's screen: a swipe up on the map to scroll sent the
+    robot to where the finger landed, with the swipe's direction as its heading."""
+    page = open_page(browser, console, PHONE)
+    connected(page)
+    port = console.port
+    finger = Touch(page)
+    finger.down(*map_point(page, 0.0, -0.4))
+    finger.move(*map_point(page, 0.0, 0.2))
+    finger.up()
+    bar = page.locator("#goalbar")
+    bar.wait_for()
+    assert "go to (" in bar.inner_text()
+    page.get_by_role("button", name="cancel the goal", exact=True).click()  # as Go above
+    bar.wait_for(state="hidden")
+    page.evaluate("new Promise(r => setTimeout(r, 300))")
+    assert not any(c[0] == "goal" for c in port.calls)
+    finger.down(*map_point(page, 0.3, 0.0))  # proposed, then the page hides: nothing to Go
+    finger.up()
+    bar.wait_for()
+    page.evaluate(HIDE)
+    bar.wait_for(state="hidden")
     page.context.close()
 
 
@@ -381,18 +414,21 @@ def test_a_hidden_page_stops_only_what_it_set_going(browser: Any, console: Serve
     page.evaluate("new Promise(r => setTimeout(r, 300))")
     assert since(port, 0) == []
     page.touchscreen.tap(*map_point(page, 0.5, 0.0))
+    page.get_by_role("button", name="Go", exact=True).tap()
     wait_for(lambda: any(c[0] == "goal" for c in port.calls))
     page.evaluate(HIDE)
     wait_for(lambda: port.calls[-1] == ("stop", "web"))
     # Its goal again, then robotctl's: hidden now, the page's stop would end robotctl's goal.
     page.evaluate(SHOW)
     page.touchscreen.tap(*map_point(page, 0.5, 0.0))
+    page.get_by_role("button", name="Go", exact=True).tap()
     wait_for(lambda: port.calls[-1][0] == "goal")
     port.goal("bus", 3.0, 0.0, None)
     n = len(port.calls)
     page.evaluate(HIDE)
     page.evaluate(SHOW)
     page.touchscreen.tap(*map_point(page, 0.5, 0.0))  # after the stop on the same socket
+    page.get_by_role("button", name="Go", exact=True).tap()
     wait_for(lambda: any(c[:2] == ("goal", "web") for c in port.calls[n:]))
     assert ("stop", "web") not in port.calls[n:]
     page.context.close()

@@ -225,6 +225,7 @@ def test_a_tap_on_the_map_reaches_that_goal(browser: Any, robot: Robot,
     box = page.get_by_label("map", exact=True).bounding_box()
     assert box["x"] < x < box["x"] + box["width"] and box["y"] < y < box["y"] + box["height"]
     page.touchscreen.tap(x, y)
+    page.get_by_role("button", name="Go", exact=True).tap()
     ppm = float(page.get_by_label("map", exact=True).get_attribute("data-ppm"))
     sent = wait_for(lambda: robot.odom()["goal"], 10)
     assert math.hypot(sent["x"] - goal[0], sent["y"] - goal[1]) < 2 / ppm

@@ -133,7 +133,14 @@ function main() {
   const conn = new Connection(onMessage, onUp, onDown);
   const driver = new Driver((m) => send(m));
   const joystick = new Joystick($("joystick"), $("knob"), (d) => driver.set("joystick", d));
-  const map = new MapView($("map"), (goal) => send({ type: "goal", ...goal }));
+  const map = new MapView($("map"), (goal) => sendOrSay({ type: "goal", ...goal }), (goal) => {
+    $("goalbar").hidden = goal === null;
+    $("map-hint").hidden = goal !== null;
+    if (goal !== null) {
+      const heading = goal.theta === null ? "" : `, ${Math.round(goal.theta * 180 / Math.PI)}°`;
+      $("goal-text").textContent = `go to (${goal.x.toFixed(2)}, ${goal.y.toFixed(2)}) m${heading}?`;
+    }
+  });
   const plot = new WheelPlot($("plot"));
   const keys = new Set();
   // After a stop of the page's own (released, hidden, disconnected, latched) a gamepad stick
@@ -244,6 +251,8 @@ function main() {
   $("estop").addEventListener("pointerdown", estop);   // on touch, before the finger lifts
   $("estop").addEventListener("click", estop);         // and from the keyboard
   $("release").addEventListener("click", () => sendOrSay({ type: "release" }));
+  $("goal-go").addEventListener("click", () => map.confirm());
+  $("goal-cancel").addEventListener("click", () => map.cancel());
   $("zoom-in").addEventListener("click", () => map.zoom(1.25));
   $("zoom-out").addEventListener("click", () => map.zoom(0.8));
   $("recenter").addEventListener("click", () => map.recenter());

@@ -1,6 +1,8 @@
 // The map: odometry frame (x right, y up on screen), the pose trail, the robot drawn to its
-// size (track, wheel radius), the goal. Tap or click sends a goal; dragging from that point
-// gives its heading. The view follows the robot when it nears an edge.
+// size (track, wheel radius), the goal. Tap or click proposes a goal, dragging from that point
+// gives its heading; the goal is sent only once confirmed (Go): a swipe meant to scroll the
+// page had sent the robot to where the finger landed, and a goal has no deadman.
+// The view follows the robot when it nears an edge.
 // data-cx, data-cy (m) and data-ppm (CSS pixels per metre) on the canvas tell the view.
 
 const TRAIL_MAX = 4000;
@@ -8,15 +10,17 @@ const TRAIL_STEP = 0.01;     // m between stored trail points
 const DRAG_MIN_PX = 14;      // shorter drags are taps (free heading)
 
 export class MapView {
-  constructor(canvas, onGoal) {
+  constructor(canvas, onGoal, onProposed) {
     this.canvas = canvas;
     this.onGoal = onGoal;
+    this.onProposed = onProposed;  // the goal awaiting Go, or null
     this.view = { cx: 0, cy: 0, ppm: 0 };
     this.pose = null;
     this.goal = null;
     this.trail = [];
     this.geometry = { track: 0.16, radius: 0.033 };
     this.press = null;       // {pointer, x, y (world), px, py, theta}
+    this.proposed = null;    // {x, y, theta}: drawn, not sent until confirm()
     this.dirty = true;
     canvas.addEventListener("pointerdown", (e) => this.down(e));
     canvas.addEventListener("pointermove", (e) => this.drag(e));
@@ -33,7 +37,25 @@ export class MapView {
   redraw() { this.dirty = true; }
 
   // Also called from outside: page hidden, socket dropped, e-stop latched.
-  cancel() { if (this.press) { this.press = null; this.redraw(); } }
+  cancel() {
+    if (this.press) { this.press = null; this.redraw(); }
+    this.propose(null);
+  }
+
+  propose(goal) {
+    if (goal === null && this.proposed === null) return;
+    this.proposed = goal;
+    this.onProposed(goal);
+    this.redraw();
+  }
+
+  // Go: the proposed goal is sent.
+  confirm() {
+    const goal = this.proposed;
+    if (goal === null) return;
+    this.propose(null);
+    this.onGoal(goal);
+  }
 
   zoom(factor) { this.view.ppm = Math.min(2000, Math.max(20, this.view.ppm * factor)); this.redraw(); }
 
@@ -87,8 +109,7 @@ export class MapView {
     if (!p || e.pointerId !== p.pointer) return;
     this.drag(e);
     this.press = null;
-    this.onGoal({ x: p.x, y: p.y, theta: p.theta });
-    this.redraw();
+    this.propose({ x: p.x, y: p.y, theta: p.theta });
   }
 
   draw() {
@@ -126,7 +147,8 @@ export class MapView {
       g.globalAlpha = 1;
     }
     if (this.goal) this.marker(g, this.goal.x, this.goal.y, this.goal.theta, px, color("--ok"));
-    if (this.press) this.marker(g, this.press.x, this.press.y, this.press.theta, px, color("--warn"));
+    const pending = this.press || this.proposed;
+    if (pending) this.marker(g, pending.x, pending.y, pending.theta, px, color("--warn"));
     if (this.pose) this.robot(g, this.pose, px, color("--fg"), color("--accent"));
     g.restore();
   }
