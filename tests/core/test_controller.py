@@ -695,3 +695,25 @@ def test_a_pushed_robot_and_an_experiment_are_no_glitch() -> None:
     assert unlimited.glitch_wheel_speed == 1000.0
     capped = ControllerParams(max_wheel_speed=10.0)
     assert capped.glitch_wheel_speed == pytest.approx(2.0 / 0.033)  # max(30, 60.6)
+
+
+def test_a_wheel_wired_backwards_is_not_held_at_full_pwm_once_the_command_ends() -> None:
+    """An encoder with A and B swapped: the speed loop's feedback has the wrong sign. After a
+    cmd_vel ended, the loop holding 0 rad/s in idle drove that wheel at PWM 255 for ever."""
+    ctl = Controller(ControllerParams())
+    speed = [0.0, 0.0]  # rad/s, each wheel: a first-order motor, 0.082 rad/s per PWM, 70 ms
+    counts = [0.0, 0.0]
+    pwms = []
+    for i in range(60):
+        now = 0.1 * (i + 1)
+        for k in range(2):
+            counts[k] += speed[k] * 0.1 * 374 / (2 * math.pi)
+        commands = (CmdVel(0.1, 0.0, now),) if now <= 2.0 else ()
+        out = ctl.tick(TickInput(now, Telemetry(i * 100_000, -round(counts[0]), round(counts[1])),
+                                 True, commands))
+        pwms.append((out.mode, out.pwm_left))
+        for k, pwm in enumerate((out.pwm_left, out.pwm_right)):
+            speed[k] += (0.082 * pwm - speed[k]) * min(1.0, 0.1 / 0.07)
+    assert max(abs(p) for _, p in pwms[:20]) == 255  # the runaway, while commanded
+    rest = [p for mode, p in pwms[30:]]
+    assert {mode for mode, _ in pwms[30:]} == {"idle"} and rest == [0] * len(rest), pwms

@@ -27,7 +27,9 @@ One tick, in order (the course's "second approach" plus arbitration and safety):
 5. that (v, w) limited (ROS-2 ``SpeedLimiter`` rules), inverse kinematics to the wheel
    targets w_L^d, w_R^d (:mod:`robotd.core.drive`);
 6. one PID per wheel -> PWM, an int in [-pwm_max, pwm_max]; PWM exactly 0 for a wheel whose
-   target is 0 and which stands still (no integrator creep at rest). In ``tuning`` the
+   target is 0 and which stands still (no integrator creep at rest), and for both wheels in
+   ``idle`` or ``velocity`` once the limited command is 0 (no speed loop holding 0 rad/s: wired
+   backwards, it ran away). In ``tuning`` the
    experiment gives its wheel's PWM. A PID step that would overflow gives that wheel PWM 0,
    resets its PID and a ``fault`` event, never an exception out of the tick.
 """
@@ -139,6 +141,8 @@ class _Demand(NamedTuple):
 
 
 _HOLD: frozenset[Mode] = frozenset({"stop", "link_down"})
+_AT_REST_MODES: frozenset[Mode] = frozenset({"idle", "velocity"})
+"""Modes whose wheels are held at PWM 0 once their targets are 0 (a cmd_vel of 0, its end)."""
 
 
 class Controller(InputSteps):
@@ -209,6 +213,10 @@ class Controller(InputSteps):
             self._resume_from_measured()
         hold = demand.mode in _HOLD or not inp.firmware_applying or not measured
         targets = self._wheel_targets(demand, dt, hold)
+        # At rest, the limiter's ramp ended at 0: PWM 0, no speed loop holding 0 rad/s (as
+        # ros_arduino_bridge stops its PID when not moving). That loop turned a motor or an
+        # encoder wired backwards into a runaway at full PWM that ran on in idle for ever.
+        hold = hold or (demand.mode in _AT_REST_MODES and targets == AT_REST)
         left, right, tune = self._drive_wheels(demand.mode, targets, inp.now, dt, hold, events)
         channel_0, channel_1 = self._params.geometry.channel_pwm(left.pwm, right.pwm)
         pose = self._odometry.pose
