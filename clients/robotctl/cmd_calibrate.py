@@ -203,10 +203,17 @@ def _errors(runs: list[Run]) -> Any:
 
 def _straight_scale(driver: Driver, distance: float) -> tuple[float, Run]:
     """The straight run: out ``distance`` and back; scale = true over believed length."""
+    from robotd.core.umbmark import ImplausibleError, check_scale
+
     run = driver.run("straight", [(distance, 0.0, None)])
-    driver.run("back", [(-distance, 0.0, None)], measure=False)
     assert run.actual is not None
-    return math.hypot(*run.actual) / math.hypot(*run.believed), run
+    scale = math.hypot(*run.actual) / math.hypot(*run.believed)
+    try:  # now, before the squares: a wrong scale would make them larger than promised
+        check_scale(scale)
+    except ImplausibleError as exc:
+        raise CommandFailed(f"refused: {exc}") from None
+    driver.run("back", [(-distance, 0.0, None)], measure=False)
+    return scale, run
 
 
 def write_geometry(path: Path, values: dict[str, float]) -> None:
@@ -313,7 +320,9 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
                     _report(args, result)  # what was measured is not lost with the refusal
                     raise
                 if args.verify and args.measured is None:
-                    after = drive_umbmark(Driver(session, args, watch), args.size, args.runs)
+                    # The same driver: it asks for the start mark before each run measured by
+                    # hand (a new one had driven the first verify square at once, off the mark).
+                    after = drive_umbmark(driver, args.size, args.runs)
                     result["after"] = {"errors": _as_dict(_errors(after)),
                                        "e_max": _errors(after).e_max}
     if args.write:

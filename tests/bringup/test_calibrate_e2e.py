@@ -135,3 +135,63 @@ def test_a_config_file_that_cannot_be_edited_is_refused_before_driving(tmp_path:
     folder = robotctl("tcp/127.0.0.1:1", "calibrate", "--truth", "--write", str(tmp_path),
                       timeout=20)
     assert folder.returncode == 2 and "--write: not a file" in folder.stderr
+
+
+def test_a_mis_sized_robot_is_refused_after_the_straight_run(tmp_path: Path) -> None:
+    """Wheels 21 % larger than configured: the straight run knew it, yet calibrate drove both
+    squares (1.21 m sides, 109 degree turns) before refusing with "measure again"."""
+    with robotd(tmp_path, "[simulation]\nradius_left = 0.040\nradius_right = 0.040\n") as ep:
+        done = robotctl(ep, "calibrate", "--size", "0.3", "--truth", timeout=120)
+        odom = json.loads(robotctl(ep, "status", "--json").stdout)["odom"]
+    assert done.returncode == 1, done.stdout + done.stderr
+    assert "went 1.21" in done.stderr and "radius or counts_per_rev is wrong" in done.stderr
+    # Not even driven back: the only goal was the straight run's (0.3 m by its odometry).
+    assert odom["x"] == pytest.approx(0.3, abs=0.03), odom
+
+
+@pytest.mark.slow
+def test_each_run_measured_by_hand_starts_on_the_mark_the_verify_runs_too(
+        tmp_path: Path) -> None:
+    """--verify drove its first square at once after the last measurement was typed, from
+    where the robot stood: its error carried the whole last run's."""
+    import os
+    import pty
+    import select
+    import subprocess
+    import sys
+    import time
+
+    with robotd(tmp_path, "") as endpoint:
+        main, child = pty.openpty()
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "robotctl", "--name", "bringup", "--connect", endpoint,
+             "calibrate", "--size", "0.3", "--apply", "--verify"],
+            stdin=child, stdout=child, stderr=child)
+        os.close(child)
+        said, marks, measures = b"", 0, 0
+        deadline = time.monotonic() + 300
+        try:
+            while proc.poll() is None:
+                assert time.monotonic() < deadline, said.decode(errors="replace")[-2000:]
+                if not select.select([main], [], [], 0.2)[0]:
+                    continue
+                try:
+                    said += os.read(main, 4096)
+                except OSError:  # the child closed its side
+                    break
+                if said.count(b"start mark, facing") > marks:
+                    marks += 1
+                    os.write(main, b"\n")
+                if said.count(b"where did the robot stop") > measures:
+                    measures += 1  # the straight run went 0.3 m; the squares come back
+                    os.write(main, b"0.3 0\n" if measures == 1 else b"0 0\n")
+            proc.wait(timeout=30)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+            os.close(main)
+    assert proc.returncode == 0, said.decode(errors="replace")[-2000:]
+    # measured: the straight run, cw, ccw, then the verify's cw and ccw; each after the first
+    # waits for the robot on the mark
+    assert (measures, marks) == (5, 4), said.decode(errors="replace")[-2000:]

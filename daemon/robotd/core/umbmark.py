@@ -89,6 +89,19 @@ def _within(name: str, value: float, bounds: tuple[float, float], why: str) -> N
         )
 
 
+def check_scale(scale: float) -> None:
+    """ImplausibleError unless the straight run's true over believed distance is near 1: a
+    wheel 21 % larger than configured went 1.21x, and its UMBmark squares 1.21 m a side with
+    109 degree turns. That is no measuring mistake: the radius or counts_per_rev is wrong."""
+    lo, hi = PLAUSIBLE_RATIO
+    if not lo <= scale <= hi:
+        raise ImplausibleError(
+            f"the robot went {scale:.4f}x the distance its odometry counted, outside "
+            f"{lo}..{hi}: controller.geometry.radius or counts_per_rev is wrong (C = 2 x "
+            "channel-A pulses per motor revolution x gear ratio, firmware/README.md); fix it "
+            "and calibrate again")
+
+
 def correction(
     errors: ReturnErrors, side: float, track: float, scale: float = 1.0
 ) -> Correction:
@@ -102,7 +115,7 @@ def correction(
             raise ImplausibleError(
                 f"{name} = {value!r} m is larger than the square's side {side!r} m: measure again"
             )
-    _within("scale", scale, PLAUSIBLE_RATIO, "measured over expected straight distance")
+    check_scale(scale)
     e = errors
     alpha = ((e.x_cw + e.x_ccw) + (e.y_cw - e.y_ccw)) / (8.0 * side)
     beta = ((e.x_ccw - e.x_cw) - (e.y_cw + e.y_ccw)) / (8.0 * side)
