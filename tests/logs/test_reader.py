@@ -185,6 +185,40 @@ def test_a_chunk_whose_frame_holds_more_than_it_declares_is_refused_before_it_ex
         open_log(path)
 
 
+def test_a_chunk_record_that_is_not_what_its_index_says_is_refused(tmp_path: Path) -> None:
+    """The library expands a chunk as its record declares: an index of the true size before a
+    record declaring 256 MiB (or an uncompressed index before a zstd record) passed the
+    index's check, and an 8.6 kB file made recompute take 550 MB."""
+    import struct
+
+    from mcap.reader import make_reader
+
+    path = records_file(tmp_path / "liar.mcap", b'{"x": 2}')
+    with path.open("rb") as f:
+        (index,) = make_reader(f).get_summary().chunk_indexes
+    data = bytearray(path.read_bytes())
+    struct.pack_into("<Q", data, index.chunk_start_offset + 1 + 8 + 8 + 8, 256 * 2**20)
+    path.write_bytes(bytes(data))
+    with pytest.raises(LogError, match=r"not the one its index describes \(zstd, 268435456"):
+        open_log(path)
+
+
+def test_a_summary_that_indexes_none_of_its_chunks_is_refused(tmp_path: Path) -> None:
+    """With no chunk index, the library reads the file in order and expands each chunk as its
+    record says, unchecked."""
+    from mcap.writer import IndexType
+
+    path = tmp_path / "noindex.mcap"
+    with path.open("wb") as f:
+        w = Writer(f, index_types=IndexType.NONE)
+        w.start()
+        ch = w.register_channel("/odom", "json", w.register_schema("x", "jsonschema", b"{}"))
+        w.add_message(ch, T0_NS, b'{"x": 1, "y": 0, "theta": 0}', T0_NS, 1)
+        w.finish()
+    with pytest.raises(LogError, match="a summary that counts 1 chunks indexes none"):
+        open_log(path)
+
+
 def test_a_file_that_cannot_be_looked_at_is_named(tmp_path: Path) -> None:
     loop = tmp_path / "loop.mcap"
     loop.symlink_to(loop.name)

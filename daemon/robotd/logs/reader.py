@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import stat
+import struct
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
@@ -99,25 +100,48 @@ class LogFile:
         return counts
 
 
-def _check_chunk_sizes(path: Path, f: BinaryIO, indexes: Iterable[Any]) -> None:
+CHUNK_OPCODE = 0x06
+_CHUNK_HEAD = struct.Struct("<BQQQQI")
+"""A Chunk record's start: opcode, length, start and end time, uncompressed size and CRC."""
+
+
+def _check_chunk_sizes(path: Path, f: BinaryIO, summary: Any) -> None:
     """Every chunk expands to at most what it declares, and that to at most MAX_CHUNK_BYTES:
-    checked on the chunk's own frame header before the reader expands anything."""
-    for index in indexes:
-        if index.uncompressed_size > MAX_CHUNK_BYTES:
+    checked on the Chunk record itself, and its frame header, before the reader expands
+    anything. The library expands a chunk as its record says, whatever the index says: an
+    index of 1000 uncompressed bytes before a record of 256 MiB (or no index at all, read
+    then in file order) had made an 8.6 kB file take 550 MB."""
+    stats = summary.statistics
+    if not summary.chunk_indexes and stats is not None and (stats.chunk_count
+                                                            or stats.message_count):
+        raise LogError(f"{path}: a summary that counts {stats.chunk_count} chunks indexes "
+                       "none (damaged, or not a robotd log)")
+    for index in summary.chunk_indexes:
+        at = index.chunk_start_offset
+        f.seek(at)
+        head = f.read(_CHUNK_HEAD.size + 4)
+        if len(head) < _CHUNK_HEAD.size + 4:
+            raise LogError(f"{path}: the chunk indexed at byte {at} is past the file's end")
+        opcode, _, _, _, declared, _ = _CHUNK_HEAD.unpack_from(head)
+        name = f.read(int.from_bytes(head[-4:], "little") if opcode == CHUNK_OPCODE else 0)
+        compression = name.decode("utf-8", "replace")
+        if opcode != CHUNK_OPCODE or (compression, declared) != (index.compression,
+                                                                 index.uncompressed_size):
             raise LogError(
-                f"{path}: a chunk at byte {index.chunk_start_offset} declares "
-                f"{index.uncompressed_size} bytes uncompressed, over the "
-                f"{MAX_CHUNK_BYTES // 2**20} MiB a log's chunk may hold (damaged, or not a "
+                f"{path}: the chunk at byte {at} is not the one its index describes "
+                f"({compression or 'none'}, {declared} bytes against "
+                f"{index.compression or 'none'}, {index.uncompressed_size}: damaged, or not a "
                 "robotd log)")
-        # The Chunk record: opcode, length, start and end time, uncompressed size and CRC,
-        # the compression's name, the records' length, then the compressed records.
-        f.seek(index.chunk_start_offset + 1 + 8 + 8 + 8 + 8 + 4 + 4
-               + len(index.compression.encode()) + 8)
-        head = f.read(min(ZSTD_FRAME_HEADER_MAX, index.compressed_size))
-        why = chunk_problem(index.compression, head, index.uncompressed_size)
+        if declared > MAX_CHUNK_BYTES:
+            raise LogError(
+                f"{path}: a chunk at byte {at} declares {declared} bytes uncompressed, over "
+                f"the {MAX_CHUNK_BYTES // 2**20} MiB a log's chunk may hold (damaged, or not a "
+                "robotd log)")
+        f.seek(8, 1)  # the records' length; the compressed records follow
+        why = chunk_problem(compression, f.read(min(ZSTD_FRAME_HEADER_MAX,
+                                                     index.compressed_size)), declared)
         if why is not None:
-            raise LogError(f"{path}: {why} (at byte {index.chunk_start_offset}: damaged, or "
-                           "not a robotd log)")
+            raise LogError(f"{path}: {why} (at byte {at}: damaged, or not a robotd log)")
 
 
 def open_log(path: Path | str) -> LogFile:
@@ -133,7 +157,7 @@ def open_log(path: Path | str) -> LogFile:
             summary = reader.get_summary()
             if summary is None:
                 raise LogError(f"{path}: MCAP file without a summary section (no index)")
-            _check_chunk_sizes(path, f, summary.chunk_indexes)
+            _check_chunk_sizes(path, f, summary)
             metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
     except LogError:
         raise
