@@ -151,14 +151,22 @@ class LogSettings(BaseModel):
     model_config = _STRICT
     enabled: bool = True
     dir: str = Field(default="logs", min_length=1, description="MCAP directory")
-    rotate_seconds: float = Field(default=600.0, gt=0.0, description="new file after this, s")
-    rotate_bytes: int = Field(default=256 * 2**20, gt=0, description="new file after this size")
-    flush_seconds: float = Field(default=1.0, gt=0.0, description="flush + fsync period, s")
-    queue_size: int = Field(default=10000, gt=0, description="records buffered before drops")
-    retry_seconds: float = Field(default=30.0, gt=0.0, le=3600.0,
+    rotate_seconds: float = Field(default=600.0, ge=1.0, le=86400.0,
+                                  description="new file after this, s (1 s to a day)")
+    rotate_bytes: int = Field(default=256 * 2**20, ge=2**20, le=4 * 2**30,
+                              description="new file after this size (1 MiB to 4 GiB)")
+    flush_seconds: float = Field(
+        default=1.0, ge=0.05, le=10.0,
+        description="flush + fsync period, s: what a crash loses at most (below 0.05 s the "
+        "writer fsyncs without pause: 133,703 in 13 s at 1e-9)")
+    queue_size: int = Field(default=10000, ge=100, le=1_000_000,
+                            description="records buffered before drops (4 a tick)")
+    retry_seconds: float = Field(default=30.0, ge=0.1, le=3600.0,
                                  description="logging off (disk full...): try again after this, s")
-    max_total_bytes: int = Field(default=2 * 2**30, gt=0,
-                                 description="all logs together at most this; oldest deleted")
+    max_total_bytes: int = Field(
+        default=2 * 2**30, ge=2**20,
+        description="all logs together at most this; oldest deleted (at least 1 MiB: 1 byte "
+        "had deleted every finished log at every check)")
     min_free_bytes: int = Field(default=512 * 2**20, ge=0,
                                 description="keep this free on the disk; oldest logs deleted")
     profile: Literal["json", "ros2"] = Field(

@@ -225,6 +225,14 @@ def test_unphysical_flags_are_refused(flags: list[str], field: str) -> None:
         ("[controller.pid_left]\nkp = 1e308\n", "controller.pid_left.kp"),
         ("[controller.geometry]\nradius = 1e9\n", "controller.geometry.radius"),
         ("[controller.limits.linear]\nmax_velocity = 1e308\n", "controller.limits"),
+        # the log's: 1e-9 s fsynced 133,703 times in 13 s, 1e9 s lost a crash's 15 minutes
+        ("[log]\nflush_seconds = 1e-9\n", "log.flush_seconds"),
+        ("[log]\nflush_seconds = 1e9\n", "log.flush_seconds"),
+        ("[log]\nrotate_seconds = 1e12\n", "log.rotate_seconds"),
+        ("[log]\nrotate_bytes = 1\n", "log.rotate_bytes"),
+        ("[log]\nqueue_size = 1000000000000\n", "log.queue_size"),
+        ("[log]\nmax_total_bytes = 1\n", "log.max_total_bytes"),
+        ("[log]\nretry_seconds = 1e-9\n", "log.retry_seconds"),
     ],
 )
 def test_unphysical_files_are_refused_with_the_field(tmp_path: Path, text: str,
