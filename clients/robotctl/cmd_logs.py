@@ -14,6 +14,7 @@ import functools
 import json
 import math
 import sys
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -174,6 +175,15 @@ def cmd_replay(args: argparse.Namespace) -> int:
                     "with its own odometry, status and events; give --as NAME for a name that "
                     "is not live"
                 )
+            # A daemon of that name that starts while the replay runs would obey a replayed
+            # /goal or /tune (a relay ran a wheel for a second): its tokens end the replay.
+            # An instance token comes when its session opens, before it subscribes to any
+            # command; `alive` once it does.
+            came_up = threading.Event()
+            watcher = session.liveliness().declare_subscriber(
+                f"robot/{name}/**",
+                lambda s: came_up.set() if s.kind == zenoh.SampleKind.PUT else None,
+                history=True)
             publishers = {
                 t: session.declare_publisher(
                     f"robot/{name}/{t.lstrip('/')}",
@@ -200,7 +210,12 @@ def cmd_replay(args: argparse.Namespace) -> int:
                             f"{abs(step) * (speed or 1.0):.1f} s at "
                             f"{iso(message.log_time)}: replayed as no gap")
                     if delay > 0:
-                        time.sleep(delay)
+                        came_up.wait(delay)
+                    if came_up.is_set():
+                        raise CommandFailed(
+                            f"a robotd named {name!r} came up on this bus during the replay: "
+                            f"stopped after {sum(sent.values())} of {total} messages (it would "
+                            "take the replayed commands for its own); give --as NAME")
                     publishers[message.topic].put(message.data)
                     sent[message.topic] = sent.get(message.topic, 0) + 1
                     progress.advance(task)
@@ -210,6 +225,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
                 pass
             for pub in publishers.values():
                 pub.undeclare()
+            watcher.undeclare()
     except Unreachable as exc:
         print(f"robotctl: {exc}", file=sys.stderr)
         return EXIT_FAILED

@@ -277,6 +277,39 @@ def test_replay_onto_a_live_robot_is_refused(
         live.close()
 
 
+def test_a_robot_that_comes_up_during_a_replay_ends_it(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path, zenoh_listener: Any
+) -> None:
+    """The live check ran once, at the start: a robotd of that name started during a replay of
+    /goal and /tune obeyed them (a relay ran its wheel for a second)."""
+    import zenoh
+
+    endpoint, heard = zenoh_listener
+    log = write_log(tmp_path / "l", controller_run(40), controller_metadata())  # 4 s of ticks
+    done: list[int] = []
+    replay = threading.Thread(target=lambda: done.append(main(
+        ["--connect", endpoint, "replay", str(log), "--as", "late", "--topic",
+         "/control/input"])))
+    cfg = zenoh.Config()
+    cfg.insert_json5("mode", '"client"')
+    cfg.insert_json5("connect/endpoints", f'["{endpoint}"]')
+    daemon = zenoh.open(cfg)
+    replay.start()
+    try:
+        wait_for(lambda: len(heard) >= 2, "the replay under way")
+        # what a starting robotd declares first, before it subscribes to any command
+        token = daemon.liveliness().declare_token("robot/late/instance/" + "a" * 32)
+        replay.join(timeout=20)
+        token.undeclare()
+    finally:
+        replay.join(timeout=20)
+        daemon.close()
+    err = capsys.readouterr().err
+    assert done == [1], err
+    assert "a robotd named 'late' came up on this bus during the replay: stopped after" in err
+    assert 2 <= len(heard) < 40
+
+
 def test_replay_unreachable_router(capsys: pytest.CaptureFixture[str], run_file: Path) -> None:
     endpoint = f"tcp/127.0.0.1:{pick_free_port()}"  # nobody listens
     rc, _, err = run(capsys, "--connect", endpoint, "replay", str(run_file), "--fast")
