@@ -86,19 +86,17 @@ class Batch(NamedTuple):
 
 @dataclass(frozen=True, slots=True)
 class InboxParams:
-    """Rules of the inbox. ``priorities``: higher wins; ``timeouts``: per-source cmd_vel
-    deadman (s) for how long a stream keeps control; missing sources use ``default_timeout``."""
+    """Rules of the inbox. ``priorities``: higher wins; ``default_timeout``: how long a cmd_vel
+    stream keeps control after its last command, s: the controller's deadman
+    (``controller.cmd_timeout``), the same for every source, so that the inbox and the
+    controller agree on who drives."""
 
     max_commands_per_tick: int = MAX_COMMANDS_PER_TICK
     priorities: Mapping[str, int] = field(default_factory=dict)
-    timeouts: Mapping[str, float] = field(default_factory=dict)
     default_timeout: float = 0.5
 
     def priority(self, source: str) -> int:
         return self.priorities.get(source, 0)
-
-    def timeout(self, source: str) -> float:
-        return self.timeouts.get(source, self.default_timeout)
 
 
 @dataclass(slots=True)
@@ -265,7 +263,7 @@ class Inbox:
         for other, last in streams.items():
             if other == source or self.params.priority(other) <= mine:
                 continue
-            if t - last <= self.params.timeout(other) and (
+            if t - last <= self.params.default_timeout and (
                 best is None or self.params.priority(other) > self.params.priority(best)
             ):
                 best = other
@@ -299,7 +297,7 @@ class Inbox:
 
     def _forget_expired(self, now: float) -> None:
         for source, last in list(self._last_cmd_vel.items()):
-            if now - last > self.params.timeout(source):
+            if now - last > self.params.default_timeout:
                 del self._last_cmd_vel[source]
 
     def _drop_motion(self) -> int:

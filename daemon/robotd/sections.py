@@ -29,9 +29,11 @@ Priority = int
 class SafetySettings(BaseModel):
     """The e-stop latch and the command sources' priorities (as ROS ``twist_mux``).
 
-    A cmd_vel stream of a higher-priority source holds control until its own deadman expires
-    (``timeouts``, default ``controller.cmd_timeout``); lower-priority cmd_vel and goals are
-    refused meanwhile with an event. Defaults: a person's hands on the robot (the web console's
+    A cmd_vel stream of a higher-priority source holds control until its deadman expires
+    (``controller.cmd_timeout``, one for every source: the controller's own deadman); lower-
+    priority cmd_vel and goals are refused meanwhile with an event. Only a cmd_vel stream
+    holds control: a goal or a tuning experiment running holds none, and any source's cmd_vel
+    (a zero one too) or goal ends it. Defaults: a person's hands on the robot (the web console's
     joystick, Foxglove's teleop panel) beat scripts and robotctl on the bus, which beat ROS 2
     navigation."""
 

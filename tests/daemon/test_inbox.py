@@ -125,7 +125,7 @@ def test_a_flood_of_no_op_releases_is_one_notice_a_tick_per_source() -> None:
 
 
 def test_a_higher_priority_stream_holds_control_until_its_deadman_expires() -> None:
-    inbox = Inbox(InboxParams(priorities={"web": 20, "zenoh": 10}, timeouts={"web": 0.5}))
+    inbox = Inbox(InboxParams(priorities={"web": 20, "zenoh": 10}, default_timeout=0.5))
     assert inbox.submit("web", CmdVel(0.1, 0.0, t=1.0)).accepted
     lower = inbox.submit("zenoh", CmdVel(0.3, 0.0, t=1.2))
     assert not lower.accepted and "web has control (priority 20 > 10)" in (lower.reason or "")
