@@ -133,6 +133,10 @@ def _sequence_end(text: str, i: int) -> int | None:
 
 REFUSAL_PREFIX = "cmd_vel rejected: "  # how the daemon words an event of kind rejected
 RECENT_SENDS = 5
+IDLE_ZEROS = 3
+"""Zero commands sent once the speed is back at 0; then none until a key asks for one. A
+stream of zeros while teleop stood open ended any other source's goal as it started and kept
+every lower source refused."""
 """Commands remembered as teleop's own (0.5 s of sends): odometry lags the newest by a tick."""
 
 
@@ -269,15 +273,18 @@ def run_teleop(args: argparse.Namespace) -> int:
             sys.stdout.write(f"{HELP}\n")
             next_send = time.monotonic()
             keys = KeyReader()
+            zeros = 0  # zero commands sent in a row
             while not state.quit:
                 ready, _, _ = select.select([fd], [], [], max(0.0, next_send - time.monotonic()))
                 if ready:
                     for action in keys.feed(os.read(fd, 64).decode("utf-8", "ignore")):
                         state = state.press(action)
                 if time.monotonic() >= next_send:
-                    put_json(session, key(args, "cmd_vel"),
-                             {"linear": state.linear, "angular": state.angular})
-                    sent.append((state.linear, state.angular))
+                    zeros = zeros + 1 if (state.linear, state.angular) == (0.0, 0.0) else 0
+                    if zeros <= IDLE_ZEROS:
+                        put_json(session, key(args, "cmd_vel"),
+                                 {"linear": state.linear, "angular": state.angular})
+                        sent.append((state.linear, state.angular))
                     view = _follow(view, watch, set(sent))
                     sys.stdout.write(render(state, args.name, view, _columns()))
                     sys.stdout.flush()

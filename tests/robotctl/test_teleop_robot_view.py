@@ -151,3 +151,44 @@ def test_what_other_publishers_put_on_the_bus_cannot_break_the_status_line() -> 
     line = render_line(TeleopState(), "bot", view)
     assert line.isprintable(), repr(line)
     assert "REFUSED: ?[2Jbad key?Y?" in line and "robot velo?[31mcity" in line
+
+
+def test_an_idle_teleop_sends_a_few_zeros_then_nothing(robot: Robot) -> None:
+    """Open with no key held, teleop streamed zeros at 10 Hz: any other source's goal ended in
+    the tick it began, and every lower source was refused while the terminal stood open."""
+    import zenoh
+
+    from robotctl.session import make_config
+
+    args = type("Args", (), {"zenoh_config": None, "connect": [robot.endpoint]})()
+    session = zenoh.open(make_config(args))
+    seen: list[tuple[float, bytes]] = []
+    sub = session.declare_subscriber(
+        "robot/bot/cmd_vel", lambda s: seen.append((time.monotonic(), s.payload.to_bytes())))
+    term = Terminal(robot.endpoint)
+    try:
+        term.until(lambda line: b"v=+0.00 m/s" in line, "the first status line")
+        term.type(b"w")
+        term.until(lambda line: b"v=+0.05 m/s" in line, "driving")
+        wait_for(lambda: robot.odom()["v"] > 0.02, timeout=20, what="the robot drives")
+        term.type(b" ")  # the space bar: stop
+        term.until(lambda line: b"v=+0.00 m/s" in line, "stopped")
+
+        def zeros_since_driving() -> int:
+            last = max(i for i, (_, p) in enumerate(seen) if b'"linear": 0.05' in p)
+            return sum(b'"linear": 0.0,' in p for _, p in seen[last + 1:])
+
+        wait_for(lambda: zeros_since_driving() >= 3, timeout=10, what="three zeros")
+        quiet_from = time.monotonic()
+        # The robot goes idle and stays there; a goal from elsewhere now runs.
+        assert robot.ctl("goto", "0.5", "0").returncode == 0
+        wait_for(lambda: robot.odom()["mode"] == "goal", timeout=10, what="the goal running")
+        assert robot.ctl("stop").returncode == 0
+        assert [p for t, p in seen if t > quiet_from] == []
+        term.type(b"q")
+        code, err = term.finish()
+        assert code == 0, err
+    finally:
+        term.close()
+        sub.undeclare()
+        session.close()
