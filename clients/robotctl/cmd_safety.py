@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from typing import Any
 
 from robotctl.cli import EXIT_OK, CommandFailed
 from robotctl.session import key, open_session, put_json, require_alive
@@ -12,18 +13,28 @@ from robotctl.session import key, open_session, put_json, require_alive
 CONFIRM_TIMEOUT_S = 2.0
 
 
-def _latched(session: object, args: argparse.Namespace) -> bool | None:
+def _estop_status(session: object, args: argparse.Namespace) -> dict[str, Any]:
     from robotctl.cmd_live import fetch_status
 
     status = fetch_status(session, args)
     estop = status.get("estop") if isinstance(status, dict) else None
-    return estop.get("latched") if isinstance(estop, dict) else None
+    return estop if isinstance(estop, dict) else {}
+
+
+def _latched(session: object, args: argparse.Namespace) -> bool | None:
+    return _estop_status(session, args).get("latched")
 
 
 def _send(args: argparse.Namespace, leaf: str, want_latched: bool) -> int:
-    payload = {"reason": args.reason[:200]} if args.reason else {}  # the key's bound
+    payload: dict[str, Any] = {"reason": args.reason[:200]} if args.reason else {}  # its bound
     with open_session(args) as session:
         require_alive(session, args)
+        presses = _estop_status(session, args).get("presses")
+        if leaf == "release" and isinstance(presses, int) and not isinstance(presses, bool) \
+                and presses >= 0:
+            # The latch as seen: refused if someone presses the e-stop again before it acts
+            # (and every resend below says the same, so none undoes a later press).
+            payload["presses"] = presses
         deadline = time.monotonic() + CONFIRM_TIMEOUT_S
         while True:
             put_json(session, key(args, leaf), payload)  # idempotent: resent until confirmed

@@ -84,10 +84,10 @@ class ZenohFrontEnd:
             elif key == "tune":
                 port.tune(SOURCE, item.payload, at=item.received)
             elif key == "release":
-                reason = None
+                request = EstopRequest()
                 if item.payload.strip():
-                    reason = parse_input(EstopRequest, item.payload).reason
-                port.release(SOURCE, reason, at=item.received)
+                    request = parse_input(EstopRequest, item.payload)
+                port.release(SOURCE, request.reason, at=item.received, presses=request.presses)
         except PayloadError as exc:
             port.reject(SOURCE, key, str(exc))
 

@@ -113,11 +113,12 @@ class CommandPort:
                          time.time())
 
     def release(self, source: Source, reason: str | None = None,
-                at: float | None = None) -> None:
+                at: float | None = None, presses: int | None = None) -> None:
         """``at``: when it arrived (default now), as for ``cmd_vel``: a command sent after
-        the release but handled in the same drain is not taken for one sent while latched."""
+        the release but handled in the same drain is not taken for one sent while latched.
+        ``presses``: the e-stop presses its sender saw, if it says."""
         self.inbox.release(source, None if reason is None else _text(reason),
-                           self._arrival(at))
+                           self._arrival(at), presses)
 
     def tune(self, source: Source, payload: bytes, at: float | None = None) -> Verdict:
         try:

@@ -14,7 +14,9 @@ hold whatever the front-end:
   discarded (not queued) and each batch holds a Stop; :meth:`Inbox.release` unlatches, and the
   robot stays still until a *new* command arrives (the controller holds a stop until then, and
   nothing older than the release is left to resume: a command that arrived before it, handed
-  over later, is refused);
+  over later, is refused). Every e-stop counts, latched or not (``presses``): a release that
+  names the presses it saw is refused if the e-stop was pressed again since, whichever
+  front-end's hand-over came first;
 - **arrival order**: a batch's motion commands are in the order they arrived (their ``t``),
   whichever front-end handed them over first (the Zenoh bus hands its cmd_vel over at the
   tick);
@@ -56,16 +58,19 @@ ACCEPTED = Verdict(True)
 
 
 class EstopState(NamedTuple):
-    """The latch as status shows it: ``since`` is the Unix time (s) the latch was set."""
+    """The latch as status shows it: ``since`` is the Unix time (s) the latch was set;
+    ``presses`` the e-stops received since the start, latched or not (a release may name the
+    count it saw)."""
 
     latched: bool = False
     since: float | None = None
     source: str | None = None
     reason: str | None = None
+    presses: int = 0
 
     def to_dict(self) -> dict[str, object]:
         return {"latched": self.latched, "since": self.since, "source": self.source,
-                "reason": self.reason}
+                "reason": self.reason, "presses": self.presses}
 
 
 class Notice(NamedTuple):
@@ -127,7 +132,8 @@ class Inbox:
         self._last_cmd_vel: dict[str, float] = {}
         self._held: dict[str, float] = {}  # the streams as the last batch left them
         self._released_at = float("-inf")
-        self._latched_at = float("-inf")
+        self._latched_at = float("-inf")  # the latest e-stop's
+        self._pressed_by: str | None = None  # the latest e-stop's source
         self._stopped_at = float("-inf")
         self.counters = InboxCounters()
 
@@ -183,12 +189,16 @@ class Inbox:
         return ACCEPTED
 
     def estop(self, source: str, reason: str | None, now: float, stamp: float) -> None:
-        """Latch at ``now`` (host monotonic s, when it was sent or arrived; idempotent: a
-        second estop keeps the first one's source and time)."""
+        """Latch at ``now`` (host monotonic s, when it was sent or arrived). Pressed again
+        while latched, the latch keeps its source and time, but the press counts: a release
+        sent before it, or naming fewer presses, is refused."""
+        presses = self._estop.presses + 1
+        self._pressed_by = source
+        self._latched_at = max(self._latched_at, now)
         if self._estop.latched:
+            self._estop = self._estop._replace(presses=presses)
             return
-        self._estop = EstopState(True, stamp, source, reason)
-        self._latched_at = now
+        self._estop = EstopState(True, stamp, source, reason, presses)
         dropped = self._drop_motion()
         self._stop_pending = True
         text = f"e-stop latched by {source}" + (f": {reason}" if reason else "")
@@ -205,8 +215,10 @@ class Inbox:
         if not times:
             self._notices.append(notice)
 
-    def release(self, source: str, reason: str | None, now: float) -> None:
-        """Unlatch at ``now`` (host monotonic s, the clock of the commands' ``t``)."""
+    def release(self, source: str, reason: str | None, now: float,
+                presses: int | None = None) -> None:
+        """Unlatch at ``now`` (host monotonic s, the clock of the commands' ``t``). ``presses``:
+        the count the releaser saw (``status.estop.presses``), if it says."""
         if not self._estop.latched:
             self._notice_once(Notice("release", f"release from {source}: not latched", source))
             return
@@ -218,7 +230,15 @@ class Inbox:
                 "release", f"release from {source} refused: sent before the e-stop latched by "
                 f"{was.source}, which holds", source))
             return
-        self._estop = EstopState()
+        if presses is not None and presses < was.presses:
+            # A web page's release handled after a bus e-stop pressed just after it (the bus's
+            # wake-up ran first): the press had counted for nothing and the release undid it.
+            self._notice_once(Notice(
+                "release", f"release from {source} refused: the e-stop was pressed again "
+                f"(by {self._pressed_by}) since it saw {presses} presses: release again",
+                source))
+            return
+        self._estop = EstopState(presses=was.presses)
         # Nothing from before the release may resume: streams start over.
         self._last_cmd_vel.clear()
         self._held.clear()

@@ -81,6 +81,10 @@ class EstopRequest(BaseModel):
 
     model_config = _INPUT
     reason: str | None = Field(default=None, max_length=200, description="why, for the log")
+    presses: int | None = Field(
+        default=None, ge=0, le=2**53,
+        description="release: the e-stop presses its sender saw (status.estop.presses); "
+        "refused if the e-stop was pressed again since")
 
 
 # ---------------------------------------------------------------- parsing

@@ -129,6 +129,8 @@ class EstopStatus(BaseModel):
     since: float | None = Field(description="Unix time s the latch was set")
     source: str | None = Field(description="who latched it: zenoh, foxglove, ros2, web, config")
     reason: str | None
+    presses: int = Field(description="e-stops received since the start, latched or not: a "
+                         "release may name the count it saw")
 
 
 class Status(BaseModel):

@@ -56,7 +56,7 @@ def test_latch_discards_pending_and_new_motion_and_holds_a_stop_every_tick() -> 
     assert inbox.counters.discarded_latched == 2
     for k in range(5):  # every tick while latched
         assert isinstance(inbox.take(0.2 + k / 10).commands[-1], Stop)
-    assert inbox.estop_state == EstopState(True, 1000.0, "web", "bumped")
+    assert inbox.estop_state == EstopState(True, 1000.0, "web", "bumped", presses=1)
 
 
 def test_a_second_estop_keeps_the_first_one() -> None:
@@ -257,6 +257,29 @@ def test_a_release_sent_before_the_latch_does_not_undo_it() -> None:
     assert any("refused: sent before the e-stop latched by web" in t for t in notices), notices
     inbox.release("zenoh", None, now=2.0)  # sent with the latch, or after it: it releases
     assert not inbox.estop_state.latched
+
+
+def test_an_estop_pressed_again_while_latched_counts() -> None:
+    """A web page's release, handled after a bus e-stop pressed 0.1 ms after it (the bus's
+    wake-up ran first), found the robot latched and released it: the press while latched had
+    counted for nothing (8 of 100 on a real daemon)."""
+    inbox = Inbox()
+    inbox.estop("web", "first", now=1.0, stamp=100.0)
+    seen = inbox.estop_state.presses
+    assert seen == 1
+    inbox.estop("zenoh", "again", now=5.0, stamp=104.0)  # latched already: kept, and counted
+    state = inbox.estop_state
+    assert (state.source, state.since, state.presses) == ("web", 100.0, 2)
+    inbox.release("web", "page", now=5.1, presses=seen)  # it saw one press
+    assert inbox.estop_state.latched
+    (notice,) = inbox.take(5.2).notices[-1:]
+    assert "pressed again (by zenoh) since it saw 1 presses: release again" in notice.text
+    inbox.release("zenoh", None, now=4.0)  # sent before the second press, handled after
+    assert inbox.estop_state.latched
+    inbox.release("web", "page", now=5.3, presses=2)  # seen both: it releases
+    assert not inbox.estop_state.latched and inbox.estop_state.presses == 2
+    inbox.estop("web", None, now=6.0, stamp=105.0)  # and the count goes on
+    assert inbox.estop_state.presses == 3
 
 
 def test_a_bus_estop_is_stamped_with_its_arrival() -> None:

@@ -256,7 +256,7 @@ def test_a_cmd_timeout_changed_at_run_time_is_the_sources_deadman_too() -> None:
     d.zenoh.on_inbound([_inbound("config", b'{"controller": {"cmd_timeout": 5.0}}', "q")])
     d.tick(0.1)
     assert d.controller.params.cmd_timeout == 5.0
-    assert d.inbox.params.timeout("web") == 5.0 and d.inbox.params.timeout("zenoh") == 5.0
+    assert d.inbox.params.default_timeout == 5.0
 
 
 def test_a_longer_cmd_timeout_keeps_the_stream_that_is_driving_at_its_tick() -> None:

@@ -39,6 +39,7 @@ class FakePort:
 
     settings: Settings
     calls: list[tuple[Any, ...]] = field(default_factory=list)
+    release_presses: list[int | None] = field(default_factory=list)
     estop_state: EstopState = field(default_factory=EstopState)
     cmd: tuple[float, float] = (0.0, 0.0)
     motion_count: int = 0
@@ -64,12 +65,14 @@ class FakePort:
 
     def estop(self, source: str, reason: str | None = None) -> None:
         self.calls.append(("estop", source, reason))
-        self.estop_state = EstopState(True, 0.0, source, reason)
+        self.estop_state = EstopState(True, 0.0, source, reason, self.estop_state.presses + 1)
         self.cmd = (0.0, 0.0)
 
-    def release(self, source: str, reason: str | None = None) -> None:
+    def release(self, source: str, reason: str | None = None,
+                presses: int | None = None) -> None:
         self.calls.append(("release", source, reason))
-        self.estop_state = EstopState()
+        self.release_presses.append(presses)
+        self.estop_state = EstopState(presses=self.estop_state.presses)
 
     def reject(self, source: str, key: str, reason: str) -> None:
         self.calls.append(("reject", source, key, reason))

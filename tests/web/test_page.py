@@ -164,6 +164,8 @@ def test_buttons_and_map_goals(browser: Any, console: Served) -> None:
     wait_for(lambda: field(page, "estop").inner_text().startswith("LATCHED"))
     page.get_by_role("button", name="Release", exact=True).tap()
     wait_for(lambda: ("release", "web", "page 127.0.0.1") in port.calls)
+    # the presses it saw (the tap's pointerdown and its click: two), refused if more since
+    assert port.release_presses == [sum(c[0] == "estop" for c in port.calls)]
     wait_for(lambda: field(page, "estop").inner_text() == "released")
     x, y = map_point(page, 0.4, -0.3)
     page.touchscreen.tap(x, y)

@@ -77,6 +77,8 @@ class Release(BaseModel):
     model_config = _WIRE
     type: Literal["release"]
     reason: str | None = Field(default=None, max_length=200)
+    presses: int | None = Field(default=None, ge=0, le=2**53)
+    """The e-stop presses the page saw (status.estop.presses): refused if pressed since."""
 
 
 ClientMessage = Hello | CmdVel | Goal | Stop | Estop | Release
@@ -277,7 +279,7 @@ def tick_message(odom: Mapping[str, Any], wheels: Mapping[str, Any], estop: Any)
         "left": {"target": wheels["left"]["target"], "measured": wheels["left"]["measured"]},
         "right": {"target": wheels["right"]["target"], "measured": wheels["right"]["measured"]},
         "estop": {"latched": bool(estop.latched), "source": estop.source,
-                  "reason": estop.reason, "since": estop.since},
+                  "reason": estop.reason, "since": estop.since, "presses": estop.presses},
     })
 
 

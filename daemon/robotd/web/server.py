@@ -292,7 +292,7 @@ class Console:
             # Every page shares the source `web`: the reason names which one released it.
             peer = _peer(page.ws)
             commands.release(SOURCE, f"{msg.reason} (page {peer})" if msg.reason
-                             else f"page {peer}")
+                             else f"page {peer}", presses=msg.presses)
         else:
             self.commands.reject(SOURCE, "web", "hello was already received")
             _reply(page, {"type": "error", "text": "hello was already received"})

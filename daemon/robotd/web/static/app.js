@@ -107,6 +107,10 @@ function addEvent(ev) {
   while (list.children.length > EVENTS_SHOWN) list.lastChild.remove();
 }
 
+// The e-stop presses of the last tick seen: a release names them, and is refused if someone
+// pressed the e-stop again since (this page's release would have undone that press).
+let estopPresses = null;
+
 function showStatus(s) {
   $("name").textContent = s.name;
   show("name", s.name);
@@ -123,6 +127,7 @@ function showTick(t, map, plot) {
   plot.add(t.stamp, t.left, t.right);
   show("mode", t.mode);
   const e = t.estop;
+  estopPresses = e.presses;
   document.body.classList.toggle("latched", e.latched);
   show("estop", e.latched ? `LATCHED (${e.source || "?"}${e.reason ? ": " + e.reason : ""})` : "released",
        e.latched ? "bad" : "good");
@@ -250,7 +255,8 @@ function main() {
   }, 250);
   $("estop").addEventListener("pointerdown", estop);   // on touch, before the finger lifts
   $("estop").addEventListener("click", estop);         // and from the keyboard
-  $("release").addEventListener("click", () => sendOrSay({ type: "release" }));
+  $("release").addEventListener("click", () => sendOrSay(
+    estopPresses === null ? { type: "release" } : { type: "release", presses: estopPresses }));
   $("goal-go").addEventListener("click", () => map.confirm());
   $("goal-cancel").addEventListener("click", () => map.cancel());
   $("zoom-in").addEventListener("click", () => map.zoom(1.25));
