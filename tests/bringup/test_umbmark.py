@@ -80,7 +80,7 @@ def test_square_and_frames() -> None:
         (ReturnErrors(0.0, 0.0, 1.5, 0.0), {}, "larger than the square's side"),
         (ReturnErrors(-0.4, -0.4, 0.4, -0.4), {"track": 0.5}, "wheel diameter ratio"),
         (ReturnErrors(0.9, 0.9, 0.9, -0.9), {}, "track factor"),
-        (ReturnErrors(0.0, 0.0, 0.0, 0.0), {"scale": 1.5}, "scale 1.5000 is outside"),
+        (ReturnErrors(0.0, 0.0, 0.0, 0.0), {"scale": 1.5}, "went 1.5000x the distance"),
         (ReturnErrors(0.0, 0.0, 0.0, 0.0), {"side": -1.0}, "side must be a positive"),
     ],
 )
