@@ -379,9 +379,14 @@ def test_an_estop_pressed_while_disconnected_says_it_was_not_sent(browser: Any,
     wait_for(lambda: field(page, "socket").inner_text().startswith("closed"))
     page.get_by_role("button", name="E-STOP", exact=True).click()
     assert "estop NOT SENT: disconnected" in field(page, "verdict").inner_text()
+    alert = page.get_by_role("alert")
+    assert "E-STOP NOT SENT" in alert.inner_text()
     connected(page)  # back: nothing was queued to latch it later
     page.evaluate("new Promise(r => setTimeout(r, 300))")
     assert not any(c[0] == "estop" for c in console.port.calls)
+    assert "E-STOP NOT SENT" in alert.inner_text()  # a reconnect had wiped it
+    alert.click()  # seen: dismissed
+    alert.wait_for(state="hidden")
     page.context.close()
 
 
@@ -446,6 +451,11 @@ def test_an_estop_no_tick_confirms_is_said_unconfirmed(browser: Any, console: Se
     page.get_by_role("button", name="E-STOP", exact=True).click()
     wait_for(lambda: "E-STOP NOT CONFIRMED" in field(page, "verdict").inner_text())
     assert recorded  # it went out; nothing latched
+    # Said where a phone shows it, beside the buttons: the status panel is below the fold.
+    alert = page.get_by_role("alert")
+    assert "E-STOP NOT CONFIRMED" in alert.inner_text()
+    assert alert.bounding_box()["y"] < page.get_by_role(
+        "button", name="E-STOP", exact=True).bounding_box()["y"] + 200
     page.context.close()
 
 

@@ -201,7 +201,7 @@ function main() {
       showTick(msg, map, plot);
       // Latched: let go of every control, so a release (from anywhere) moves nothing until a
       // new gesture; the inbox would take a cmd_vel still streaming then as a new command.
-      if (msg.estop.latched) { stopAll("never"); estopSent = null; }
+      if (msg.estop.latched) { stopAll("never"); estopSent = null; alarm(null); }
       if (moved && msg.mode !== "idle") moved = "seen";
       else if (moved === "seen" && !driver.active) moved = false;  // idle: nothing of it runs
     }
@@ -239,10 +239,20 @@ function main() {
     conn.open();
   });
 
+  // An e-stop that did not land is said where a phone shows it, and stays said (a reconnect
+  // had wiped it) until a tick shows the robot latched or the alert is tapped.
+  const alarm = (text) => {
+    $("alert").hidden = text === null;
+    $("alert").textContent = text ?? "";
+  };
+  $("alert").addEventListener("click", () => alarm(null));
   // Not queued while disconnected (it would latch later, by surprise): said instead.
   const sendOrSay = (msg) => {
     const sent = send(msg);
-    if (!sent) show("verdict", `${msg.type} NOT SENT: disconnected`, "bad");
+    if (!sent) {
+      show("verdict", `${msg.type} NOT SENT: disconnected`, "bad");
+      if (msg.type === "estop") alarm("E-STOP NOT SENT: disconnected. Stop the robot another way (tap to dismiss)");
+    }
     return sent;
   };
   // Sent is not done: a socket can take it and die. Until a tick shows the latch, unconfirmed.
@@ -251,6 +261,7 @@ function main() {
     if (estopSent !== null && performance.now() - estopSent > ESTOP_CONFIRM_MS) {
       estopSent = null;
       show("verdict", "E-STOP NOT CONFIRMED by the robot: stop it another way", "bad");
+      alarm("E-STOP NOT CONFIRMED by the robot: stop it another way (tap to dismiss)");
     }
   }, 250);
   $("estop").addEventListener("pointerdown", estop);   // on touch, before the finger lifts
