@@ -683,3 +683,17 @@ def test_a_reboot_before_the_configure_was_answered_reports_no_rejection() -> No
         s.on_frame(dev.frame(tel(round(now * 1e6))), now)
         reports += kinds(s.on_timer(now))
     assert "configure_rejected" not in reports
+
+
+def test_a_device_without_configure_is_not_sent_one_and_its_own_settings_are_said() -> None:
+    """Spec §6: senders check capabilities first. A Configure to a device without it had
+    been answered UNKNOWN_TYPE at every connect, and nothing said what the device ran."""
+    s = LinkSession("/dev/robot", configure=Configure(telemetry_period_ms=20, watchdog_ms=300))
+    dev = Device()
+    no_configure = Hello(PROTOCOL_VERSION, 1, 2, 3, 0x0007, 400, 500)
+    actions = s.connected(0.0) + s.on_frame(dev.frame(no_configure), 0.0)
+    assert s.state is LinkState.UP
+    assert not any(isinstance(m, Configure) for m in sent(actions))
+    (report,) = [a for a in actions if isinstance(a, Report)]
+    assert report.kind == "configure_unsupported"
+    assert "samples every 400 ms with a 500 ms watchdog" in report.detail

@@ -370,9 +370,16 @@ class LinkSession:
     def _configure_requests(self, now: float) -> list[Action]:
         """The settings asked for on connect and after a reboot (spec §5.2, §5.4)."""
         actions: list[Action] = []
-        if self.configure_on_connect is not None:
-            actions.append(self._request(self.configure_on_connect, None, now))
         hello = self.hello
+        if self.configure_on_connect is not None and hello is not None:
+            if hello.capabilities & Capability.CONFIGURE:
+                actions.append(self._request(self.configure_on_connect, None, now))
+            else:  # spec §6: senders check capabilities first (it answered UNKNOWN_TYPE)
+                actions.append(Report(
+                    "configure_unsupported",
+                    f"the device cannot be configured (no CONFIGURE capability): it samples "
+                    f"every {hello.telemetry_period_ms} ms with a {hello.watchdog_ms} ms "
+                    "watchdog, whatever robotd's [serial] asks"))
         if (
             self.batch_on_connect is not None
             and hello is not None
