@@ -202,7 +202,13 @@ def _explain(spins: list[Spin], seen: list[Seen], geometry: Mapping[str, Any],
                 )
             continue
         wanted.motor(spin.driven, what.wheel, what.direction)
-        if not moved:
+        if not moved and any(spin.counts):
+            # Some counts, under the threshold: the wheel hardly turned (near the motor's
+            # dead band). "Dead encoder" had sent users rewiring a good one.
+            notes.append(f"driving {spin.driven}: the counts moved only {spin.counts}, "
+                         f"fewer than {threshold:g}: too little to judge; raise --pwm or "
+                         "--duration")
+        elif not moved:
             hardware.append(
                 f"dead encoder ({what.wheel}): the {what.wheel} wheel turned and no count "
                 f"moved: check its 5 V, GND and A/B wires to the Arduino"

@@ -79,6 +79,15 @@ def test_without_answers_the_indistinguishable_pairs_are_both_named() -> None:
     assert not check(Wiring(invert_motor_left=True, invert_encoder_left=True), Geometry()).ok
 
 
+def test_a_few_counts_under_the_threshold_are_too_little_to_judge_not_a_dead_encoder() -> None:
+    """Near the dead band the wheel turned a little, the count moved +5 (under 8): "dead
+    encoder ... no count moved" had sent the user rewiring a good encoder."""
+    spins = [Spin("left", (5, 0), Seen("left", 1)), Spin("right", (0, 118), Seen("right", 1))]
+    diag = diagnose(spins, {}, THRESHOLD)
+    assert not diag.ok and diag.hardware == []
+    assert "moved only (5, 0), fewer than" in diag.notes[0] and "raise --pwm" in diag.notes[0]
+
+
 def test_dead_encoder_and_contradictions() -> None:
     diag = check(Wiring(dead_encoder_right=True), Geometry())
     assert diag.faults == ["dead encoder (right)"] and diag.fix == {}
