@@ -213,8 +213,19 @@ def cmd_check(args: argparse.Namespace) -> int:
                 diag = Diagnosis(False, ["a wheel turned faster than expected"],
                                  notes=[f"{exc}: check the motor supply and --max-speed"])
                 spins = []
-    if spins:
-        diag = diagnose(spins, geometry, threshold)
+        if spins:
+            diag = diagnose(spins, geometry, threshold)
+        if diag.ok:
+            # robotd's own verdict (safety.require_wiring_check) counts the counts while each
+            # spin runs, this one until the wheel settled: a spin near the dead band could
+            # pass here and leave motion refused, with "wiring OK" said.
+            lock = (fetch_status(session, args) or {}).get("motion_lock")
+            if lock:
+                diag.ok = False
+                diag.faults.append("not counted by robotd")
+                diag.notes.append(f"robotd did not count this check ({lock}): a spin moved "
+                                  f"fewer than {threshold:g} counts while it ran; raise --pwm "
+                                  "or --duration")
     if args.json:
         print(json.dumps({**diag.as_dict(), "port": status.get("link", {}).get("port"),
                           "spins": [{"driven": s.driven, "counts": list(s.counts),

@@ -154,6 +154,9 @@ class Status(BaseModel):
     config_revision: int
     estop: EstopStatus
     twins: list[str] = Field(description="zids of other daemons seen under this name")
+    motion_lock: str | None = Field(
+        default=None, description="why motion is refused outside the e-stop (no wiring check "
+        "passed yet, with safety.require_wiring_check), or None")
 
 
 EventKind = Literal[
@@ -189,6 +192,7 @@ EventKind = Literal[
     "version_mismatch",
     "handshake_timeout",
     "configure_rejected",
+    "configure_unsupported",  # no CONFIGURE capability: the device runs its own settings
     "device_error",
     "device_rebooted",
     "firmware_not_applying",  # the firmware does not apply the host's motor commands

@@ -76,4 +76,5 @@ def status_payload(
         "config_revision": commands.revision,
         "estop": inbox.estop_state.to_dict(),
         "twins": sorted(bus.twins) if bus else [],
+        "motion_lock": commands.motion_lock,
     }

@@ -51,8 +51,13 @@ def test_motion_refused_until_a_check_passed_on_this_port(tmp_path: Path) -> Non
     fixed = "[controller.geometry]\nswap_encoders = true\n" + base
     with robotd(tmp_path, fixed) as endpoint:
         assert goal_answer(endpoint)["kind"] == "rejected"
+        locked = json.loads(robotctl(endpoint, "status", "--json").stdout)["status"]
         passed = robotctl(endpoint, "check", "--truth")
         accepted = goal_answer(endpoint)
+        unlocked = json.loads(robotctl(endpoint, "status", "--json").stdout)["status"]
+    # status says why motion is refused, and when no more (check reads it after its spins)
+    assert "no wiring check has passed on" in locked["motion_lock"]
+    assert unlocked["motion_lock"] is None
     assert passed.returncode == 0, passed.stdout + passed.stderr
     assert accepted["kind"] == "goal_accepted"
     with robotd(tmp_path, fixed) as endpoint:  # same port, same wiring: no new check
@@ -94,3 +99,34 @@ def test_gate_needs_both_wheels_forward_and_forgets_on_a_wiring_change() -> None
     gate.observe(_out((0, 0), _spin("left")))
     gate.observe(_out((-90, 0), None, Event("tune_done", "spin left: duration")))
     assert gate.passed_sides == {"left": False}
+
+
+def test_a_check_robotd_did_not_count_is_no_ok(monkeypatch: Any, capsys: Any) -> None:
+    """Near the dead band a spin could pass robotctl's reading (counts until the wheel
+    settled) and not robotd's (counts while the spin ran): "wiring OK", exit 0, and motion
+    still refused."""
+    import argparse
+
+    from robotctl import cmd_check, cmd_live
+    from robotctl.wiring import Seen, Spin
+
+    lock = "no wiring check has passed on /dev/ttyACM0 with this wiring: run robotctl check"
+
+    class Quiet:
+        def __init__(self, *a: Any) -> None: ...
+        def __enter__(self) -> Quiet: return self
+        def __exit__(self, *a: Any) -> None: ...
+
+    spins = iter([Spin("left", (20, 0), Seen("left", 1)), Spin("right", (0, 20), Seen("right", 1))])
+    monkeypatch.setattr(cmd_check, "open_session", Quiet)
+    monkeypatch.setattr(cmd_check, "Watch", Quiet)
+    monkeypatch.setattr(cmd_check, "require_alive", lambda *a: None)
+    monkeypatch.setattr(cmd_check, "refuse_while_driving", lambda *a: None)
+    monkeypatch.setattr(cmd_check, "live_geometry", lambda *a: {
+        "counts_per_rev_left": 374.0, "counts_per_rev_right": 374.0})
+    monkeypatch.setattr(cmd_check, "_measure", lambda *a: next(spins))
+    monkeypatch.setattr(cmd_live, "fetch_status", lambda *a: {"motion_lock": lock})
+    args = argparse.Namespace(truth=False, json=False, name=NAME)
+    assert cmd_check.cmd_check(args) == 1
+    out = capsys.readouterr().out
+    assert "FAULT: not counted by robotd" in out and "raise --pwm or --duration" in out
