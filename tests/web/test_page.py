@@ -79,6 +79,37 @@ def test_touch_joystick_streams_while_held_and_stops_on_release(browser: Any,
     page.context.close()
 
 
+def test_the_joysticks_full_scale_follows_a_live_change_of_the_limits(
+        browser: Any, console: Served) -> None:
+    """The page kept the welcome's limits: raised live from 0.5 to 1.0 m/s, full deflection
+    still sent 0.5; lowered, the outer part of the stick's travel did nothing."""
+    from robotd.config import Settings
+
+    page = open_page(browser, console, PHONE)
+    connected(page)
+    pad, finger, port = pad_of(page, "joystick"), Touch(page), console.port
+
+    def full_forward() -> float:
+        finger.down(pad.x, pad.y)
+        finger.move(*pad.at(0.0, 1.0))
+        n = len(port.calls)
+        wait_for(lambda: sum(c[0] == "cmd_vel" for c in port.calls[n:]) >= 3)
+        linear = port.calls[-1][2]
+        finger.up()
+        wait_for(lambda: port.calls[-1] == ("stop", "web"))
+        return linear
+
+    assert full_forward() == pytest.approx(0.5, abs=0.02)
+    data = port.settings.model_dump()
+    data["controller"]["limits"]["linear"]["max_velocity"] = 1.0
+    data["controller"]["limits"]["linear"]["min_velocity"] = None
+    port.settings = Settings.model_validate(data)  # a live change, as robotctl gains set
+    joystick = page.get_by_label("joystick", exact=True)  # told with the next tick
+    wait_for(lambda: joystick.get_attribute("data-max-linear") == "1")
+    assert full_forward() == pytest.approx(1.0, abs=0.04)
+    page.context.close()
+
+
 def test_mouse_joystick_and_arrow_keys(browser: Any, console: Served) -> None:
     page = open_page(browser, console, LAPTOP)
     connected(page)

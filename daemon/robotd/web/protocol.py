@@ -283,6 +283,11 @@ def tick_message(odom: Mapping[str, Any], wheels: Mapping[str, Any], estop: Any)
     })
 
 
+def limits_message(max_linear: float | None, max_angular: float | None) -> str:
+    """The joystick's full scale after a live change of the velocity limits."""
+    return encode({"type": "limits", "max_linear": max_linear, "max_angular": max_angular})
+
+
 def welcome_message(name: str, config: Mapping[str, Any], token_required: bool) -> str:
     """Sizes and speed limits the page needs (robot drawn to size, joystick full scale)."""
     controller = config["controller"]

@@ -102,6 +102,7 @@ class Console:
         self._waiting: dict[Page, None] = {}  # not yet welcomed, oldest first
         self.cap = wire.ConnectionCap()  # every TCP connection, before its upgrade too
         self._status: str | None = None
+        self._limits: tuple[float | None, float | None] | None = None  # as the pages know them
 
     # ------------------------------------------------------------ outputs (loop, each tick)
 
@@ -109,6 +110,15 @@ class Console:
         if self.pages:
             self._drop_silent(asyncio.get_running_loop().time())
             self._broadcast(wire.tick_message(snap.odom, snap.wheels, snap.estop))
+            limits = self.commands.live_params().limits
+            now = (limits.linear.max_velocity, limits.angular.max_velocity)
+            if now != self._limits:
+                # The joystick's full scale follows a live change (it had kept the welcome's:
+                # raised, full deflection still sent the old speed; lowered, the outer part of
+                # its travel did nothing).
+                if self._limits is not None:
+                    self._broadcast(wire.limits_message(*now))
+                self._limits = now
 
     def _drop_silent(self, now: float) -> None:
         for page in list(self.pages):

@@ -166,9 +166,15 @@ function main() {
     return sent;
   };
 
+  // The joystick's full scale: the daemon's velocity limits (shown on the pad's dataset).
+  function fullScale(limits) {
+    driver.maxLinear = limits.max_linear ?? driver.maxLinear;
+    driver.maxAngular = limits.max_angular ?? driver.maxAngular;
+    Object.assign($("joystick").dataset, { maxLinear: driver.maxLinear, maxAngular: driver.maxAngular });
+  }
+
   function onUp(welcome) {
-    driver.maxLinear = welcome.max_linear ?? driver.maxLinear;
-    driver.maxAngular = welcome.max_angular ?? driver.maxAngular;
+    fullScale(welcome);
     map.geometry = welcome.geometry;
     $("name").textContent = welcome.name;
     show("name", welcome.name);
@@ -206,6 +212,7 @@ function main() {
       else if (moved === "seen" && !driver.active) moved = false;  // idle: nothing of it runs
     }
     else if (msg.type === "status") showStatus(msg.status);
+    else if (msg.type === "limits") fullScale(msg);  // a live change: the joystick follows
     else if (msg.type === "event") addEvent(msg.event);
     else if (msg.type === "verdict") {
       show("verdict", `${msg.command} ${msg.accepted ? "accepted" : "refused: " + msg.reason}`,
