@@ -38,7 +38,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Literal, NamedTuple, get_args
 
-from robotd.core.tick_io import CmdVel, Command, Stop, TuneAlive, command_kind
+from robotd.core.tick_io import CmdVel, Command, Goal, Stop, Tune, TuneAlive, command_kind
 
 Source = Literal["zenoh", "foxglove", "ros2", "web"]
 SOURCES: tuple[Source, ...] = get_args(Source)
@@ -83,10 +83,25 @@ class Notice(NamedTuple):
 
 
 class Batch(NamedTuple):
-    """One tick's commands (stops last) and what the shell should announce."""
+    """One tick's commands (stops last), their sources (``sources[i]`` sent ``commands[i]``;
+    ``inbox`` for the latch's own stop) and what the shell should announce."""
 
     commands: tuple[Command, ...]
     notices: tuple[Notice, ...]
+    sources: tuple[str, ...] = ()
+
+    def preempted_by(self, detail: str) -> str | None:
+        """Who sent the command a controller event says preempted a goal or an experiment
+        ("preempted by cmd_vel", "... a new goal", "... tune"): this tick's first of its kind."""
+        if not detail.startswith("preempted by"):
+            return None
+        kind = next((k for word, k in _PREEMPTING if word in detail), None)
+        return next((s for s, c in zip(self.sources, self.commands, strict=True)
+                     if kind is not None and isinstance(c, kind)), None)
+
+
+_PREEMPTING: tuple[tuple[str, type[Command]], ...] = (
+    ("cmd_vel", CmdVel), ("goal", Goal), ("tune", Tune))
 
 
 @dataclass(frozen=True, slots=True)
@@ -250,15 +265,15 @@ class Inbox:
     def take(self, now: float) -> Batch:
         """This tick's commands in arrival order, stops last; while latched, always a Stop."""
         entries = sorted(self._pending, key=_arrival)  # stable: ties keep submission order
-        commands = self._by_priority(entries)
+        kept = self._by_priority(entries)
         if self._estop.latched or self._stop_pending:
-            motion = [c for c in commands if not isinstance(c, Stop)]
-            stops = [c for c in commands if isinstance(c, Stop)] or [Stop(t=now)]
-            commands = [*motion, *stops]
-            self._stopped_at = max(self._stopped_at, *(c.t for c in stops))
+            motion = [e for e in kept if not isinstance(e[1], Stop)]
+            stops = [e for e in kept if isinstance(e[1], Stop)] or [("inbox", Stop(t=now))]
+            kept = [*motion, *stops]
+            self._stopped_at = max(self._stopped_at, *(c.t for _, c in stops))
         notices = tuple(n._replace(text=f"{n.text} ({times} times)")
                         if (times := self._repeats.get(n, 1)) > 1 else n for n in self._notices)
-        batch = Batch(tuple(commands), notices)
+        batch = Batch(tuple(c for _, c in kept), notices, tuple(s for s, _ in kept))
         self._pending = []
         self._motion.clear()
         self._notices = []
@@ -293,11 +308,11 @@ class Inbox:
         return Verdict(False, f"{holder} has control (priority "
                        f"{self.params.priority(holder)} > {self.params.priority(source)})")
 
-    def _by_priority(self, entries: list[tuple[str, Command]]) -> list[Command]:
-        """The batch's commands, each judged against the streams as they were when it was
+    def _by_priority(self, entries: list[tuple[str, Command]]) -> list[tuple[str, Command]]:
+        """The batch's entries, each judged against the streams as they were when it was
         sent: a command submitted before the higher-priority cmd_vel that preceded it was."""
         streams = dict(self._held)
-        kept: list[Command] = []
+        kept: list[tuple[str, Command]] = []
         for source, command in entries:
             if not isinstance(command, Stop | TuneAlive):
                 # only streams that had begun when it was sent
@@ -311,7 +326,7 @@ class Inbox:
                     continue
                 if isinstance(command, CmdVel):
                     streams[source] = command.t
-            kept.append(command)
+            kept.append((source, command))
         self._last_cmd_vel = streams
         return kept
 

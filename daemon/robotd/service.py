@@ -451,7 +451,13 @@ class Daemon:
         for ev in out.events:
             if ev.kind == "rejected":
                 self.controller_rejected += 1
-            self._event(ev.kind, ev.detail or ev.kind, data={"source": "controller"})
+            data: dict[str, Any] = {"source": "controller"}
+            text = ev.detail or ev.kind
+            by = batch.preempted_by(text)
+            if by is not None:  # who took the robot: four front-ends, several pages each
+                data["by"] = by
+                text += f" from {by}"
+            self._event(ev.kind, text, data=data)
         if params is not None:
             self.commands.params_applied()
 

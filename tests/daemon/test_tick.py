@@ -393,3 +393,22 @@ def test_a_reason_no_output_can_carry_is_made_utf8_and_bounded() -> None:
     d.commands.release("foxglove", "\udfff")
     d.tick(time.monotonic())
     assert _events(bus, "release") and not d.inbox.estop_state.latched
+
+
+def test_a_preempted_goal_names_who_preempted_it() -> None:
+    """goal_aborted said "preempted by cmd_vel" from source controller: with four front-ends,
+    and several pages or clients in each, nobody could tell who took the robot."""
+    from robotd.protocol.actions import TelemetrySample
+    from robotd.protocol.messages import Telemetry
+
+    d, _, bus = _daemon()
+    for k, now in enumerate((0.1, 0.2, 0.3)):
+        d._on_telemetry(TelemetrySample(Telemetry(k * 100_000, 0, 0, 0, 0, 0, 0), k, now))
+        if now == 0.2:
+            assert d.commands.goal("web", 2.0, 0.0, None).accepted
+        if now == 0.3:
+            assert d.commands.cmd_vel("ros2", 0.0, 0.0).accepted  # a zero Twist
+        d.tick(now)
+    (aborted,) = _events(bus, "goal_aborted")
+    assert aborted["text"] == "preempted by cmd_vel from ros2"
+    assert aborted["data"] == {"source": "controller", "by": "ros2"}
