@@ -504,6 +504,7 @@ def test_a_socket_that_carries_nothing_is_dropped_and_reopened(browser: Any,
     connected(page)
     wait_for(lambda: "no message for 1.5 s" in field(page, "socket").inner_text())
     assert field(page, "estop").inner_text() == "unknown"
+    assert field(page, "mode").inner_text() == "unknown"  # not the last tick's, as if live
     assert "offline" in page.evaluate("document.body.className")
     connected(page)  # a new socket
     wait_for(lambda: page.evaluate("window.__sockets.length") >= 2)

@@ -191,6 +191,7 @@ function main() {
     moved = false;  // the daemon stops a dropped page's motion itself
     estopSent = null;
     show("estop", "unknown", "bad");
+    show("mode", "unknown", "bad");  // the last tick's mode is no news of the robot now
     $("conn").textContent = "disconnected";
     $("conn").className = "pill off";
     show("socket", `closed${reason ? ": " + reason : ""} (code ${code})`, "bad");
