@@ -50,6 +50,8 @@ class LinkError(Exception):
 StateCallback = Callable[[bool, str], None]
 TelemetryCallback = Callable[[TelemetrySample], None]
 EventCallback = Callable[[str, str], None]
+ZeroCallback = Callable[[int, str], None]
+"""A zero MotorCommand sent outside a tick: its seq and why (the log's /serial/motor)."""
 
 
 class Link:
@@ -77,6 +79,7 @@ class Link:
         on_state: StateCallback | None = None,
         on_telemetry: TelemetryCallback | None = None,
         on_event: EventCallback | None = None,
+        on_zero: ZeroCallback | None = None,
     ) -> None:
         for name, value in (
             ("mismatch_retry", mismatch_retry),
@@ -102,6 +105,7 @@ class Link:
         self.on_state = on_state
         self.on_telemetry = on_telemetry
         self.on_event = on_event
+        self.on_zero = on_zero
         self._latest: TelemetrySample | None = None
         self._transport: SerialPort | None = None
         self._futures: dict[int, asyncio.Future[Ack]] = {}
@@ -167,6 +171,8 @@ class Link:
         seq = self._apply_send(self.session.zero_motors(time.monotonic()))
         if seq is not None:
             log.info("motors zeroed (%s), MotorCommand seq %d", why, seq)
+            if self.on_zero is not None:  # the link's own (a loss, its close) are logged too
+                self.on_zero(seq, why)
         return seq
 
     async def configure(self, telemetry_period_ms: int, watchdog_ms: int) -> Ack:

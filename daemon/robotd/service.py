@@ -266,9 +266,11 @@ class Daemon:
     def _zero_motors(self, why: str) -> None:
         link = self.link
         if link is not None and link.up:
-            seq = link.zero_motors(why)
-            self.sink.log("/serial/motor", {"seq": seq, "left": 0, "right": 0, "why": why},
-                          _now_ns())
+            link.zero_motors(why)  # logged by _on_zero
+
+    def _on_zero(self, seq: int, why: str) -> None:
+        self.sink.log("/serial/motor", {"seq": seq, "left": 0, "right": 0, "why": why},
+                      _now_ns())
 
     # ------------------------------------------------------------------ parts
 
@@ -317,6 +319,7 @@ class Daemon:
             on_state=self._on_link_state,
             on_telemetry=self._on_telemetry,
             on_event=self._on_link_event,
+            on_zero=self._on_zero,
         )
 
     # ------------------------------------------------------------------ events and records

@@ -193,3 +193,20 @@ def test_journald_lines_have_priority_and_no_timestamp(capsys: pytest.CaptureFix
     assert lines[0] == "<4>WARNING link lost"
     assert lines[1] == "<6>INFO    hello"
     assert lines[2].endswith("INFO    on a terminal") and lines[2][:4].isdigit()  # timestamp
+
+
+def test_the_links_own_zero_on_a_loss_is_in_the_log(sim_base: SimBase, tmp_path: Path) -> None:
+    """/serial/motor held only the service's zeros: the link's own, on a loss (telemetry
+    silent) and at its close, were text in /log only, their seqs in no record."""
+    with running_daemon(tmp_path, sim_base.path, name="loss") as (daemon, client):
+        client.drive(0.2, 0.0, 0.4)
+        start = time.monotonic()
+        sim_base.stall_telemetry(True)
+        wait_for(lambda: any(not e["data"]["up"] for e in client.events_since(start, "link")),
+                 timeout=10)  # the link's own loss, after telemetry_timeout's link_down
+        sim_base.stall_telemetry(False)
+        assert daemon.stop(signal.SIGTERM) == 0, daemon.stderr()
+    motor = [json.loads(m) for m in _messages(daemon.log_dir, "/serial/motor")]
+    silent = [m for m in motor if "silent" in (m["why"] or "")]
+    assert silent and isinstance(silent[0]["seq"], int), motor
+    assert (silent[0]["left"], silent[0]["right"]) == (0, 0)
