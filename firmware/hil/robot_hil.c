@@ -808,6 +808,15 @@ int main(int argc, char **argv)
 				continue;
 			}
 			int state = avr_run(avr);
+			/* A reset of the chip's own (its watchdog) drops our cycle timers as
+			 * avr_reset does: the trace timer always re-arms itself, so its absence
+			 * says so. Put the body back, as after a DTR reset. */
+			if (!avr_cycle_timer_status(avr, trace_step, NULL)) {
+				resets++;
+				uart_xoff = 0;
+				apply_traps_and_timers();
+				printf("RESET t=%.6f watchdog\n", sim_seconds());
+			}
 			if (state == cpu_Done || state == cpu_Crashed) {
 				printf("CPU %s t=%.6f pc=0x%04x\n", state == cpu_Done ? "done" : "crashed",
 				       sim_seconds(), avr->pc);

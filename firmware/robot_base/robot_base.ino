@@ -15,6 +15,7 @@
 // ratio. No dynamic allocation anywhere; all state is static.
 
 #include <Arduino.h>
+#include <avr/wdt.h>
 #include <util/atomic.h>
 
 #include "protocol.h"
@@ -163,6 +164,12 @@ static void handle_frame(const rb_frame *f, uint32_t now_ms) {
       const int16_t left = rb_clamp_pwm(cmd.left, &clamped);
       const int16_t right = rb_clamp_pwm(cmd.right, &clamped);
       apply_pwm(left, right);  // at once: no ramp, no queue
+#ifdef RB_TEST_HANG_RIGHT_PWM
+      // A HIL build only: a hung sketch, PWM applied (the hardware watchdog's test).
+      if (cmd.right == RB_TEST_HANG_RIGHT_PWM)
+        for (;;) {
+        }
+#endif
       flags = clamped ? (flags | RB_FLAG_PWM_CLAMPED) : (flags & (uint16_t)~RB_FLAG_PWM_CLAMPED);
       flags &= (uint16_t)~RB_FLAG_WATCHDOG_TRIPPED;
       last_motor_seq = f->seq;
@@ -245,6 +252,17 @@ static void poll_serial(uint32_t now_ms) {
   }
 }
 
+// The hardware watchdog: the host watchdog above is a check inside loop(), so a sketch that
+// hung kept its last PWM (on a board without reset-on-open, for good). 250 ms without a
+// loop() pass resets the MCU, whose setup() starts with the motors off. After a watchdog reset
+// it stays enabled at its shortest period: cleared before anything else runs (.init3), or
+// the board would reset again in the bootloader for ever.
+void disable_watchdog_at_boot(void) __attribute__((naked, used, section(".init3")));
+void disable_watchdog_at_boot(void) {
+  MCUSR = 0;
+  wdt_disable();
+}
+
 void setup() {
   pinMode(PIN_LEFT_POS, OUTPUT);
   pinMode(PIN_LEFT_NEG, OUTPUT);
@@ -265,9 +283,11 @@ void setup() {
   send_hello();             // unprompted at boot
   last_command_ms = millis();
   next_telemetry_us = micros();
+  wdt_enable(WDTO_250MS);
 }
 
 void loop() {
+  wdt_reset();
   const uint32_t now_ms = millis();
   poll_serial(now_ms);
 

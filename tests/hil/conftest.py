@@ -39,6 +39,22 @@ def built() -> None:
     assert HARNESS.exists() and ROBOT_BASE_ELF.exists()
 
 
+HANG_RIGHT_PWM = 77
+"""A MotorCommand with this right PWM hangs the hang variant of robot_base (a hung sketch)."""
+
+
+@pytest.fixture(scope="session")
+def hang_elf(built: None) -> Path:
+    """robot_base built with RB_TEST_HANG_RIGHT_PWM: the hardware watchdog's test."""
+    done = subprocess.run(
+        ["make", "-s", "-C", str(FIRMWARE), "BUILD=build/hang",
+         f"EXTRA_DEFS=-DRB_TEST_HANG_RIGHT_PWM={HANG_RIGHT_PWM}"],
+        capture_output=True, text=True, timeout=600)
+    if done.returncode != 0:
+        pytest.fail(f"the hang variant did not build:\n{done.stdout}\n{done.stderr}")
+    return FIRMWARE / "build" / "hang" / "robot_base.elf"
+
+
 @pytest.fixture
 def start_harness(built: None, tmp_path: Path) -> Iterator[object]:
     """``start_harness(*extra_args, speed=0)`` -> Harness; all are stopped at teardown."""

@@ -317,3 +317,34 @@ def test_harness_rejects_bad_arguments(built) -> None:
         assert done.returncode == 2, args
         assert word in done.stderr, (args, done.stderr)
         assert "PTY" not in done.stdout
+
+
+def test_a_hung_sketch_is_reset_by_the_hardware_watchdog(start_harness, connect,
+                                                         hang_elf: Path) -> None:
+    """The firmware's watchdog was a check inside loop(): a sketch that hung kept its last PWM
+    (on a board without reset-on-open, for good). The AVR watchdog resets it within 250 ms,
+    and its setup() starts with the motors off and says Hello."""
+    from conftest import HANG_RIGHT_PWM
+
+    h = start_harness("--trace-period", str(TRACE_PERIOD), elf=hang_elf)
+    c = connect(h.pty)
+    c.wait_for(Hello)
+    for _ in range(20):  # driving, the host's watchdog fed
+        c.send(MotorCommand(100, 100))
+    c.run_until_mcu(0.2, every=MotorCommand(100, 100))
+    c.poll()  # what came so far: the Hello below is the reset's
+    c.send(MotorCommand(100, HANG_RIGHT_PWM))  # applied, then the sketch hangs
+    c.wait_for(Hello, timeout=30)  # the boot Hello of the reset
+    duty = phase_correct_duty(HANG_RIGHT_PWM)
+
+    def is_hung(r: TraceRow) -> bool:
+        return r.pwm[5] > 0 and abs(r.pwm[10] - duty) < 0.01
+
+    _wait_rows(h, lambda rows: any(map(is_hung, rows)) and rows[-1].time_s
+               > next(r for r in rows if is_hung(r)).time_s + 0.5)
+    rows = h.trace()
+    hung = next(r for r in rows if is_hung(r))
+    stopped = next(r for r in rows if r.time_s > hung.time_s and r.all_pwm_zero)
+    # the watchdog's 250 ms (its oscillator runs within about 10 %), then setup's zeros
+    assert 0.2 <= stopped.time_s - hung.time_s <= 0.25 * 1.15 + 2 * TRACE_PERIOD, (hung, stopped)
+    assert all(r.all_pwm_zero for r in rows if r.time_s >= stopped.time_s)
