@@ -68,6 +68,8 @@ def test_free_space_no_deletion_can_bring_back_deletes_no_log(tmp_path: Path) ->
     usage = enforce(tmp_path, Budget(10**9, unreachable))
     assert usage.deleted == () and all(p.exists() for p in logs)
     assert not usage.within(Budget(10**9, unreachable))  # logging goes off, the logs stay
+    # and it is said so ("no finished log left to delete" had been said, with 3 left)
+    assert usage.kept_bytes == sum(p.stat().st_size for p in logs)
     usage = enforce(tmp_path, Budget(250_000, unreachable))  # the total is still kept
     assert [p.name for p, _ in usage.deleted] == [logs[0].name]  # 2 of ~100 kB left
 

@@ -40,6 +40,9 @@ class Usage(NamedTuple):
     """Free on the file system, bytes (for an unprivileged process)."""
     deleted: tuple[tuple[Path, int], ...]
     """(file, size) deleted this time, oldest first."""
+    kept_bytes: int = 0
+    """Finished logs left that deleting would not have freed enough (something else fills the
+    disk), bytes; 0 when none are left, or none had to go."""
 
     def within(self, budget: Budget) -> bool:
         return self.total_bytes <= budget.max_total_bytes and \
@@ -114,4 +117,6 @@ def enforce(directory: Path, budget: Budget, *, keep_prefixes: Collection[str] =
             on_delete(path, size)
     if deleted:  # what the file system says now (blocks, not sizes)
         free = shutil.disk_usage(directory).free
-    return Usage(total, free, tuple(deleted))
+    gone = {p for p, _ in deleted}
+    kept = 0 if free_reachable else sum(sizes[p] for p in deletable if p not in gone)
+    return Usage(total, free, tuple(deleted), kept)

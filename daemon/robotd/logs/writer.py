@@ -232,7 +232,10 @@ class LogWriter:
             return current
         reason = (f"disk almost full: {usage.free_bytes / 2**20:.1f} MiB free in "
                   f"{self.directory}, below min_free_bytes ({budget.min_free_bytes / 2**20:.1f}"
-                  " MiB), and no finished log left to delete")
+                  " MiB), and " + (
+                      f"deleting the finished logs left ({usage.kept_bytes / 2**20:.1f} MiB) "
+                      "would not bring it back: something else fills the disk"
+                      if usage.kept_bytes else "no finished log left to delete"))
         if current is None:
             raise OSError(errno.ENOSPC, reason)
         try:
