@@ -23,7 +23,12 @@ from typing import Any
 
 from robotctl.argtypes import at_most, positive
 from robotctl.cli import EXIT_FAILED, EXIT_OK, CommandFailed
-from robotctl.live_config import live_geometry
+from robotctl.live_config import (
+    controller_table,
+    geometry_values,
+    positive_number,
+    query_config,
+)
 from robotctl.session import TuneKeepAlive, key, open_session, put_json, require_alive
 from robotctl.watch import Watch
 from robotctl.wiring import (
@@ -202,7 +207,13 @@ def cmd_check(args: argparse.Namespace) -> int:
         status = fetch_status(session, args) or {}
         if args.truth and not is_simulated(status):
             raise CommandFailed("--truth needs the simulated base (robotd --sim)")
-        geometry = live_geometry(session, args, COUNTS_PER_REV, GEOMETRY_FLAGS)
+        reply = query_config(session, args)
+        geometry = geometry_values(reply, COUNTS_PER_REV, GEOMETRY_FLAGS)
+        cap = positive_number(controller_table(reply), "max_wheel_speed")
+        if cap is not None and args.max_speed > cap:
+            # The spin's bound is no target, but the daemon bounds it as one: "target 8.0 is
+            # beyond max_wheel_speed" had named a target the user never gave.
+            args.max_speed = cap
         cpr = min(geometry[name] for name in COUNTS_PER_REV)
         threshold = max(8.0, 0.02 * cpr)
         with Watch(session, args) as watch:
@@ -249,7 +260,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--duration", type=at_most(3.0, "s"), default=0.5,
                    help="s per spin (default 0.5, at most 3)")
     p.add_argument("--max-speed", type=at_most(100.0, "rad/s"), default=8.0,
-                   help="rad/s: the daemon stops a wheel turning faster (default 8)")
+                   help="rad/s: the daemon stops a wheel turning faster (default 8; at most "
+                   "its max_wheel_speed)")
     how = p.add_mutually_exclusive_group()
     how.add_argument("--answers", type=_answers, default=None, metavar="LEFT,RIGHT",
                      help=f"what turned in each spin, for scripts: {ANSWER_HELP}, or ?")

@@ -18,11 +18,17 @@ from robotctl.session import key
 CONFIG_QUERY_TIMEOUT_S = 1.0
 
 
-def controller_section(reply: Any, name: str) -> dict[str, Any] | None:
-    """``config.controller.<name>`` of a config reply: a table, or None where there is none."""
+def controller_table(reply: Any) -> dict[str, Any] | None:
+    """``config.controller`` of a config reply: a table, or None where there is none."""
     config = reply.get("config") if isinstance(reply, dict) else None
     controller = config.get("controller") if isinstance(config, dict) else None
-    section = controller.get(name) if isinstance(controller, dict) else None
+    return controller if isinstance(controller, dict) else None
+
+
+def controller_section(reply: Any, name: str) -> dict[str, Any] | None:
+    """``config.controller.<name>`` of a config reply: a table, or None where there is none."""
+    controller = controller_table(reply)
+    section = controller.get(name) if controller is not None else None
     return section if isinstance(section, dict) else None
 
 
@@ -48,10 +54,15 @@ def query_config(session: Any, args: argparse.Namespace) -> Any:
 
 def live_geometry(session: Any, args: argparse.Namespace, numbers: tuple[str, ...],
                   flags: tuple[str, ...] = ()) -> dict[str, Any]:
-    """These keys of the live ``controller.geometry``: each of ``numbers`` a positive number,
-    each of ``flags`` a bool (False where absent, the daemon's default), or the command ends
-    naming the one that is not."""
-    reply = query_config(session, args)
+    """These keys of the live ``controller.geometry`` (see :func:`geometry_values`)."""
+    return geometry_values(query_config(session, args), numbers, flags)
+
+
+def geometry_values(reply: Any, numbers: tuple[str, ...],
+                    flags: tuple[str, ...] = ()) -> dict[str, Any]:
+    """These keys of a config reply's ``controller.geometry``: each of ``numbers`` a positive
+    number, each of ``flags`` a bool (False where absent, the daemon's default), or the
+    command ends naming the one that is not."""
     geometry = controller_section(reply, "geometry")
     if geometry is None:
         raise CommandFailed(f"robotd's config has no controller.geometry: {reply!r:.200}")

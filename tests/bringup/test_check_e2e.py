@@ -72,6 +72,15 @@ def test_right_wiring_exit_0_and_motors_left_at_zero(tmp_path: Path) -> None:
     assert status["status"]["link"]["state"] == "up"
 
 
+def test_a_max_wheel_speed_under_the_spin_bound_bounds_the_spin(tmp_path: Path) -> None:
+    """check was refused with "target 8.0 is beyond max_wheel_speed", a target the user never
+    gave: the spin's bound (--max-speed) is now the daemon's max_wheel_speed if lower."""
+    with robotd(tmp_path, "[controller]\nmax_wheel_speed = 20.0\n") as endpoint:
+        done = robotctl(endpoint, "check", "--answers", "lf,rf", "--max-speed", "30")
+    assert done.returncode == 0 and "wiring OK" in done.stdout, done.stdout + done.stderr
+    assert "beyond max_wheel_speed" not in done.stdout + done.stderr
+
+
 def test_without_an_answer_both_candidates_are_named(tmp_path: Path) -> None:
     with robotd(tmp_path, "[simulation]\nswap_motors = true\n") as endpoint:
         rc, got = check(endpoint)  # stdin is not a terminal: it does not wait

@@ -122,11 +122,11 @@ def test_a_check_robotd_did_not_count_is_no_ok(monkeypatch: Any, capsys: Any) ->
     monkeypatch.setattr(cmd_check, "Watch", Quiet)
     monkeypatch.setattr(cmd_check, "require_alive", lambda *a: None)
     monkeypatch.setattr(cmd_check, "refuse_while_driving", lambda *a: None)
-    monkeypatch.setattr(cmd_check, "live_geometry", lambda *a: {
-        "counts_per_rev_left": 374.0, "counts_per_rev_right": 374.0})
+    monkeypatch.setattr(cmd_check, "query_config", lambda *a: {"config": {"controller": {
+        "geometry": {"counts_per_rev_left": 374, "counts_per_rev_right": 374}}}})
     monkeypatch.setattr(cmd_check, "_measure", lambda *a: next(spins))
     monkeypatch.setattr(cmd_live, "fetch_status", lambda *a: {"motion_lock": lock})
-    args = argparse.Namespace(truth=False, json=False, name=NAME)
+    args = argparse.Namespace(truth=False, json=False, name=NAME, max_speed=8.0)
     assert cmd_check.cmd_check(args) == 1
     out = capsys.readouterr().out
     assert "FAULT: not counted by robotd" in out and "raise --pwm or --duration" in out
