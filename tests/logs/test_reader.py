@@ -219,6 +219,34 @@ def test_a_summary_that_indexes_none_of_its_chunks_is_refused(tmp_path: Path) ->
         open_log(path)
 
 
+def test_file_order_gives_each_chunk_before_reading_the_next(tmp_path: Path) -> None:
+    """The library queued every chunk's messages before it gave the first: a 14 MB file held
+    152 MB for 3.7 s, and a damaged chunk hid the good ones before it ("recomputed 0 ticks")."""
+    from mcap.reader import make_reader
+
+    path = tmp_path / "chunks.mcap"
+    with path.open("wb") as f:
+        w = Writer(f, compression=CompressionType.NONE, chunk_size=200)
+        w.start()
+        ch = w.register_channel("/odom", "json", w.register_schema("x", "jsonschema", b"{}"))
+        for i in range(30):
+            w.add_message(ch, T0_NS + i, b'{"x": %d, "y": 0, "theta": 0}' % i, T0_NS + i, i)
+        w.finish()
+    with path.open("rb") as f:
+        indexes = sorted(make_reader(f).get_summary().chunk_indexes,
+                         key=lambda i: i.chunk_start_offset)
+    assert len(indexes) >= 3
+    data = bytearray(path.read_bytes())
+    last = indexes[-1]  # a byte of the last chunk's records: its CRC no longer matches
+    data[last.chunk_start_offset + last.chunk_length - 3] ^= 0x01
+    path.write_bytes(bytes(data))
+    got: list[int] = []
+    with pytest.raises(LogError, match="CRC"):
+        for m in iter_messages(open_log(path)):
+            got.append(m.sequence)
+    assert got and got == list(range(len(got))) and len(got) < 30  # the good ones, in order
+
+
 def test_a_file_that_cannot_be_looked_at_is_named(tmp_path: Path) -> None:
     loop = tmp_path / "loop.mcap"
     loop.symlink_to(loop.name)

@@ -241,14 +241,19 @@ def iter_messages(
 ) -> Iterator[Message]:
     """Messages in the order the daemon logged them (one queue: program order, which is log
     time order unless its wall clock stepped back), or (``log_time_order``) sorted by log
-    time; a corrupt chunk mid-file is a LogError. File order reads one chunk at a time: sorted,
-    chunks that overlap in time (a clock step, a hostile file) are all held at once (an 11 MB
-    file had taken 774 MB)."""
+    time; a corrupt chunk mid-file is a LogError, after the messages of the chunks before it.
+    File order reads one chunk at a time, ours: the library's queued every chunk's messages
+    before it gave the first (a 14 MB file held 152 MB for 3.7 s; a 256 MiB one would need
+    about 2.7 GB). Sorted, chunks that overlap in time (a clock step, a hostile file) are all
+    held at once (an 11 MB file had taken 774 MB)."""
     from mcap.reader import make_reader
 
     wanted = None if topics is None else list(topics)
     try:
         with log.path.open("rb") as f:
+            if not log_time_order:
+                yield from _in_file_order(log, f, wanted)
+                return
             reader = make_reader(f, validate_crcs=True)
             for _schema, channel, message in reader.iter_messages(
                 topics=wanted, log_time_order=log_time_order
@@ -260,6 +265,28 @@ def iter_messages(
         raise
     except Exception as exc:
         raise LogError(f"{log.path}: corrupt MCAP data: {type(exc).__name__}: {exc}") from None
+
+
+def _in_file_order(log: LogFile, f: BinaryIO, wanted: list[str] | None) -> Iterator[Message]:
+    """Each chunk read, checked (CRC) and given out before the next is read. Their records
+    were checked against their index when the file was opened (:func:`_check_chunk_sizes`)."""
+    from mcap.records import Chunk
+    from mcap.records import Message as McapMessage
+    from mcap.stream_reader import StreamReader, breakup_chunk
+
+    channels = log.summary.channels
+    topic_of = {cid: c.topic for cid, c in channels.items()
+                if wanted is None or c.topic in wanted}
+    for index in sorted(log.summary.chunk_indexes, key=lambda i: i.chunk_start_offset):
+        f.seek(index.chunk_start_offset)
+        chunk = next(iter(StreamReader(f, skip_magic=True, emit_chunks=True).records), None)
+        if not isinstance(chunk, Chunk):
+            raise LogError(f"{log.path}: no chunk at byte {index.chunk_start_offset}, where "
+                           "its index says (damaged, or not a robotd log)")
+        for record in breakup_chunk(chunk, validate_crc=True):
+            if isinstance(record, McapMessage) and record.channel_id in topic_of:
+                yield Message(log.path, topic_of[record.channel_id], record.log_time,
+                              record.sequence, record.data)
 
 
 def iter_records(
