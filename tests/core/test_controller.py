@@ -28,6 +28,7 @@ from robotd.core.controller import (
 from robotd.core.limits import BodyLimiter
 from robotd.core.params import GoalParams
 from robotd.core.pid import PidParams
+from robotd.core.tick_io import TuneAlive
 
 T = 0.1
 
@@ -663,7 +664,7 @@ def test_a_count_spike_beyond_what_the_limits_command_is_a_glitch() -> None:
     the default limits drive at 25 rad/s at most: PWM -255, then +255 for a second, and the
     robot swung 50 degrees while told to drive straight."""
     params = ControllerParams()
-    assert 70 < params.glitch_wheel_speed < 80  # 3 x (0.5 + 4 x 0.08) / 0.033
+    assert 70 < params.glitch_wheel_speed() < 80  # 3 x (0.5 + 4 x 0.08) / 0.033
 
     def drive(spike_at: int | None) -> tuple[list[int], list[str], float]:
         ctl = Controller(params)
@@ -690,11 +691,11 @@ def test_a_pushed_robot_and_an_experiment_are_no_glitch() -> None:
     floor. An experiment (a tune, the wiring check) keeps the physical bound."""
     tight = ControllerParams.model_validate(
         {"limits": {"linear": {"max_velocity": 0.1}, "angular": {"max_velocity": 0.5}}})
-    assert tight.glitch_wheel_speed == pytest.approx(2.0 / 0.033)
+    assert tight.glitch_wheel_speed() == pytest.approx(2.0 / 0.033)
     unlimited = ControllerParams(limits=BodyLimiter())
-    assert unlimited.glitch_wheel_speed == 1000.0
+    assert unlimited.glitch_wheel_speed() == 1000.0
     capped = ControllerParams(max_wheel_speed=10.0)
-    assert capped.glitch_wheel_speed == pytest.approx(2.0 / 0.033)  # max(30, 60.6)
+    assert capped.glitch_wheel_speed() == pytest.approx(2.0 / 0.033)  # max(30, 60.6)
 
 
 def test_a_wheel_wired_backwards_is_not_held_at_full_pwm_once_the_command_ends() -> None:
@@ -717,3 +718,21 @@ def test_a_wheel_wired_backwards_is_not_held_at_full_pwm_once_the_command_ends()
     assert max(abs(p) for _, p in pwms[:20]) == 255  # the runaway, while commanded
     rest = [p for mode, p in pwms[30:]]
     assert {mode for mode, _ in pwms[30:]} == {"idle"} and rest == [0] * len(rest), pwms
+
+
+def test_a_wheel_coasting_after_a_fast_experiment_is_no_glitch() -> None:
+    """A step to 100 rad/s (a target the daemon takes) ended; the next tick measured the
+    coasting wheel at 80 rad/s, beyond the 74.5 rad/s bound outside experiments: a false
+    "encoder glitch?" fault, and that tick's travel lost from the odometry."""
+    robot = Robot(left=Motor(gain=0.5, tau=0.2), right=Motor(gain=0.5, tau=0.2))
+    ctl = Controller(ControllerParams())
+    faults, peak = [], 0.0
+    for k in range(60):
+        now = k * T
+        cmds = (Tune("left", "step", 100.0, 255.0, 2.0, now),) if k == 1 else (TuneAlive(now),)
+        out = ctl.tick(TickInput(now, robot.telemetry(), True, cmds))
+        faults += [e.detail for e in out.events if e.kind == "fault"]
+        peak = max(peak, out.left.measured)
+        robot.step(out.pwm_left, out.pwm_right)
+    assert peak > 90  # it ran beyond the bound outside experiments
+    assert faults == []

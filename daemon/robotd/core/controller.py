@@ -150,6 +150,7 @@ class Controller(InputSteps):
 
     def __init__(self, params: ControllerParams | None = None) -> None:
         self._params = params if params is not None else ControllerParams()
+        self._glitch_bound = self._params.glitch_wheel_speed()  # once per parameter set
         self._pids = _Wheels(
             Pid(self._params.wheel_pid("left")), Pid(self._params.wheel_pid("right"))
         )
@@ -307,6 +308,7 @@ class Controller(InputSteps):
     def _apply_params(self, params: ControllerParams, events: list[Event]) -> None:
         old = self._params
         self._params = params
+        self._glitch_bound = params.glitch_wheel_speed()
         self._pids.left.set_params(params.wheel_pid("left"))
         self._pids.right.set_params(params.wheel_pid("right"))
         if params.geometry != old.geometry:

@@ -12,7 +12,13 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 from robotd.core import experiments
-from robotd.core.params import MAX_ANGULAR, MAX_GOAL_COORDINATE, MAX_LINEAR, MAX_WHEEL_SPEED
+from robotd.core.params import (
+    GLITCH_MARGIN,
+    MAX_ANGULAR,
+    MAX_GOAL_COORDINATE,
+    MAX_LINEAR,
+    MAX_WHEEL_SPEED,
+)
 from robotd.core.tick_io import (
     CmdVel,
     Command,
@@ -164,11 +170,15 @@ class InputSteps:
             self._odometry.advance(
                 [(*g.wheel_counts(e.left, e.right), e.mcu_us) for e in inp.earlier])
         left, right = g.wheel_counts(tel.left, tel.right)
+        was = max(abs(s.measured[0]), abs(s.measured[1]))  # before this tick's samples
         upd = self._odometry.update(left, right, tel.mcu_us)
         s.counts = (left, right)
         s.measured = (upd.w_left, upd.w_right)
         s.last_telemetry_now = inp.now
-        bound = MAX_WHEEL_SPEED if s.tune is not None else self._params.glitch_wheel_speed
+        # A jump, not a speed: a wheel already turning fast (coasting down after an experiment
+        # at its motor's speed) is no glitch at the speed it had.
+        bound = MAX_WHEEL_SPEED if s.tune is not None else max(
+            self._glitch_bound, GLITCH_MARGIN * was)
         if max(abs(upd.w_left), abs(upd.w_right)) > bound:
             # No wheel turns so fast: a count jump, or samples microseconds apart. As a speed
             # it seeded the limiter and the PIDs' reference model on a resume, and an idle

@@ -13,7 +13,6 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Mapping
-from functools import cached_property
 from typing import Any, Literal, Self
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
@@ -294,7 +293,6 @@ class ControllerParams(BaseModel):
                                  f"({-self.pwm_max})")
         return self
 
-    @cached_property
     def glitch_wheel_speed(self) -> float:
         """rad/s: a measured wheel speed beyond this is no measurement (a count jump, samples
         microseconds apart) outside an experiment: GLITCH_MARGIN times the fastest wheel speed
