@@ -141,6 +141,7 @@ class Bus:
         self._kept_past_full: dict[str, Inbound] = {}
         """The newest stop and e-stop that came while the queue was full (under the lock)."""
         self._inputs = frozenset(INPUTS)
+        self._input_keys = {short: zenoh.KeyExpr(self.key(short)) for short in INPUTS}
         self.stats = BusStats()
         self._session: zenoh.Session | None = None
         self._publishers: dict[str, zenoh.Publisher] = {}
@@ -267,9 +268,17 @@ class Bus:
     # ------------------------------------------------------------ inbound (Zenoh threads)
 
     def _sample_callback(self, sample: zenoh.Sample) -> None:
-        short = str(sample.key_expr)[len(self.prefix):]
-        if short in self._inputs:  # not another daemon's outputs, nor a put on a wildcard
+        key = str(sample.key_expr)
+        short = key[len(self.prefix):] if key.startswith(self.prefix) else None
+        if short in self._inputs:
             self._enqueue(short, sample.payload, None)
+            return
+        # A put on a wildcard (robot/*/estop: every robot's e-stop) reaches each input it
+        # names, as each input's own subscriber had taken it; another daemon's outputs none.
+        expr = sample.key_expr
+        for short, input_key in self._input_keys.items():
+            if expr.intersects(input_key):
+                self._enqueue(short, sample.payload, None)
 
     def _instance_callback(self, sample: zenoh.Sample) -> None:
         zid = str(sample.key_expr).rsplit("/", 1)[-1]

@@ -409,3 +409,30 @@ def test_a_stop_and_an_estop_past_a_full_queue_come_last_with_their_payload() ->
     assert len(items) == QUEUE_LIMIT + 2
     assert [(it.key, it.payload) for it in items[-2:]] == [("stop", b"S"), ("estop", b"B")]
     assert dropped == 2 + 1  # the cmd_vel beyond the limit (A and R took two places)
+
+
+def test_a_put_on_a_wildcard_reaches_the_inputs_it_names() -> None:
+    """robot/*/estop, every robot's e-stop, had latched through the e-stop's own subscriber;
+    with one subscriber for all inputs it was cut by the prefix's length and dropped."""
+    settings = _settings()
+
+    async def main() -> list[str]:
+        got: list[str] = []
+        bus = Bus(settings, "wild", asyncio.get_running_loop(),
+                  lambda items: got.extend(it.key for it in items))
+        bus.open()
+        bus.declare()
+        client = zenoh.open(client_config(settings.listen[0]))
+        try:
+            probe = client.declare_publisher("robot/wild/estop")
+            _until(lambda: probe.matching_status.matching, "the bus's subscriber")
+            client.put("robot/*/estop", b'{"reason": "fleet"}')
+            client.put("robot/wild/odom", b"{}")  # another daemon's output: no input
+            client.put("robot/wild/stop", b"")  # a marker: all before it was handled
+            await asyncio.wait_for(_wait_for(lambda: "stop" in got), 20)
+            return got
+        finally:
+            client.close()
+            bus.close()
+
+    assert asyncio.run(main()) == ["estop", "stop"]
