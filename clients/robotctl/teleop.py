@@ -133,11 +133,11 @@ def _sequence_end(text: str, i: int) -> int | None:
 
 REFUSAL_PREFIX = "cmd_vel rejected: "  # how the daemon words an event of kind rejected
 RECENT_SENDS = 5
-IDLE_ZEROS = 3
-"""Zero commands sent once the speed is back at 0; then none until a key asks for one. A
-stream of zeros while teleop stood open ended any other source's goal as it started and kept
-every lower source refused."""
 """Commands remembered as teleop's own (0.5 s of sends): odometry lags the newest by a tick."""
+IDLE_ZEROS = 3
+"""Zero commands sent once the speed is back at 0; then none until a key is pressed (the space
+bar too: a stop). A stream of zeros while teleop stood open ended any other source's goal as
+it started and kept every lower source refused."""
 
 
 @dataclass(frozen=True)
@@ -279,6 +279,7 @@ def run_teleop(args: argparse.Namespace) -> int:
                 if ready:
                     for action in keys.feed(os.read(fd, 64).decode("utf-8", "ignore")):
                         state = state.press(action)
+                        zeros = 0  # a key is heard: its speed is sent, a zero one too
                 if time.monotonic() >= next_send:
                     zeros = zeros + 1 if (state.linear, state.angular) == (0.0, 0.0) else 0
                     if zeros <= IDLE_ZEROS:

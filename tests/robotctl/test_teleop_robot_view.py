@@ -192,3 +192,33 @@ def test_an_idle_teleop_sends_a_few_zeros_then_nothing(robot: Robot) -> None:
         term.close()
         sub.undeclare()
         session.close()
+
+
+def test_the_space_bar_stops_after_teleop_went_quiet(robot: Robot) -> None:
+    """Quiet after its three zeros, teleop's space bar sent nothing: a goal from another
+    source drove on though the user pressed stop."""
+    import zenoh
+
+    from robotctl.session import make_config
+
+    args = type("Args", (), {"zenoh_config": None, "connect": [robot.endpoint]})()
+    session = zenoh.open(make_config(args))
+    sent: list[bytes] = []
+    sub = session.declare_subscriber("robot/bot/cmd_vel",
+                                     lambda s: sent.append(s.payload.to_bytes()))
+    term = Terminal(robot.endpoint)
+    try:
+        term.until(lambda line: b"v=+0.00 m/s" in line, "the first status line")
+        wait_for(lambda: len(sent) >= 3, timeout=10, what="its three zeros: quiet now")
+        assert robot.ctl("goto", "20", "0").returncode == 0  # a minute of driving
+        wait_for(lambda: robot.odom()["mode"] == "goal", timeout=10, what="the goal running")
+        term.type(b" ")
+        wait_for(lambda: robot.odom()["mode"] != "goal", timeout=5, what="the goal ended")
+        term.type(b"q")
+        code, err = term.finish()
+        assert code == 0, err
+    finally:
+        term.close()
+        robot.ctl("stop")
+        sub.undeclare()
+        session.close()
