@@ -213,6 +213,8 @@ def cmd_check(args: argparse.Namespace) -> int:
         if cap is not None and args.max_speed > cap:
             # The spin's bound is no target, but the daemon bounds it as one: "target 8.0 is
             # beyond max_wheel_speed" had named a target the user never gave.
+            print(f"--max-speed {args.max_speed:g} lowered to robotd's max_wheel_speed "
+                  f"{cap:g} rad/s", file=sys.stderr)
             args.max_speed = cap
         cpr = min(geometry[name] for name in COUNTS_PER_REV)
         threshold = max(8.0, 0.02 * cpr)
@@ -222,7 +224,8 @@ def cmd_check(args: argparse.Namespace) -> int:
                 spins = [_measure(session, args, watch, i, s) for i, s in enumerate(SIDES)]
             except Overspeed as exc:
                 diag = Diagnosis(False, ["a wheel turned faster than expected"],
-                                 notes=[f"{exc}: check the motor supply and --max-speed"])
+                                 notes=[f"{exc}: check the motor supply and --max-speed "
+                                        "(at most robotd's max_wheel_speed)"])
                 spins = []
         if spins:
             diag = diagnose(spins, geometry, threshold)

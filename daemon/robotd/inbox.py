@@ -92,12 +92,19 @@ class Batch(NamedTuple):
 
     def preempted_by(self, detail: str) -> str | None:
         """Who sent the command a controller event says preempted a goal or an experiment
-        ("preempted by cmd_vel", "... a new goal", "... tune"): this tick's first of its kind."""
+        ("preempted by cmd_vel", "... a new goal", "... tune"): the tick's first of its kind
+        after the tick's first goal or tune (which may be the one preempted: a web goal then
+        a ros2 goal in one tick had named web), else its first of that kind."""
         if not detail.startswith("preempted by"):
             return None
         kind = next((k for word, k in _PREEMPTING if word in detail), None)
-        return next((s for s, c in zip(self.sources, self.commands, strict=True)
-                     if kind is not None and isinstance(c, kind)), None)
+        if kind is None:
+            return None
+        entries = list(zip(self.sources, self.commands, strict=True))
+        first = next((i for i, (_, c) in enumerate(entries) if isinstance(c, Goal | Tune)),
+                     None)
+        later = [] if first is None else entries[first + 1:]
+        return next((s for s, c in [*later, *entries] if isinstance(c, kind)), None)
 
 
 _PREEMPTING: tuple[tuple[str, type[Command]], ...] = (
