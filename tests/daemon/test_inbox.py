@@ -300,11 +300,9 @@ def test_a_bus_estop_is_stamped_with_its_arrival() -> None:
 def test_a_preemption_in_one_tick_names_the_later_sender() -> None:
     """A web goal and a ros2 goal in one tick: web's was accepted, then preempted by ros2's,
     and the event had named web (the tick's first goal)."""
-    from robotd.core.tick_io import Goal as CoreGoal
-
     inbox = Inbox()
-    assert inbox.submit("web", CoreGoal(1.0, 0.0, None, t=0.01)).accepted
-    assert inbox.submit("ros2", CoreGoal(2.0, 0.0, None, t=0.02)).accepted
+    assert inbox.submit("web", Goal(1.0, 0.0, None, t=0.01)).accepted
+    assert inbox.submit("ros2", Goal(2.0, 0.0, None, t=0.02)).accepted
     batch = inbox.take(0.1)
     assert batch.preempted_by("preempted by a new goal") == "ros2"
     assert batch.preempted_by("goal reached") is None
