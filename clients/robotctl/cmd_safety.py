@@ -21,10 +21,6 @@ def _estop_status(session: object, args: argparse.Namespace) -> dict[str, Any]:
     return estop if isinstance(estop, dict) else {}
 
 
-def _latched(session: object, args: argparse.Namespace) -> bool | None:
-    return _estop_status(session, args).get("latched")
-
-
 def _send(args: argparse.Namespace, leaf: str, want_latched: bool) -> int:
     payload: dict[str, Any] = {"reason": args.reason[:200]} if args.reason else {}  # its bound
     with open_session(args) as session:
@@ -38,9 +34,17 @@ def _send(args: argparse.Namespace, leaf: str, want_latched: bool) -> int:
         deadline = time.monotonic() + CONFIRM_TIMEOUT_S
         while True:
             put_json(session, key(args, leaf), payload)  # idempotent: resent until confirmed
-            state = _latched(session, args)
+            estop = _estop_status(session, args)
+            state = estop.get("latched")
             if state is want_latched:
                 break
+            now_presses = estop.get("presses")
+            if "presses" in payload and isinstance(now_presses, int) \
+                    and now_presses > payload["presses"]:
+                raise CommandFailed(
+                    f"release refused by {args.name}: the e-stop was pressed again (latched "
+                    f"by {estop.get('source')}) since it was read; release again if that is "
+                    "meant")
             if time.monotonic() > deadline:
                 raise CommandFailed(
                     f"{leaf} sent to {args.name} but its status still says "

@@ -123,3 +123,25 @@ def test_a_name_not_on_the_bus_is_told_the_names_that_are(fake: FakeRobot) -> No
     assert proc.returncode == 1
     assert "robotd 'bot' is not on the bus" in proc.stderr
     assert "on the bus: odd (--name NAME)" in proc.stderr, proc.stderr
+
+
+def test_a_release_refused_for_a_new_press_says_so(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Pressed again while robotctl resent its release, it had ended with "is this session
+    allowed to publish?" instead of why the release was refused."""
+    import argparse
+    import contextlib
+
+    from robotctl import cmd_safety
+    from robotctl.cli import CommandFailed
+
+    seen = iter([{"latched": True, "presses": 1, "source": "web"},
+                 {"latched": True, "presses": 2, "source": "web"}])
+    sent: list[dict] = []
+    monkeypatch.setattr(cmd_safety, "open_session", lambda args: contextlib.nullcontext())
+    monkeypatch.setattr(cmd_safety, "require_alive", lambda *a: None)
+    monkeypatch.setattr(cmd_safety, "_estop_status", lambda *a: next(seen))
+    monkeypatch.setattr(cmd_safety, "put_json", lambda s, k, payload: sent.append(payload))
+    args = argparse.Namespace(name="bot", reason=None, json=False)
+    with pytest.raises(CommandFailed, match="the e-stop was pressed again"):
+        cmd_safety.cmd_release(args)
+    assert sent == [{"presses": 1}]
