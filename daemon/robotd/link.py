@@ -222,7 +222,7 @@ class Link:
         except (OSError, serial.SerialException, ValueError, termios.error) as e:
             # termios.error is no OSError: pyserial's open raises it when the tty hangs up
             # during its set-up (a USB unplug as it reconnects)
-            reason = f"cannot open {self.port}: {_short(e)}"
+            reason = open_failure(self.port, e)
             self._apply(self.session.open_failed(reason, time.monotonic()))
             return False, False
         self._transport = port
@@ -357,6 +357,15 @@ class Link:
             callback(*args)
         except Exception:
             log.exception("link callback %r failed", callback)
+
+
+def open_failure(port: str, exc: BaseException) -> str:
+    """Why the port did not open, in words: a path that is no tty reads, in pyserial's,
+    "Could not configure port: (25, 'Inappropriate ioctl for device')"."""
+    if "Inappropriate ioctl" in str(exc):
+        return (f"cannot open {port}: not a serial device (a regular file, a FIFO, /dev/null?); "
+                "give the board's port, e.g. /dev/ttyACM0")
+    return f"cannot open {port}: {_short(exc)}"
 
 
 def _short(exc: BaseException | None) -> str:

@@ -419,6 +419,27 @@ def test_missing_device_keeps_retrying(tmp_path: Path) -> None:
     asyncio.run(main())
 
 
+def test_a_port_that_is_no_tty_is_said_so(tmp_path: Path) -> None:
+    """A regular file as the port read "Could not configure port: (25, 'Inappropriate ioctl
+    for device')"."""
+    regular = tmp_path / "regular"
+    regular.write_bytes(b"")
+
+    async def main() -> str:
+        states: list[tuple[bool, str]] = []
+        link = Link(str(regular), backoff_initial=0.01, backoff_max=0.05,
+                    on_state=lambda up, r: states.append((up, r)))
+        task = asyncio.create_task(link.run())
+        await until(lambda: link.counters.open_failures >= 1 and states)
+        task.cancel()
+        with pytest.raises(asyncio.CancelledError):
+            await task
+        return states[0][1]
+
+    reason = asyncio.run(main())
+    assert "not a serial device" in reason and "/dev/ttyACM0" in reason, reason
+
+
 @pytest.mark.parametrize(
     "name", ["loss_timeout", "handshake_timeout", "backoff_initial", "request_timeout"]
 )
