@@ -13,6 +13,13 @@ from robotctl.session import key, open_session, put_json, require_alive
 CONFIRM_TIMEOUT_S = 2.0
 
 
+def _presses(estop: dict[str, Any]) -> int | None:
+    """The status's e-stop press count, if it gives one (an older robotd does not)."""
+    value = estop.get("presses")
+    return value if isinstance(value, int) and not isinstance(value, bool) and value >= 0 \
+        else None
+
+
 def _estop_status(session: object, args: argparse.Namespace) -> dict[str, Any]:
     from robotctl.cmd_live import fetch_status
 
@@ -25,9 +32,8 @@ def _send(args: argparse.Namespace, leaf: str, want_latched: bool) -> int:
     payload: dict[str, Any] = {"reason": args.reason[:200]} if args.reason else {}  # its bound
     with open_session(args) as session:
         require_alive(session, args)
-        presses = _estop_status(session, args).get("presses")
-        if leaf == "release" and isinstance(presses, int) and not isinstance(presses, bool) \
-                and presses >= 0:
+        presses = _presses(_estop_status(session, args))
+        if leaf == "release" and presses is not None:
             # The latch as seen: refused if someone presses the e-stop again before it acts
             # (and every resend below says the same, so none undoes a later press).
             payload["presses"] = presses
@@ -38,8 +44,8 @@ def _send(args: argparse.Namespace, leaf: str, want_latched: bool) -> int:
             state = estop.get("latched")
             if state is want_latched:
                 break
-            now_presses = estop.get("presses")
-            if "presses" in payload and isinstance(now_presses, int) \
+            now_presses = _presses(estop)
+            if "presses" in payload and now_presses is not None \
                     and now_presses > payload["presses"]:
                 raise CommandFailed(
                     f"release refused by {args.name}: the e-stop was pressed again (latched "

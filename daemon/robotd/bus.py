@@ -140,7 +140,6 @@ class Bus:
         self._queries_waiting = 0  # queries among the queued items (QUERIES_WAITING_LIMIT)
         self._kept_past_full: dict[str, Inbound] = {}
         """The newest stop and e-stop that came while the queue was full (under the lock)."""
-        self._inputs = frozenset(INPUTS)
         self._input_keys = {short: zenoh.KeyExpr(self.key(short)) for short in INPUTS}
         self.stats = BusStats()
         self._session: zenoh.Session | None = None
@@ -270,7 +269,7 @@ class Bus:
     def _sample_callback(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
         short = key[len(self.prefix):] if key.startswith(self.prefix) else None
-        if short in self._inputs:
+        if short in self._input_keys:
             self._enqueue(short, sample.payload, None)
             return
         # A put on a wildcard (robot/*/estop: every robot's e-stop) reaches each input it

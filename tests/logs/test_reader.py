@@ -6,6 +6,7 @@ from __future__ import annotations
 import os
 import shutil
 from pathlib import Path
+from typing import Any
 
 import pytest
 from mcap.writer import CompressionType, Writer
@@ -133,16 +134,21 @@ def test_plot_of_a_record_that_does_not_parse(
     assert "Traceback" not in err
 
 
-def test_a_changed_byte_in_a_chunk_is_caught_by_its_crc(tmp_path: Path) -> None:
-    """Uncompressed (or a zstd flip that still decodes), a changed byte gave other data and
-    no error: `recompute` of such a file said "every output reproduced exactly"."""
-    path = tmp_path / "flipped.mcap"
+def one_odom_file(path: Path, **writer_options: Any) -> Path:
+    """A finished file of one /odom message, written with these Writer options."""
     with path.open("wb") as f:
-        w = Writer(f, compression=CompressionType.NONE)
+        w = Writer(f, **writer_options)
         w.start()
         ch = w.register_channel("/odom", "json", w.register_schema("x", "jsonschema", b"{}"))
         w.add_message(ch, T0_NS, b'{"x": 1, "y": 0, "theta": 0}', T0_NS, 1)
         w.finish()
+    return path
+
+
+def test_a_changed_byte_in_a_chunk_is_caught_by_its_crc(tmp_path: Path) -> None:
+    """Uncompressed (or a zstd flip that still decodes), a changed byte gave other data and
+    no error: `recompute` of such a file said "every output reproduced exactly"."""
+    path = one_odom_file(tmp_path / "flipped.mcap", compression=CompressionType.NONE)
     data = path.read_bytes()
     assert data.count(b'"x": 1') == 1
     path.write_bytes(data.replace(b'"x": 1', b'"x": 7'))
@@ -208,13 +214,7 @@ def test_a_summary_that_indexes_none_of_its_chunks_is_refused(tmp_path: Path) ->
     record says, unchecked."""
     from mcap.writer import IndexType
 
-    path = tmp_path / "noindex.mcap"
-    with path.open("wb") as f:
-        w = Writer(f, index_types=IndexType.NONE)
-        w.start()
-        ch = w.register_channel("/odom", "json", w.register_schema("x", "jsonschema", b"{}"))
-        w.add_message(ch, T0_NS, b'{"x": 1, "y": 0, "theta": 0}', T0_NS, 1)
-        w.finish()
+    path = one_odom_file(tmp_path / "noindex.mcap", index_types=IndexType.NONE)
     with pytest.raises(LogError, match="a summary that counts 1 chunks indexes none"):
         open_log(path)
 

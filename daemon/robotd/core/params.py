@@ -37,7 +37,8 @@ MAX_WHEEL_SPEED = 1000.0
 """rad/s: bound of ``max_wheel_speed`` (~10,000 rpm), and of a measured wheel speed during an
 experiment (a tune or the wiring check, whose targets and PWM the limits do not bound)."""
 GLITCH_MARGIN = 3.0
-"""A measured wheel speed beyond this many times the fastest the limits command is a glitch."""
+"""A measured wheel speed beyond this many times the fastest the limits command, and beyond
+this many times the speed the wheels measured before, is a glitch."""
 PUSHED_SPEED = 2.0
 """m/s: a robot pushed by hand or rolling downhill; a wheel measured this fast is no glitch."""
 MAX_GOAL_COORDINATE = 1e6
