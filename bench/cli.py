@@ -39,6 +39,7 @@ def _groups() -> dict[str, tuple[Group, tuple[str, ...]]]:
         "pipeline": (live.pipeline, ("cpu_per_tick", "rss_steady", "tick_work_p50",
                                      "odom_latency_p50", "odom_latency_p99",
                                      "log_bytes_per_hour")),
+        "shell": (live.shell, ("cpu_per_tick_shell",)),
         "cmd_latency": (live.cmd_latency, ("cmd_to_motor_p50", "cmd_to_motor_p99")),
         "max_rate": (live.max_rate, ("max_loop_rate", "max_loop_rate_floor",
                                      "cpu_per_extra_tick")),

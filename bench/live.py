@@ -21,6 +21,7 @@ from typing import Any
 
 from bench.procs import (
     PYTHON,
+    ROOT,
     Daemon,
     Recorder,
     Worker,
@@ -157,11 +158,30 @@ def lateness(ctx: Context) -> list[Figure]:
 # --- CPU per tick, odom latency, log bytes: one 10 Hz run with a 10 Hz teleop ----------------
 
 
-def pipeline(ctx: Context) -> list[Figure]:
+@dataclass
+class _PipelineRun:
+    """What one 10 Hz run with a teleop measured, and its floor from the same minutes."""
+
+    duration: float
+    ticks: int
+    wall: float
+    per_tick: float  # us of CPU a tick, all threads, idle subtracted
+    skeleton_tick: float
+    cpu_note: str
+    rss: tuple[int, int]  # the daemon's, the skeleton's
+    status: tuple[dict[str, Any], dict[str, Any]]
+    odom_latency: list[float]
+    raw_latency: list[float]
+    odom_size: int
+
+
+def _pipeline_run(ctx: Context, name: str, command: tuple[str, ...] = ()) -> _PipelineRun:
+    """robotd (or ``command`` in its place) at 10 Hz with a teleop and an odom subscriber, and
+    in the same minutes the skeleton with the same wake-ups, an idle process and raw Zenoh."""
     duration = 120.0 if ctx.long else 20.0
     warmup = 2.0
     lifetime = str(duration + warmup + 20)
-    d, sim = ctx.sim_daemon("pipeline", duration + 60)
+    d, sim = ctx.sim_daemon(name, duration + 60, command=command)
     zport, sport = free_port(), free_port()
     with contextlib.ExitStack() as stack:
         stack.callback(sim.kill)
@@ -172,10 +192,10 @@ def pipeline(ctx: Context) -> list[Figure]:
                                            "--duration", lifetime))
         bare = stack.enter_context(Worker("skeleton", "--listen", endpoint(free_port()),
                                            "--duration", lifetime,
-                                           "--log-dir", str(ctx.dir("pipeline-bare"))))
+                                           "--log-dir", str(ctx.dir(f"{name}-bare"))))
         # The floor: the skeleton with the daemon's wake-ups (its own simulated base, its own
         # teleop, a subscriber on its odom), so both sides do the same I/O per tick.
-        skel_link = ctx.dir("pipeline-skeleton") / "robot-base"
+        skel_link = ctx.dir(f"{name}-skeleton") / "robot-base"
         stack.enter_context(Worker("sim", "--link", str(skel_link), "--duration", lifetime))
         skeleton = stack.enter_context(Worker(
             "skeleton", "--listen", endpoint(sport), "--duration", lifetime,
@@ -228,11 +248,6 @@ def pipeline(ctx: Context) -> list[Figure]:
     per_tick = (d_cpu - i_cpu) / ticks * 1e6
     skeleton_tick = (c1[5] - c0[5] - i_cpu) / (wall * 10.0) * 1e6  # its own 10 Hz, minus idle
     bare_tick = (c1[6] - c0[6] - i_cpu) / (wall * 10.0) * 1e6
-    odom_lat = [(w - json.loads(p)["stamp"]) * 1e3 for w, _m, p in odom_samples]
-    raw_lat = [(w - json.loads(p)["stamp"]) * 1e3 for w, _m, p in raw_samples]
-    o, r = summary(odom_lat), summary(raw_lat)
-    log0, log1 = s0["log"], s1["log"]
-    bytes_h = (log1["bytes"] - log0["bytes"]) / (s1["stamp"] - s0["stamp"]) * 3600 / 1e6
     main_tick = (c1[4] - c0[4]) / ticks * 1e6
     cpu_note = (f"{ticks} ticks in {wall:.1f} s, daemon {d_cpu / wall * 100:.1f}% of a core; "
                 f"loop thread {main_tick:.0f} us/tick, other threads "
@@ -243,23 +258,49 @@ def pipeline(ctx: Context) -> list[Figure]:
                 "`bench.worker skeleton` with the same wake-ups (its own simulated base and "
                 f"teleop; {bare_tick:.0f} us/tick without them); teleop cmd_vel 10 Hz, sim in "
                 "its own process")
+    return _PipelineRun(
+        duration=duration, ticks=ticks, wall=wall, per_tick=per_tick, skeleton_tick=skeleton_tick,
+        cpu_note=cpu_note, rss=(rss_d, rss_s), status=(s0, s1),
+        odom_latency=[(w - json.loads(p)["stamp"]) * 1e3 for w, _m, p in odom_samples],
+        raw_latency=[(w - json.loads(p)["stamp"]) * 1e3 for w, _m, p in raw_samples],
+        odom_size=size,
+    )
+
+
+def pipeline(ctx: Context) -> list[Figure]:
+    run = _pipeline_run(ctx, "pipeline")
+    s0, s1 = run.status
+    o, r = summary(run.odom_latency), summary(run.raw_latency)
+    log0, log1 = s0["log"], s1["log"]
+    bytes_h = (log1["bytes"] - log0["bytes"]) / (s1["stamp"] - s0["stamp"]) * 3600 / 1e6
     return [
-        Figure("cpu_per_tick", per_tick, "us", "<= 2000 us and <= 1.5x skeleton",
-               skeleton_tick, within_floor_factor(1.5, 2000.0), cpu_note),
-        Figure("rss_steady", rss_d / 1e6, "MB", "<= 55 MB", rss_s / 1e6, at_most(55.0),
-               f"VmRSS of robotd --port (no bridges) after {duration:.0f} s; floor: the "
-               "skeleton's"),
+        Figure("cpu_per_tick", run.per_tick, "us", "<= 2000 us and <= 1.5x skeleton",
+               run.skeleton_tick, within_floor_factor(1.5, 2000.0), run.cpu_note),
+        Figure("rss_steady", run.rss[0] / 1e6, "MB", "<= 55 MB", run.rss[1] / 1e6,
+               at_most(55.0), f"VmRSS of robotd --port (no bridges) after {run.duration:.0f} s; "
+               "floor: the skeleton's"),
         Figure("tick_work_p50", s1["loop"]["work"]["p50_ms"] * 1e3, "us", "(context)",
                note="wall time of the tick handler itself (controller, publish, log calls), "
                "from the daemon's status"),
         Figure("odom_latency_p50", o["p50"], "ms", "(context)", r["p50"]),
         Figure("odom_latency_p99", o["p99"], "ms", "< 2 ms", r["p99"], below(2.0),
-               f"{int(o['n'])} odom samples ({size} B), raw floor {int(r['n'])} samples"),
+               f"{int(o['n'])} odom samples ({run.odom_size} B), raw floor {int(r['n'])} "
+               "samples"),
         Figure("log_bytes_per_hour", bytes_h, "MB/h", "<= 10 MB/h", None, at_most(10.0),
                f"10 Hz, all topics, zstd; {log1.get('written', 0) - log0.get('written', 0)} "
                f"records in {s1['stamp'] - s0['stamp']:.1f} s, "
                f"{log1.get('dropped', 0)} dropped"),
     ]
+
+
+def shell(ctx: Context) -> list[Figure]:
+    """The pipeline run with ``bench.ablation`` in robotd's place: the shell's own cost."""
+    run = _pipeline_run(ctx, "shell", command=(PYTHON, str(ROOT / "bench" / "ablation.py")))
+    return [Figure(
+        "cpu_per_tick_shell", run.per_tick, "us", "(context)", run.skeleton_tick,
+        note="robotd with its controller frozen and its telemetry decode skipped once the "
+        "link is up (bench/ablation.py): the shell's own cost, against the same floor as "
+        f"cpu_per_tick ({run.per_tick / run.skeleton_tick:.2f}x); {run.cpu_note}")]
 
 
 # --- cmd_vel put -> first motor frame reflecting it ------------------------------------------

@@ -123,6 +123,7 @@ class Daemon:
     log: bool = True
     extra: Sequence[str] = ()
     port: int = field(default_factory=free_port)
+    command: Sequence[str] = ()  # what runs in place of the robotd script (bench.ablation)
 
     def __post_init__(self) -> None:
         self.workdir.mkdir(parents=True, exist_ok=True)
@@ -141,8 +142,8 @@ class Daemon:
         return self.proc.pid
 
     def argv(self) -> list[str]:
-        args = [tool("robotd"), "--name", self.name, "--listen", self.endpoint,
-                "--log-dir", str(self.log_dir)]
+        args = [*(self.command or [tool("robotd")]), "--name", self.name,
+                "--listen", self.endpoint, "--log-dir", str(self.log_dir)]
         args += ["--sim"] if self.serial_port is None else ["--port", self.serial_port]
         if self.period is not None:
             args += ["--period", repr(self.period)]
