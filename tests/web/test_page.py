@@ -107,6 +107,10 @@ def test_the_joysticks_full_scale_follows_a_live_change_of_the_limits(
     joystick = page.get_by_label("joystick", exact=True)  # told with the next tick
     wait_for(lambda: joystick.get_attribute("data-max-linear") == "1")
     assert full_forward() == pytest.approx(1.0, abs=0.04)
+    data["controller"]["limits"]["linear"]["max_velocity"] = None  # no limit: it kept 1.0
+    port.settings = Settings.model_validate(data)
+    wait_for(lambda: joystick.get_attribute("data-max-linear") == "0.3")
+    assert full_forward() == pytest.approx(0.3, abs=0.02)
     page.context.close()
 
 

@@ -2,7 +2,7 @@
 // send commands on it, and the views that draw what it sends back.
 // Relies on nothing that needs a secure context: plain HTTP on a LAN is not one.
 
-import { Driver } from "./drive.js";
+import { DEFAULT_MAX_ANGULAR, DEFAULT_MAX_LINEAR, Driver } from "./drive.js";
 import { Joystick } from "./joystick.js";
 import { MapView } from "./map.js";
 import { WheelPlot } from "./plot.js";
@@ -166,10 +166,11 @@ function main() {
     return sent;
   };
 
-  // The joystick's full scale: the daemon's velocity limits (shown on the pad's dataset).
+  // The joystick's full scale: the daemon's velocity limits (shown on the pad's dataset); a
+  // limit set to none live gives the default scale, as a new page has (it had kept the old).
   function fullScale(limits) {
-    driver.maxLinear = limits.max_linear ?? driver.maxLinear;
-    driver.maxAngular = limits.max_angular ?? driver.maxAngular;
+    driver.maxLinear = limits.max_linear ?? DEFAULT_MAX_LINEAR;
+    driver.maxAngular = limits.max_angular ?? DEFAULT_MAX_ANGULAR;
     Object.assign($("joystick").dataset, { maxLinear: driver.maxLinear, maxAngular: driver.maxAngular });
   }
 

@@ -3,13 +3,16 @@
 
 const PERIOD_MS = 100;
 const DEAD_ZONE = 0.08;
+// Full deflection while the daemon's velocity limit is none (null): not "unlimited".
+export const DEFAULT_MAX_LINEAR = 0.3;   // m/s
+export const DEFAULT_MAX_ANGULAR = 2.0;  // rad/s
 
 export class Driver {
   constructor(send) {
     this.send = send;          // (message) => bool (false when the socket is not open)
     this.inputs = new Map();   // control name -> {x, y} deflection, y forward
-    this.maxLinear = 0.3;      // replaced by the daemon's limits at welcome
-    this.maxAngular = 2.0;
+    this.maxLinear = DEFAULT_MAX_LINEAR;  // replaced by the daemon's limits at welcome
+    this.maxAngular = DEFAULT_MAX_ANGULAR;
     this.timer = null;
   }
 
