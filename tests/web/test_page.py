@@ -265,9 +265,14 @@ def test_a_wrong_token_is_refused_then_the_right_one_kept(browser: Any,
     finger.move(*pad.at(0.0, 0.8))
     finger.up()
     assert console.port.motion() == []
+    page.keyboard.press("Escape")  # dismissed: it had never come back without a reload
+    dialog.wait_for(state="hidden")
+    page.get_by_role("button", name="Enter token").click()
+    dialog.wait_for()
     page.get_by_label("token").fill(TOKEN)
     page.get_by_role("button", name="Connect").click()
     connected(page)
+    assert page.get_by_role("button", name="Enter token").is_hidden()
     page.reload()
     connected(page)  # kept by the page: asked once
     page.context.close()

@@ -185,6 +185,7 @@ function main() {
     $("conn").className = "pill on";
     show("verdict", "");  // a verdict of the last socket says nothing of this one
     if ($("token-dialog").open) $("token-dialog").close();
+    $("token-again").hidden = true;
   }
 
   function onDown(code, reason) {
@@ -201,6 +202,7 @@ function main() {
     if (code === CLOSE_TOKEN) {
       $("token-error").textContent = localStorage.getItem(TOKEN_KEY) ? "That token was refused." : "";
       $("token-dialog").showModal();
+      $("token-again").hidden = false;  // the dialog dismissed (Esc, back): it had never come back
     }
   }
 
@@ -240,6 +242,7 @@ function main() {
     else if (!wasActive && say === "ifMoved" && moved) send({ type: "stop", owed: true });
   }
 
+  $("token-again").addEventListener("click", () => $("token-dialog").showModal());
   $("token-form").addEventListener("submit", (e) => {
     e.preventDefault();
     localStorage.setItem(TOKEN_KEY, $("token").value.trim());
