@@ -94,7 +94,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except CommandFailed as exc:
         print(f"robotctl: {exc}", file=sys.stderr)
         return EXIT_FAILED
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:  # one no command caught: it had ended without a word
+        signame = f" ({exc})" if str(exc) else ""
+        print(f"robotctl: interrupted{signame}", file=sys.stderr)
         return EXIT_FAILED
     finally:
         for sig, handler in previous.items():

@@ -155,9 +155,9 @@ def _wait_on_mark(name: str) -> None:
           "press Enter: ", end="", file=sys.stderr, flush=True)
     try:
         input()
-    except EOFError:
+    except (EOFError, KeyboardInterrupt):  # Ctrl-C here had ended robotctl without a word
         raise CommandFailed("the robot was not put back on the mark: calibration "
-                            "abandoned") from None
+                            "abandoned (nothing is driving)") from None
 
 
 def _ask_position(name: str) -> tuple[float, float]:
@@ -166,8 +166,9 @@ def _ask_position(name: str) -> tuple[float, float]:
               "x forward, y left, m (e.g. 0.02 -0.05): ", end="", file=sys.stderr, flush=True)
         try:
             line = input()
-        except EOFError:
-            raise CommandFailed("no measurement given: calibration abandoned") from None
+        except (EOFError, KeyboardInterrupt):
+            raise CommandFailed("no measurement given: calibration abandoned (nothing is "
+                                "driving)") from None
         parts = line.replace(",", " ").split()
         try:
             if len(parts) != 2:

@@ -121,6 +121,11 @@ def test_measured_by_hand_each_run_starts_back_on_the_mark(
     err = capsys.readouterr().err
     assert err.index("put the robot back on the start mark") < err.index("where did the robot")
     assert (first.actual, second.actual) == ((0.01, 0.02), (0.03, 0.04))
-    monkeypatch.setattr("builtins.input", lambda: (_ for _ in ()).throw(EOFError))
-    with pytest.raises(cmd_calibrate.CommandFailed, match="not put back on the mark"):
-        driver.run("cw 3", [(1.0, 0.0, None)])
+    for end in (EOFError, KeyboardInterrupt):  # Ctrl-C had ended robotctl without a word
+        monkeypatch.setattr("builtins.input", lambda e=end: (_ for _ in ()).throw(e))
+        with pytest.raises(cmd_calibrate.CommandFailed, match="not put back on the mark"):
+            driver.run("cw 3", [(1.0, 0.0, None)])
+    driver.measured_by_hand = 0  # the first run: no mark to go back to, a stop to measure
+    monkeypatch.setattr("builtins.input", lambda: (_ for _ in ()).throw(KeyboardInterrupt))
+    with pytest.raises(cmd_calibrate.CommandFailed, match="no measurement given"):
+        driver.run("cw 1", [(1.0, 0.0, None)])
