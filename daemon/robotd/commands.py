@@ -48,8 +48,10 @@ class CommandPort:
         announce: Announce,
         record: Callable[[str, Mapping[str, Any]], None],
         clock: Callable[[], float] = time.monotonic,
+        on_estop: Callable[[], None] | None = None,
     ) -> None:
         self.inbox = inbox
+        self._on_estop = on_estop  # after every e-stop: the daemon keeps the latch on disk
         self.settings = settings
         self._params = params
         self._announce = announce
@@ -111,6 +113,8 @@ class CommandPort:
         handled first in the same drain, or before it, is told apart by it."""
         self.inbox.estop(source, None if reason is None else _text(reason), self._arrival(at),
                          time.time())
+        if self._on_estop is not None:
+            self._on_estop()
 
     def release(self, source: Source, reason: str | None = None,
                 at: float | None = None, presses: int | None = None) -> None:

@@ -34,6 +34,7 @@ from robotd.config import Settings, as_plain
 from robotd.core import controller as core
 from robotd.core.odometry import Pose
 from robotd.election import rival
+from robotd.estop_record import EstopRecord
 from robotd.events import WARNING_KINDS, event_payload
 from robotd.frontends import FrontEndContext, FrontEndError
 from robotd.frontends import enabled as frontends_enabled
@@ -85,15 +86,20 @@ class Daemon:
         self.started = time.monotonic()
         self.sink: LogSink = NullLogSink("not started")
         safety = settings.safety
+        # A latch of the previous run holds (a crash, a watchdog kill, a restart): only a
+        # release ends an e-stop.
+        self.estop_record = EstopRecord(settings.log.dir)
+        self._estop_restored = self.estop_record.restore()
         self.inbox = Inbox(
             InboxParams(max_commands_per_tick=safety.max_commands_per_tick,
                         priorities=safety.priorities(),
                         default_timeout=settings.controller.cmd_timeout),
-            latched=EstopState(True, time.time(), "config", "[safety] start_latched")
-            if safety.start_latched else None,
+            latched=self._estop_restored or (
+                EstopState(True, time.time(), "config", "[safety] start_latched")
+                if safety.start_latched else None),
         )
         self.commands = CommandPort(self.inbox, settings, lambda: self.controller.params,
-                                    self._event, self._record)
+                                    self._event, self._record, on_estop=self._keep_estop)
         self.outputs: list[OutputAdapter] = []
         self.bus: Bus | None = None
         self.zenoh: ZenohFrontEnd | None = None
@@ -163,6 +169,7 @@ class Daemon:
             banner(self.settings, self.port, self.sim is not None)
             self._event("started", f"robotd {__version__} started", data={"port": self.port})
             self._started = True
+            self._announce_restored_estop()
             try:
                 async with asyncio.TaskGroup() as tg:
                     tg.create_task(self._link_task(), name="link")
@@ -248,6 +255,7 @@ class Daemon:
     def _shutdown(self) -> None:
         self.notifier.notify(STOPPING=1, STATUS="stopping")
         self._zero_motors("shutdown")
+        self._keep_estop()  # a release since the last tick
         self.commands.cancel_waiting("daemon shutting down")
         if self.bus is not None:
             if self._started:  # a daemon that never started (refused, port in use) says so
@@ -306,6 +314,22 @@ class Daemon:
             link_path = Path(s.link_path)
         self.sim = start_sim(self.settings, link_path)
         self.port = self.sim.path
+
+    def _announce_restored_estop(self) -> None:
+        was = self._estop_restored
+        if was is None:
+            return
+        by = f"{was.source}: {was.reason}" if was.reason else f"{was.source}"
+        self._event("estop", f"e-stop still latched from the previous run ({by}): release it "
+                    "to drive", data={"source": was.source, "restored": True})
+
+    def _keep_estop(self) -> None:
+        """The latch on disk as the inbox has it (see robotd.estop_record); a failed write is
+        said once, until one succeeds."""
+        failed_before = self.estop_record.error is not None
+        if not self.estop_record.keep(self.inbox.estop_state) and not failed_before:
+            self._event("fault", f"cannot keep the e-stop latch in {self.estop_record.error}: "
+                        "a restart would forget it", data={"source": "estop"})
 
     def _make_link(self) -> Link:
         s = self.settings.serial
@@ -413,6 +437,7 @@ class Daemon:
         link = self.link
         if self.zenoh is not None:
             self.zenoh.before_tick()
+        self._keep_estop()  # a release (a latch was kept when it came)
         samples, telemetry = self._samples, None
         if samples:
             telemetry = samples.pop()

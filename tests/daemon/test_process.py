@@ -142,6 +142,7 @@ def test_crash_in_a_task_stops_motors_and_exits_1(sim_base: SimBase, tmp_path: P
 
     settings = load_settings(flags={
         ("serial", "port"): sim_base.path, ("log", "enabled"): False, ("name",): "crash",
+        ("log", "dir"): str(tmp_path / "logs"),
         ("zenoh", "listen"): [f"tcp/127.0.0.1:{free_port()}"],
     })
     daemon = Daemon(settings, env={})

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import tempfile
 import time
 from typing import Any
 
@@ -78,8 +79,11 @@ class NeverStarted:
         raise AssertionError("the ticker is not started in these tests")
 
 
-def _daemon() -> tuple[Daemon, FakeLink, FakeBus]:
-    d = Daemon(load_settings(flags={("log", "enabled"): False}), env={})
+def _daemon(log_dir: str | None = None) -> tuple[Daemon, FakeLink, FakeBus]:
+    """A daemon without I/O; its state files (the e-stop latch) in a directory of its own."""
+    log_dir = log_dir or tempfile.mkdtemp(prefix="robotd-tick-")
+    d = Daemon(load_settings(flags={("log", "enabled"): False, ("log", "dir"): log_dir}),
+               env={})
     link, bus = FakeLink(), FakeBus()
     d.link, d.bus = link, bus  # type: ignore[assignment]
     d.zenoh = ZenohFrontEnd(bus, d.commands, d.status)  # type: ignore[arg-type]
