@@ -39,7 +39,7 @@ class EstopRecord:
         """The latch of the previous run (None: released, or never latched here)."""
         try:
             text = self.path.read_text()
-        except FileNotFoundError:
+        except (FileNotFoundError, NotADirectoryError):  # no record: never latched here
             self._kept = False
             return None
         except OSError as exc:
