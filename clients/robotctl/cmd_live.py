@@ -137,20 +137,40 @@ def _fmt_pose(odom: Any) -> str:
     )
 
 
+def _fmt_firmware(firmware: Any, link: Any) -> str:
+    """The firmware of the device's newest Hello: with its protocol when it is not this
+    host's, as the last seen while the link is down, with how telemetry comes while it is up."""
+    if not isinstance(link, dict):
+        return str(firmware)
+    if link.get("compatible") is False:  # the device to reflash (or robotd to update)
+        return f"{firmware} (protocol {link.get('protocol', '?')}: incompatible)"
+    if link.get("state") != "up":
+        return "none seen yet" if firmware is None else f"{firmware} (last seen)"
+    how = "one batch per tick" if link.get("batches") else "one frame per sample"
+    return f"{firmware}  telemetry {how}"
+
+
+def _fmt_log(log: dict[str, Any]) -> str:
+    """The logger's state: the file written while it is ok, else why not (a file left behind
+    when logging went off is not being written)."""
+    state = log.get("state")
+    if state == "ok":
+        return f"ok {log.get('file')} dropped {log.get('dropped')}"
+    error = log.get("error")
+    return f"{state}{f': {error}' if error else ''}; dropped {log.get('dropped')}"
+
+
 def format_status(name: str, status: dict[str, Any], odom: dict[str, Any] | None) -> list[str]:
     """Human-readable lines of one status message (and the latest odom)."""
     link = status.get("link")
-    telemetry = ""
     if isinstance(link, dict):
         link_text = f"{link.get('state', '?')} {link.get('port', '')} ({link.get('reason', '')})"
-        telemetry = ("  telemetry one batch per tick" if link.get("batches")
-                     else "  telemetry one frame per sample")
     else:
         link_text = str(link)
     lines = [
         f"robot     {name}  mode {status.get('mode', '?')}  sim {status.get('sim', '?')}",
         f"link      {link_text}",
-        f"firmware  {status.get('firmware', '?')}{telemetry}",
+        f"firmware  {_fmt_firmware(status.get('firmware', '?'), link)}",
         f"pose      {_fmt_pose(odom)}",
     ]
     loop = status.get("loop")
@@ -175,13 +195,16 @@ def format_status(name: str, status: dict[str, Any], odom: dict[str, Any] | None
         )
     log = status.get("log")
     if isinstance(log, dict):
-        lines.append(f"log       {log.get('state')} {log.get('file')} dropped {log.get('dropped')}")
+        lines.append(f"log       {_fmt_log(log)}")
     if status.get("goal"):
         lines.append(f"goal      {json.dumps(status['goal'])}")
     estop = status.get("estop")
     if isinstance(estop, dict) and estop.get("latched"):
         lines.append(f"e-stop    LATCHED by {estop.get('source')} ({estop.get('reason')}): "
                      "robotctl release to clear")
+    motion_lock = status.get("motion_lock")
+    if motion_lock:  # every cmd_vel and goal is refused with this text
+        lines.append(f"motion    LOCKED: {motion_lock}")
     twins = status.get("twins")
     if twins:
         lines.append(f"twins     another robotd of this name is master too: {twins}; stop one")

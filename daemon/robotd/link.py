@@ -142,6 +142,12 @@ class Link:
         return self.session.hello
 
     @property
+    def seen_hello(self) -> Hello | None:
+        """The device's newest Hello of any protocol version (for display: during a version
+        mismatch it names the firmware to reflash); ``hello`` is the compatible device's."""
+        return self.session.seen_hello
+
+    @property
     def counters(self) -> LinkCounters:
         return self.session.counters
 

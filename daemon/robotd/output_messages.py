@@ -112,7 +112,14 @@ class LinkStatus(BaseModel):
     model_config = OUTPUT
     state: str = Field(description="up | down | connecting")
     port: str | None
-    firmware: str | None = Field(description="firmware version from the Hello handshake")
+    firmware: str | None = Field(
+        description="firmware version of the device's newest Hello, of any protocol version "
+        "(see compatible); kept while the link is down: the last one seen")
+    protocol: int | None = Field(
+        default=None, description="serial protocol version of that Hello (None before any)")
+    compatible: bool | None = Field(
+        default=None, description="that Hello's protocol version is this host's (false: a "
+        "version mismatch, reflash the firmware or update robotd; None before any Hello)")
     batches: bool = Field(
         default=False, description="telemetry comes as one TelemetryBatch per control period"
     )
@@ -143,7 +150,7 @@ class Status(BaseModel):
     uptime: float
     mode: str
     sim: bool = Field(description="running against the simulated base (--sim)")
-    firmware: str | None
+    firmware: str | None = Field(description="link.firmware: the device's newest Hello's")
     link: LinkStatus
     loop: LoopStatus
     errors: dict[str, Any] = Field(

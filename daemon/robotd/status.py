@@ -7,6 +7,7 @@ from typing import TYPE_CHECKING, Any
 
 from robotd import __version__
 from robotd.link import LinkState
+from robotd.protocol import PROTOCOL_VERSION
 from robotd.snapshot import goal_payload
 from robotd.ticker import Window
 
@@ -19,6 +20,7 @@ if TYPE_CHECKING:
     from robotd.logs.api import LogSink
     from robotd.ticker import DeadlineTicker
 
+
 _LINK_STATES = {LinkState.UP: "up", LinkState.CONNECTING: "connecting",
                 LinkState.HANDSHAKE: "connecting"}
 
@@ -28,7 +30,8 @@ def status_payload(
     sink: LogSink, link: Link | None, bus: Bus | None, ticker: DeadlineTicker | None,
     work: Window, out: TickOutput | None, controller_rejected: int,
 ) -> dict[str, Any]:
-    hello = link.hello if link is not None else None
+    # the newest Hello of any version: during a version mismatch, the firmware to reflash
+    hello = link.seen_hello if link is not None else None
     firmware = None if hello is None else f"{hello.fw_major}.{hello.fw_minor}.{hello.fw_patch}"
     inbox = commands.inbox
     return {
@@ -43,6 +46,8 @@ def status_payload(
             "state": "down" if link is None else _LINK_STATES.get(link.state, "down"),
             "port": port,
             "firmware": firmware,
+            "protocol": None if hello is None else hello.protocol_version,
+            "compatible": None if hello is None else hello.protocol_version == PROTOCOL_VERSION,
             # what the connection up now sends: the session keeps the last one's until the next
             "batches": link is not None and link.up and link.batching,
             "reason": link.reason if link is not None else None,

@@ -26,6 +26,7 @@ from robotd.ticker import DeadlineTicker
 
 class FakeLink:
     hello = None
+    seen_hello = None
     reason = "fake"
     last_error = None
     batching = False

@@ -697,3 +697,44 @@ def test_a_device_without_configure_is_not_sent_one_and_its_own_settings_are_sai
     (report,) = [a for a in actions if isinstance(a, Report)]
     assert report.kind == "configure_unsupported"
     assert "samples every 400 ms with a 500 ms watchdog" in report.detail
+
+
+# ---------------------------------------------------------------- the Hello shown in status
+def test_a_mismatched_hello_is_kept_for_display_not_as_the_devices_hello() -> None:
+    """During a version mismatch the status said `firmware None` although the link's reason
+    named the firmware: only a compatible Hello was kept. ``seen_hello`` keeps the newest of
+    any version for display; ``hello`` stays the compatible device's, for the link's logic."""
+    s = LinkSession("/dev/robot")
+    assert s.seen_hello is None
+    s.connected(0.0)
+    other = hello(PROTOCOL_VERSION + 1)
+    s.on_frame(Frame(7, other), 0.1)
+    assert s.state is LinkState.VERSION_MISMATCH
+    assert s.seen_hello == other and s.hello is None
+    # Kept after the connection ends, as the last one seen.
+    s.disconnected("closed by us", 0.2)
+    assert s.seen_hello == other and s.hello is None
+    # The right firmware is flashed: both name it.
+    s.connected(1.0)
+    s.on_frame(Device().frame(hello()), 1.1)
+    assert s.up and s.seen_hello == hello() and s.hello == hello()
+
+
+def test_a_device_reflashed_under_a_compatible_hello_shows_the_new_one() -> None:
+    s, dev, _ = up_session()
+    dev.seq = 0
+    other = Hello(PROTOCOL_VERSION + 1, 2, 0, 0, 0x000F, 20, 300)
+    s.on_frame(dev.frame(other), 0.1)
+    assert s.state is LinkState.VERSION_MISMATCH
+    assert s.seen_hello == other
+    assert s.hello == hello()  # the compatible device's, as before
+
+
+def test_the_newest_hello_of_a_handshake_is_the_one_shown() -> None:
+    """A stale boot Hello of the old firmware, then the reply of the right one."""
+    s = LinkSession("/dev/robot")
+    s.connected(0.0)
+    s.on_frame(Frame(0, hello(PROTOCOL_VERSION + 1)), 0.05)
+    assert s.seen_hello == hello(PROTOCOL_VERSION + 1)
+    s.on_frame(Device(seq=1).frame(hello()), 0.06)
+    assert s.up and s.seen_hello == hello()

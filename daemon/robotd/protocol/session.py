@@ -91,6 +91,10 @@ class LinkSession:
         self.reason = "not started"
         self.last_error: str | None = None  # the most recent failure, for status
         self.hello: Hello | None = None  # the device's last good Hello
+        # The newest Hello of any protocol version (over all connections), for display only:
+        # during a version mismatch it names the firmware to reflash. The link's logic reads
+        # ``hello``, the compatible device's.
+        self.seen_hello: Hello | None = None
         self._firmware = FirmwareWatch(report_samples)
         self._reported_up: bool | None = None
         self._tx_seq = 0
@@ -319,7 +323,7 @@ class LinkSession:
 
     def _hello(self, msg: Hello, boot: bool, now: float) -> list[Action]:
         if self.state is LinkState.HANDSHAKE:
-            self._last_hello = msg
+            self._last_hello = self.seen_hello = msg
             actions: list[Action] = []
             if boot and self._reboots.has_baseline:
                 # A reconnect's (an Uno resets as its port opens): its version may be stale, not
@@ -336,7 +340,7 @@ class LinkSession:
             return actions + self._decide(now)
         if self.state is not LinkState.UP:
             return []
-        self._last_hello = msg
+        self._last_hello = self.seen_hello = msg
         if msg.protocol_version != PROTOCOL_VERSION:
             # Reflashed under us with another protocol: drop; the next handshake re-checks.
             self.counters.device_reboots += 1
