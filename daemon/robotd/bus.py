@@ -254,16 +254,6 @@ class Bus:
         self._watched.clear()
         self._entities.clear()
 
-    def locators(self) -> list[str]:
-        """Where the session actually listens (ports resolved), for the start-up banner."""
-        if self._session is None:
-            return []
-        try:
-            got = self._session.config.get_json("listen/endpoints")  # type: ignore[attr-defined]
-        except Exception:
-            got = None
-        return list(got) if isinstance(got, list) else list(self.settings.listen)
-
     # ------------------------------------------------------------ inbound (Zenoh threads)
 
     def _sample_callback(self, sample: zenoh.Sample) -> None:

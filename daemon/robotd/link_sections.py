@@ -7,15 +7,117 @@ the error names the field); kept here so that ``config.py`` stays one readable p
 
 from __future__ import annotations
 
-from typing import Literal
+import ipaddress
+import re
+from pathlib import Path
+from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, field_validator
 
 from robotd.protocol import messages as wire
 
 _STRICT = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True)
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+
+# ---------------------------------------------------------------- Zenoh endpoints
+
+ENDPOINT_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws", "wss", "unixsock-stream", "unixpipe",
+                      "serial", "vsock")
+"""Zenoh 1.x link protocols; the installed build may lack some (opening then says so)."""
+_HOST_PORT = frozenset({"tcp", "udp", "tls", "quic", "ws", "wss"})
+_HOSTNAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_-]*(\.[A-Za-z0-9_-]+)*\.?")
+_SOURCE_PATH = re.compile(r" at (?:/|[A-Za-z]:\\)[^ \n]*?\.rs:\d+\.?")
+_SERDE = re.compile(r'msg: "(.*?)", location: Some\(Location \{ line: (\d+), column: (\d+)')
+_PEST_WHERE = re.compile(r"-->\s*(\d+):(\d+)")  # a JSON5 syntax error, over several lines
+_PEST_NOTE = re.compile(r"^\s*= (.*)$", re.M)
+
+
+def zenoh_error_text(exc: BaseException) -> str:
+    """A Zenoh error on one line, without the Rust source path it ends with (``... at
+    /root/.cargo/git/checkouts/.../lib.rs:62.``) and with a JSON5 error's line and column."""
+    text = _SOURCE_PATH.sub("", str(exc)).strip()
+    if m := _SERDE.search(text):
+        return f"{m[1]} (at line {m[2]}, column {m[3]})"
+    where, note = _PEST_WHERE.search(text), _PEST_NOTE.search(text)
+    if where and note:
+        return f"JSON5 syntax error: {note[1].strip()} (at line {where[1]}, column {where[2]})"
+    return " ".join(text.split())
+
+
+def check_endpoint(endpoint: str, *, listen: bool) -> str:
+    """``endpoint`` if it is one Zenoh can open, else ValueError saying what is wrong.
+
+    ``<proto>/<address>[?<metadata>][#<config>]``; for tcp, udp, tls, quic, ws and wss the
+    address is ``host:port``: a name, an IPv4 address or a bracketed IPv6 one, port 1-65535.
+    """
+    if any(c.isspace() for c in endpoint):
+        stripped = endpoint.strip()
+        if stripped and not any(c.isspace() for c in stripped):
+            raise ValueError("leading or trailing whitespace (a quoted TOML string keeps its "
+                             f"spaces): give it as {stripped!r}")
+        raise ValueError("has whitespace: an endpoint has none")
+    locator, hashed, config = endpoint.partition("#")
+    base, asked, metadata = locator.partition("?")
+    proto, slash, address = base.partition("/")
+    if not slash or not proto or not address:
+        raise ValueError(f"not a Zenoh endpoint like {DEFAULT_ENDPOINT} "
+                         "(<protocol>/<address>[?<metadata>][#<config>])")
+    if proto not in ENDPOINT_PROTOCOLS:
+        raise ValueError(f"unknown protocol {proto!r} (Zenoh's: {', '.join(ENDPOINT_PROTOCOLS)})")
+    for sep, given, part, what in (("?", asked, metadata, "metadata"),
+                                   ("#", hashed, config, "config")):
+        if given and not all(k and eq for k, eq, _ in
+                             (p.partition("=") for p in part.split(";"))):
+            raise ValueError(f"the {what} after {sep!r} must be key=value pairs separated by ';'")
+    if proto in _HOST_PORT:
+        _check_host_port(proto, address, listen)
+    return endpoint
+
+
+def _check_host_port(proto: str, address: str, listen: bool) -> None:
+    example = f"{proto}/127.0.0.1:7447"
+    if address.startswith("["):
+        host, closed, rest = address[1:].partition("]")
+        if not closed:
+            raise ValueError(f"'[' without ']' (an IPv6 address: {proto}/[::1]:7447)")
+        try:
+            ipaddress.IPv6Address(host)
+        except ValueError:
+            raise ValueError(f"[{host}] is not an IPv6 address (e.g. {proto}/[::1]:7447)") from None
+        colon, port = rest[:1], rest[1:]
+        if rest and colon != ":":
+            raise ValueError(f"after [{host}] comes :PORT (e.g. {proto}/[{host}]:7447)")
+    else:
+        host, colon, port = address.rpartition(":")
+        if colon and ":" in host:
+            raise ValueError(f"an IPv6 address goes in brackets: {proto}/[{host}]:{port}")
+        if not colon:
+            host = address
+        if not host:
+            raise ValueError(f"no host before the port (e.g. {example})")
+        if re.fullmatch(r"[0-9.]+", host):
+            try:
+                ipaddress.IPv4Address(host)
+            except ValueError:
+                raise ValueError(f"{host!r} is not an IPv4 address") from None
+        elif not _HOSTNAME.fullmatch(host):
+            raise ValueError(f"{host!r} is not a host name or an IP address (e.g. {example})")
+    if not colon:
+        raise ValueError(f"no port: a {proto} endpoint is {proto}/HOST:PORT (e.g. {example})")
+    if not re.fullmatch(r"[0-9]+", port):
+        raise ValueError(f"port {port!r} is not a number 1-65535")
+    if int(port) > 65535:
+        raise ValueError(f"port {int(port)} is beyond 65535: give a port 1-65535")
+    if int(port) == 0:
+        raise ValueError(
+            "port 0 (any free port) cannot be used: Zenoh does not tell which port it bound, "
+            f"so nothing could be told where to connect; give a port 1-65535 (e.g. {example})"
+            if listen else "port 0 is no port to connect to: give a port 1-65535")
+
+
+ListenEndpoint = Annotated[str, AfterValidator(lambda e: check_endpoint(e, listen=True))]
+ConnectEndpoint = Annotated[str, AfterValidator(lambda e: check_endpoint(e, listen=False))]
 
 
 class StatusSettings(BaseModel):
@@ -114,19 +216,41 @@ class ZenohSettings(BaseModel):
 
     model_config = _STRICT
     mode: Literal["peer", "client", "router"] = "peer"
-    listen: tuple[str, ...] = (DEFAULT_ENDPOINT,)
-    connect: tuple[str, ...] = ()
+    listen: tuple[ListenEndpoint, ...] = (DEFAULT_ENDPOINT,)
+    connect: tuple[ConnectEndpoint, ...] = ()
     config_file: str | None = Field(default=None, description="Zenoh JSON5 config file")
     multicast_scouting: bool = False
     gossip_scouting: bool = True
 
-    @field_validator("listen", "connect")
+    @field_validator("listen")
     @classmethod
-    def _endpoints(cls, value: tuple[str, ...]) -> tuple[str, ...]:
-        for endpoint in value:
-            proto, sep, rest = endpoint.partition("/")
-            if not sep or not proto or not rest:
-                raise ValueError(f"{endpoint!r} is not a Zenoh endpoint like {DEFAULT_ENDPOINT}")
+    def _listen_once(cls, value: tuple[str, ...]) -> tuple[str, ...]:
+        seen: dict[str, int] = {}
+        for i, endpoint in enumerate(value):
+            where = endpoint.split("#", 1)[0].split("?", 1)[0]
+            if where in seen:
+                raise ValueError(
+                    f"{where} is listed twice (items {seen[where]} and {i}): the second "
+                    "listener would find the port taken by the first; list it once")
+            seen[where] = i
+        return value
+
+    @field_validator("config_file")
+    @classmethod
+    def _config_file(cls, value: str | None) -> str | None:
+        if value is None:
+            return value
+        path = Path(value)
+        if not path.exists():
+            raise ValueError("no such file")
+        if path.is_dir():
+            raise ValueError("is a directory, not a Zenoh config file")
+        import zenoh  # only here: the pure modules import this one, and most runs need no file
+
+        try:
+            zenoh.Config.from_file(value)
+        except zenoh.ZError as exc:
+            raise ValueError(f"not a valid Zenoh config: {zenoh_error_text(exc)}") from None
         return value
 
     @property
@@ -210,7 +334,7 @@ class Ros2Settings(BaseModel):
     @field_validator("router")
     @classmethod
     def _router(cls, value: str) -> str:
-        return ZenohSettings._endpoints((value,))[0]
+        return check_endpoint(value, listen=False)
 
     @field_validator("pose_covariance", "twist_covariance")
     @classmethod

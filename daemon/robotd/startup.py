@@ -14,7 +14,7 @@ from typing import Any
 from robotd import __version__
 from robotd.bus import describe_endpoints
 from robotd.config import Settings, as_plain
-from robotd.link_sections import SerialSettings
+from robotd.link_sections import DEFAULT_ENDPOINT, SerialSettings, ZenohSettings
 from robotd.logs.budget import Budget
 from robotd.logs.schemas import log_schemas
 from robotd.logs.sink import McapLogSink
@@ -95,10 +95,7 @@ def banner(settings: Settings, port: str, simulated: bool) -> None:
                  "--duration 2 (an operator's config for the bus of %s: docs/deploy.md)",
                  name, z.config_file)
         return
-    endpoint = next((e for e in z.listen if e.startswith("tcp/")), None) or (
-        z.connect[0] if z.connect else "tcp/127.0.0.1:7447"
-    )
-    mode_flag = f"--connect {endpoint}"
+    mode_flag = f"--connect {drive_endpoint(z)}"
     log.info("drive it:   robotctl --name %s %s cmd-vel 0.2 0 --duration 2", name, mode_flag)
     log.info("or with any Zenoh client, e.g. zenoh-cli (pip install zenoh-cli):")
     log.info("  zenoh --mode client %s put -k robot/%s/cmd_vel "
@@ -107,6 +104,15 @@ def banner(settings: Settings, port: str, simulated: bool) -> None:
              mode_flag, name)
     log.info("  zenoh --mode client %s get --decoder json -s robot/%s/config",
              mode_flag, name)
+
+
+def drive_endpoint(z: ZenohSettings) -> str:
+    """Where a client reaches the daemon: its first tcp listener, else its first listener of
+    any protocol (unixsock-stream, ...), else where it connects (a client, or a peer that
+    listens on nothing, is reached through its router)."""
+    listen = () if z.mode == "client" else z.listen
+    return next((e for e in listen if e.startswith("tcp/")), None) or next(
+        iter((*listen, *z.connect)), DEFAULT_ENDPOINT)
 
 
 def batch_request(serial: SerialSettings, period: float) -> ConfigureBatch | None:
@@ -127,7 +133,11 @@ def batch_request(serial: SerialSettings, period: float) -> ConfigureBatch | Non
 
 def bus_open_failure(exc: Exception, name: str) -> tuple[str, bool]:
     """What to do about a Zenoh session that would not open, and whether it is the settings'
-    fault (exit 2: systemd does not restart it, as restarting never mends it)."""
+    fault (exit 2: systemd does not restart it, as restarting never mends it).
+
+    The settings' own endpoints and config file are checked at validation; these are what a
+    Zenoh config file's endpoints, or a protocol this Zenoh build lacks, still let through.
+    Show users :func:`robotd.link_sections.zenoh_error_text` of it (no Rust source path)."""
     text = str(exc).lower()
     if "address already in use" in text:
         return (f"Another robotd (a second one named {name!r}?) or a Zenoh router holds that "
@@ -136,4 +146,15 @@ def bus_open_failure(exc: Exception, name: str) -> tuple[str, bool]:
         return ("The Zenoh config allows only its own protocols (a secure one: tls): give "
                 "tls/... endpoints, or no --listen/--connect (and no listen/connect in "
                 "robotd.toml) so that the file's are used.", True)
+    if any(marker in text for marker in _MALFORMED):
+        return ("An endpoint or the Zenoh config cannot work: endpoints are "
+                f"PROTOCOL/HOST:PORT (e.g. {DEFAULT_ENDPOINT}, port 1-65535; docs/daemon.md, "
+                "Connectivity), in robotd.toml's [zenoh], the flags or the Zenoh config file.",
+                True)
     return "Check the endpoints and the Zenoh config.", False
+
+
+_MALFORMED = ("invalid socket address", "invalid port", "endpoints must be of the form",
+              "json5err", "json error", "not supported for")
+"""Zenoh's words for an endpoint or config it cannot parse, or a protocol it was built without
+("Unicast not supported for wss protocol"): no restart mends them."""

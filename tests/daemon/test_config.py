@@ -67,14 +67,16 @@ port = "/dev/ttyUSB0"
     s = _settings(["--config", str(cfg)])
     assert (s.name, s.controller.period, s.serial.port) == ("rover", 0.05, "/dev/ttyUSB0")
     assert s.controller.pid_left.kp == 9.0 and s.controller.pid_right.kp == 6.0
+    zenoh_file = tmp_path / "z.json5"  # checked at validation: it must exist and parse
+    zenoh_file.write_text("{}")
     s = _settings(["--config", str(cfg), "--name", "r2", "--period", "0.02", "--port", "/dev/x",
                    "--listen", "tcp/127.0.0.1:9000", "--listen", "tcp/127.0.0.1:9001",
                    "--connect", "tcp/127.0.0.1:7000", "--log-dir", "/tmp/l", "--sim",
-                   "--zenoh-config", "/etc/z.json5"])
+                   "--zenoh-config", str(zenoh_file)])
     assert (s.name, s.controller.period, s.serial.port) == ("r2", 0.02, "/dev/x")
     assert s.zenoh.listen == ("tcp/127.0.0.1:9000", "tcp/127.0.0.1:9001")
     assert s.zenoh.connect == ("tcp/127.0.0.1:7000",)
-    assert s.zenoh.config_file == "/etc/z.json5"
+    assert s.zenoh.config_file == str(zenoh_file)
     assert (s.log.dir, s.sim) == ("/tmp/l", True)
     assert s.controller.pid_left.kp == 9.0  # untouched by flags
 
@@ -95,7 +97,7 @@ port = "/dev/ttyUSB0"
          r"controller\.limits\.linear\.max_velocty"),
         ('[controller.pid_left]\nanti_windup = "sometimes"\n',
          r"controller\.pid_left\.anti_windup"),
-        ('[zenoh]\nlisten = ["127.0.0.1"]\n', r"zenoh\.listen: .*not a Zenoh endpoint"),
+        ('[zenoh]\nlisten = ["127.0.0.1"]\n', r"zenoh\.listen\.0: .*not a Zenoh endpoint"),
         ('[zenoh]\nmode = "server"\n', r"zenoh\.mode"),
         ("when = 1979-05-27T07:32:00Z\n", r"when: unsupported value type datetime"),
         ("name = \"has space\"\n", r"name: String should match pattern"),
