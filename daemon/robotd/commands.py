@@ -49,6 +49,7 @@ class CommandPort:
         record: Callable[[str, Mapping[str, Any]], None],
         clock: Callable[[], float] = time.monotonic,
         on_estop: Callable[[], None] | None = None,
+        limiter: EventLimiter | None = None,
     ) -> None:
         self.inbox = inbox
         self._on_estop = on_estop  # after every e-stop: the daemon keeps the latch on disk
@@ -57,7 +58,7 @@ class CommandPort:
         self._announce = announce
         self._record = record
         self._clock = clock
-        self.limiter = EventLimiter()
+        self.limiter = limiter or EventLimiter()  # the daemon's, shared with its announcer
         self.rejected: dict[str, int] = {}
         self.rejected_by_source: dict[str, int] = {}
         self.revision = 0

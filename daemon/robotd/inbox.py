@@ -38,7 +38,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Literal, NamedTuple, get_args
 
-from robotd.core.tick_io import CmdVel, Command, Goal, Stop, Tune, TuneAlive, command_kind
+from robotd.core.tick_io import CmdVel, Command, Stop, TuneAlive, command_kind
 
 Source = Literal["zenoh", "foxglove", "ros2", "web"]
 SOURCES: tuple[Source, ...] = get_args(Source)
@@ -84,31 +84,11 @@ class Notice(NamedTuple):
 
 class Batch(NamedTuple):
     """One tick's commands (stops last), their sources (``sources[i]`` sent ``commands[i]``;
-    ``inbox`` for the latch's own stop) and what the shell should announce."""
+    ``estop`` for the latch's own stop) and what the shell should announce."""
 
     commands: tuple[Command, ...]
     notices: tuple[Notice, ...]
     sources: tuple[str, ...] = ()
-
-    def preempted_by(self, detail: str) -> str | None:
-        """Who sent the command a controller event says preempted a goal or an experiment
-        ("preempted by cmd_vel", "... a new goal", "... tune"): the tick's first of its kind
-        after the tick's first goal or tune (which may be the one preempted: a web goal then
-        a ros2 goal in one tick had named web), else its first of that kind."""
-        if not detail.startswith("preempted by"):
-            return None
-        kind = next((k for word, k in _PREEMPTING if word in detail), None)
-        if kind is None:
-            return None
-        entries = list(zip(self.sources, self.commands, strict=True))
-        first = next((i for i, (_, c) in enumerate(entries) if isinstance(c, Goal | Tune)),
-                     None)
-        later = [] if first is None else entries[first + 1:]
-        return next((s for s, c in [*later, *entries] if isinstance(c, kind)), None)
-
-
-_PREEMPTING: tuple[tuple[str, type[Command]], ...] = (
-    ("cmd_vel", CmdVel), ("goal", Goal), ("tune", Tune))
 
 
 @dataclass(frozen=True, slots=True)
@@ -275,7 +255,7 @@ class Inbox:
         kept = self._by_priority(entries)
         if self._estop.latched or self._stop_pending:
             motion = [e for e in kept if not isinstance(e[1], Stop)]
-            stops = [e for e in kept if isinstance(e[1], Stop)] or [("inbox", Stop(t=now))]
+            stops = [e for e in kept if isinstance(e[1], Stop)] or [("estop", Stop(t=now))]
             kept = [*motion, *stops]
             self._stopped_at = max(self._stopped_at, *(c.t for _, c in stops))
         notices = tuple(n._replace(text=f"{n.text} ({times} times)")

@@ -113,6 +113,8 @@ class Link:
         self._wake: asyncio.Future[None] | None = None  # cut the current timer wait short
         self._waiting_until: float | None = None  # deadline of the current timer wait
         self._run_task: asyncio.Task[Any] | None = None
+        self.last_pwm: tuple[int, int] | None = None
+        """The channels' PWM of the last MotorCommand written (None: none yet)."""
 
     # ------------------------------------------------------------------ reading
     @property
@@ -167,7 +169,10 @@ class Link:
             MotorCommand(left=left, right=right)  # ValueError if not int16: a caller bug
             self.counters.writes_dropped += 1
             return None
-        return self._apply_send(self.session.motor(left, right, time.monotonic()))
+        seq = self._apply_send(self.session.motor(left, right, time.monotonic()))
+        if seq is not None:
+            self.last_pwm = (left, right)
+        return seq
 
     def zero_motors(self, why: str) -> int | None:
         """The one way the motors are stopped by command: PWM 0 now if the port is open and the
@@ -176,6 +181,7 @@ class Link:
             return None
         seq = self._apply_send(self.session.zero_motors(time.monotonic()))
         if seq is not None:
+            self.last_pwm = (0, 0)
             log.info("motors zeroed (%s), MotorCommand seq %d", why, seq)
             if self.on_zero is not None:  # the link's own (a loss, its close) are logged too
                 self.on_zero(seq, why)

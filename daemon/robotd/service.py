@@ -21,12 +21,12 @@ import logging
 import signal
 import tempfile
 import time
-from collections import deque
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 from robotd import __version__
+from robotd.announce import Announcer, crash_text
 from robotd.bus import Bus, describe_endpoints
 from robotd.bus_frontend import ZenohFrontEnd
 from robotd.commands import CommandPort
@@ -35,11 +35,12 @@ from robotd.core import controller as core
 from robotd.core.odometry import Pose
 from robotd.election import rival
 from robotd.estop_record import EstopRecord
-from robotd.events import WARNING_KINDS, event_payload
+from robotd.events import EventLimiter
 from robotd.frontends import FrontEndContext, FrontEndError
 from robotd.frontends import enabled as frontends_enabled
 from robotd.inbox import EstopState, Inbox, InboxParams
 from robotd.link import Link, TelemetrySample
+from robotd.link_sections import zenoh_error_text
 from robotd.log_rate import LIBRARY_LOG_RATE, report_suppressed
 from robotd.logs.api import LogSink, McapLogHandler, NullLogSink
 from robotd.outputs import BusOutput, LogOutput
@@ -48,17 +49,13 @@ from robotd.sdnotify import Notifier
 from robotd.snapshot import OutputAdapter, build_snapshot
 from robotd.startup import banner, batch_request, bus_open_failure, start_log_sink, start_sim
 from robotd.status import status_payload
+from robotd.tick_samples import SampleBuffer
 from robotd.ticker import DeadlineTicker, Window
 from robotd.wiring_check import WiringCheck
 
 log = logging.getLogger("robotd")
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
-SERIAL_PENDING_MAX = 1000
-"""Telemetry frames kept for the next tick's log record at most."""
-SAMPLES_PENDING_MAX = 1000
-"""Encoder samples kept for the next tick at most: a stalled loop drops the oldest (the pose
-then takes one longer chord over the gap)."""
 ELECTION_SETTLE_S = 0.3
 """How long a connected daemon watches for twins' instance tokens before it takes the name."""
 
@@ -98,9 +95,12 @@ class Daemon:
                 EstopState(True, time.time(), "config", "[safety] start_latched")
                 if safety.start_latched else None),
         )
-        self.commands = CommandPort(self.inbox, settings, lambda: self.controller.params,
-                                    self._event, self._record, on_estop=self._keep_estop)
         self.outputs: list[OutputAdapter] = []
+        self.announcer = Announcer(self.outputs, EventLimiter())
+        self._event = self.announcer.event
+        self.commands = CommandPort(self.inbox, settings, lambda: self.controller.params,
+                                    self._event, self._record, on_estop=self._keep_estop,
+                                    limiter=self.announcer.limiter)
         self.bus: Bus | None = None
         self.zenoh: ZenohFrontEnd | None = None
         self.link: Link | None = None
@@ -109,11 +109,7 @@ class Daemon:
         self.work = Window()
         self.last_output: core.TickOutput | None = None
         self.controller_rejected = 0
-        # Every encoder sample since the previous tick, oldest first, of one device epoch.
-        self._samples: deque[core.Telemetry] = deque(maxlen=SAMPLES_PENDING_MAX)
-        self._samples_epoch = 0
-        self._serial: list[dict[str, Any]] = []
-        self._epoch = 0  # device reboots the link had seen at the previous tick
+        self.samples = SampleBuffer()  # what the link delivered since the previous tick
         self._stop_event: asyncio.Event | None = None
         self._ready = False
         self._started = False  # the `started` event is out: the daemon serves the robot
@@ -130,7 +126,7 @@ class Daemon:
         for sig in STOP_SIGNALS:
             with contextlib.suppress(NotImplementedError, RuntimeError):
                 loop.add_signal_handler(sig, self._stop_event.set)
-        code = EXIT_OK
+        code, why = EXIT_OK, "start-up refused"
         try:
             try:  # imported before anything starts: a missing extra is a setting's error
                 runners = frontends_enabled(self.settings)
@@ -154,7 +150,7 @@ class Daemon:
             except Exception as exc:
                 hint, ours = bus_open_failure(exc, self.settings.name)
                 log.error("cannot open the Zenoh session (%s): %s. %s",
-                          describe_endpoints(self.settings.zenoh), exc, hint)
+                          describe_endpoints(self.settings.zenoh), zenoh_error_text(exc), hint)
                 return EXIT_USAGE if ours else EXIT_FAILED
             other = await self._elect()
             if other is not None:
@@ -169,7 +165,8 @@ class Daemon:
             banner(self.settings, self.port, self.sim is not None)
             self._event("started", f"robotd {__version__} started", data={"port": self.port})
             self._started = True
-            self._announce_restored_estop()
+            if self._estop_restored is not None:
+                self.announcer.restored_estop(self._estop_restored)
             try:
                 async with asyncio.TaskGroup() as tg:
                     tg.create_task(self._link_task(), name="link")
@@ -181,15 +178,17 @@ class Daemon:
                         tg.create_task(runner(ctx), name=name)
             except* _Shutdown:
                 log.info("stopping on signal")
+                why = "asked to stop"
             except* FrontEndError as group:
                 for exc in group.exceptions:
                     log.error("%s", exc)
-                code = EXIT_USAGE
-        except Exception:
+                code, why = EXIT_USAGE, f"a front-end failed: {group.exceptions[0]}"
+        except Exception as exc:
             log.critical("a daemon task crashed; motors stopped", exc_info=True)
             code = EXIT_FAILED
+            why = f"a task crashed: {crash_text(exc)}"
         finally:
-            self._shutdown()
+            self._shutdown(why)
             for sig in STOP_SIGNALS:
                 with contextlib.suppress(NotImplementedError, RuntimeError):
                     loop.remove_signal_handler(sig)
@@ -252,14 +251,14 @@ class Daemon:
         if self._stop_event is not None:
             self._stop_event.set()
 
-    def _shutdown(self) -> None:
+    def _shutdown(self, why: str) -> None:
         self.notifier.notify(STOPPING=1, STATUS="stopping")
-        self._zero_motors("shutdown")
+        zeroed = self._zero_motors("shutdown")
         self._keep_estop()  # a release since the last tick
         self.commands.cancel_waiting("daemon shutting down")
         if self.bus is not None:
             if self._started:  # a daemon that never started (refused, port in use) says so
-                self._event("stopping", "robotd stopping: motors zeroed")
+                self.announcer.end_of_run(why, zeroed, self.last_output)
             self.bus.close()
         self.sink.close()
         if self.sim is not None:
@@ -271,10 +270,15 @@ class Daemon:
             h for h in logging.getLogger().handlers if not getattr(h, "_robotd_sink", False)
         ]
 
-    def _zero_motors(self, why: str) -> None:
+    def _zero_motors(self, why: str) -> bool:
+        """PWM 0 now if the link is up; whether the last PWM written is 0 (the link zeroes
+        the motors at its own close too)."""
         link = self.link
-        if link is not None and link.up:
+        if link is None:
+            return False
+        if link.up:
             link.zero_motors(why)  # logged by _on_zero
+        return link.last_pwm == (0, 0)
 
     def _on_zero(self, seq: int, why: str) -> None:
         self.sink.log("/serial/motor", {"seq": seq, "left": 0, "right": 0, "why": why},
@@ -315,14 +319,6 @@ class Daemon:
         self.sim = start_sim(self.settings, link_path)
         self.port = self.sim.path
 
-    def _announce_restored_estop(self) -> None:
-        was = self._estop_restored
-        if was is None:
-            return
-        by = f"{was.source}: {was.reason}" if was.reason else f"{was.source}"
-        self._event("estop", f"e-stop still latched from the previous run ({by}): release it "
-                    "to drive", data={"source": was.source, "restored": True})
-
     def _keep_estop(self) -> None:
         """The latch on disk as the inbox has it (see robotd.estop_record); a failed write is
         said once, until one succeeds."""
@@ -348,15 +344,6 @@ class Daemon:
 
     # ------------------------------------------------------------------ events and records
 
-    def _event(
-        self, kind: str, text: str, *, key: str | None = None, data: dict[str, Any] | None = None
-    ) -> None:
-        payload = event_payload(time.time(), kind, text, key=key, data=data)
-        for adapter in self.outputs:
-            adapter.on_event(payload)
-        level = logging.WARNING if kind in WARNING_KINDS else logging.INFO
-        log.log(level, "event %s%s: %s", kind, f" [{key}]" if key else "", text)
-
     def _record(self, topic: str, payload: Mapping[str, Any]) -> None:
         self.sink.log(topic, payload, _now_ns())
 
@@ -365,7 +352,7 @@ class Daemon:
         self.zenoh.on_inbound(items)
 
     def _on_link_state(self, up: bool, reason: str) -> None:
-        self._samples.clear()  # a new connection's counts are not continuous with the old
+        self.samples.clear()  # a new connection's counts are not continuous with the old
         # The controller reports link_up/link_down too (it also watches telemetry freshness);
         # this event carries the link's own reason.
         self._event("link", reason, data={"up": up})
@@ -374,22 +361,7 @@ class Daemon:
         self._event(kind, detail, data={"source": "link"})
 
     def _on_telemetry(self, sample: TelemetrySample) -> None:
-        t = sample.telemetry
-        if sample.epoch != self._samples_epoch:  # the device restarted: its counts did too
-            self._samples.clear()
-            self._samples_epoch = sample.epoch
-        self._samples.extend(core.Telemetry(*e) for e in sample.earlier)
-        self._samples.append(core.Telemetry(t.mcu_us, t.left, t.right))
-        # Logged with the next tick's /control/input (one record, not one per frame; the
-        # samples themselves are in its telemetry/earlier); the bound only matters if the loop
-        # stalls while frames keep coming.
-        if len(self._serial) < SERIAL_PENDING_MAX:
-            frame = {"seq": sample.seq, "received": round(sample.received, 6),
-                     "flags": int(t.flags), "last_motor_seq": t.last_motor_seq,
-                     "pwm_left": t.pwm_left, "pwm_right": t.pwm_right}
-            if sample.earlier:
-                frame["samples"] = len(sample.earlier) + 1
-            self._serial.append(frame)
+        self.samples.add(sample)
 
     # ------------------------------------------------------------------ the control loop
 
@@ -438,12 +410,7 @@ class Daemon:
         if self.zenoh is not None:
             self.zenoh.before_tick()
         self._keep_estop()  # a release (a latch was kept when it came)
-        samples, telemetry = self._samples, None
-        if samples:
-            telemetry = samples.pop()
-            self._epoch = self._samples_epoch
-        earlier = tuple(samples)
-        samples.clear()
+        got = self.samples.take()
         params = self.commands.take_params()
         if params is not None:
             # The inbox arbitrates sources with the deadman the controller holds from this
@@ -455,12 +422,10 @@ class Daemon:
         for notice in batch.notices:
             if notice.key is not None:  # a refusal: counted and announced as at submission
                 self.commands.reject(notice.source or "", notice.key, notice.text)
-            else:
-                self._event(notice.kind, notice.text, data={"source": notice.source})
         tick_in = core.TickInput(
-            now=now, telemetry=telemetry, earlier=earlier, link_up=link.up,
+            now=now, telemetry=got.telemetry, earlier=got.earlier, link_up=link.up,
             commands=batch.commands,
-            params=params, firmware_applying=link.firmware_report.applying, epoch=self._epoch,
+            params=params, firmware_applying=link.firmware_report.applying, epoch=got.epoch,
         )
         out = self.controller.tick(tick_in)
         self.last_output = out
@@ -471,21 +436,12 @@ class Daemon:
         if self.sim is not None:
             true = self.sim.truth()
             truth = Pose(true.x, true.y, true.theta)
-        serial, self._serial = tuple(self._serial), []
         snap = build_snapshot(_now_ns(), self.ticker.ticks, tick_in, out, seq,
-                              self.inbox.estop_state, truth, serial=serial)
+                              self.inbox.estop_state, truth, serial=got.serial)
         for adapter in self.outputs:
             adapter.on_tick(snap)
-        for ev in out.events:
-            if ev.kind == "rejected":
-                self.controller_rejected += 1
-            data: dict[str, Any] = {"source": "controller"}
-            text = ev.detail or ev.kind
-            by = batch.preempted_by(text)
-            if by is not None:  # who took the robot: four front-ends, several pages each
-                data["by"] = by
-                text += f" from {by}"
-            self._event(ev.kind, text, data=data)
+        self.controller_rejected += sum(ev.kind == "rejected" for ev in out.events)
+        self.announcer.tick_events(batch, out, now)
         if params is not None:
             self.commands.params_applied()
 

@@ -295,16 +295,3 @@ def test_a_bus_estop_is_stamped_with_its_arrival() -> None:
     port.estop("zenoh", "bump", at=9.0)
     port.release("zenoh", None, at=9.5)
     assert not port.inbox.estop_state.latched
-
-
-def test_a_preemption_in_one_tick_names_the_later_sender() -> None:
-    """A web goal and a ros2 goal in one tick: web's was accepted, then preempted by ros2's,
-    and the event had named web (the tick's first goal)."""
-    inbox = Inbox()
-    assert inbox.submit("web", Goal(1.0, 0.0, None, t=0.01)).accepted
-    assert inbox.submit("ros2", Goal(2.0, 0.0, None, t=0.02)).accepted
-    batch = inbox.take(0.1)
-    assert batch.preempted_by("preempted by a new goal") == "ros2"
-    assert batch.preempted_by("goal reached") is None
-    inbox.submit("zenoh", CmdVel(0.1, 0.0, t=0.15))
-    assert inbox.take(0.2).preempted_by("preempted by cmd_vel") == "zenoh"  # a goal of before

@@ -27,6 +27,7 @@ from robotd.ticker import DeadlineTicker
 class FakeLink:
     hello = None
     seen_hello = None
+    last_pwm = None
     reason = "fake"
     last_error = None
     batching = False
@@ -417,3 +418,64 @@ def test_a_preempted_goal_names_who_preempted_it() -> None:
     (aborted,) = _events(bus, "goal_aborted")
     assert aborted["text"] == "preempted by cmd_vel from ros2"
     assert aborted["data"] == {"source": "controller", "by": "ros2"}
+
+
+def _ticks_with_telemetry(d: Daemon, times: tuple[float, ...], each: Any = None) -> None:
+    """Ticks at `times`, each after a telemetry sample (the link up); `each(now)` before it."""
+    from robotd.protocol.actions import TelemetrySample
+    from robotd.protocol.messages import Telemetry
+
+    for k, now in enumerate(times):
+        d._on_telemetry(TelemetrySample(Telemetry(k * 100_000, 0, 0, 0, 0, 0, 0), k, now))
+        if each is not None:
+            each(now)
+        d.tick(now)
+
+
+def test_every_event_a_command_caused_names_its_sender() -> None:
+    """goal_accepted, a stop, a goal stopped and tune_started named nobody (data.source
+    "controller" only), and who preempted a goal was found by matching the event's text: a web
+    goal then a ros2 goal in one tick had named web."""
+    d, _, bus = _daemon()
+
+    def send(now: float) -> None:
+        if now == 0.2:
+            assert d.commands.goal("web", 2.0, 0.0, None).accepted
+            assert d.commands.goal("ros2", 1.0, 0.0, None).accepted
+        if now == 0.3:
+            d.commands.stop("foxglove")
+
+    _ticks_with_telemetry(d, (0.1, 0.2, 0.3), send)
+    by = [(e["kind"], e["data"].get("by")) for k, e in bus.published
+          if k == "events" and e["data"].get("source") == "controller"]
+    assert by == [("link_up", None),  # what the tick saw by itself names nobody
+                  ("goal_accepted", "web"), ("goal_aborted", "ros2"), ("goal_accepted", "ros2"),
+                  ("goal_aborted", "foxglove"), ("stop", "foxglove")]
+    (preempted, stopped) = _events(bus, "goal_aborted")
+    assert preempted["text"] == "preempted by a new goal from ros2"
+    assert stopped["text"] == "stopped from foxglove"
+
+
+def test_a_flood_of_goals_or_estop_pairs_is_a_few_events_a_tick() -> None:
+    """256 goals in one tick, each accepted and each preempting the last, had been 511 events
+    (28 ms of the tick, 17 of them finding each one's sender); e-stop and release pairs one
+    each. A source's events of one kind are announced 10 a second, the rest counted."""
+    d, _, bus = _daemon()
+
+    def flood(now: float) -> None:
+        if now == 0.2:
+            for i in range(256):
+                assert d.commands.goal("zenoh", 1.0 + i * 1e-3, 0.0, None).accepted
+        if now == 0.3:
+            for _ in range(300):
+                d.commands.estop("web", "flood")
+                d.commands.release("web", presses=d.inbox.estop_state.presses)
+
+    _ticks_with_telemetry(d, (0.1, 0.2, 0.3), flood)
+    said = [(e["kind"], e["data"].get("by") or e["data"].get("source"))
+            for k, e in bus.published if k == "events"]
+    assert said.count(("goal_accepted", "zenoh")) == said.count(("goal_aborted", "zenoh")) == 10
+    assert said.count(("estop", "web")) == said.count(("release", "web")) == 10
+    assert ("goal_aborted", "estop") in said  # the latch's own stop ended the last goal
+    assert d.commands.limiter.suppressed == (256 - 10) + (255 - 10) + 2 * (300 - 10)
+    assert d.status()["errors"]["events_suppressed"] == d.commands.limiter.suppressed

@@ -100,6 +100,14 @@ def topic_schemas() -> dict[str, tuple[str, dict[str, Any]]]:
     return log_schemas()
 
 
+def _as_older_daemons_logged(out: Any) -> dict[str, Any]:
+    """/control/output of a daemon before events named their command (written here apart from
+    recompute's own reading of it, so that a test can catch that reading going wrong)."""
+    plain: dict[str, Any] = out.to_dict()
+    plain["events"] = [{k: v for k, v in e.items() if k != "command"} for e in plain["events"]]
+    return plain
+
+
 def controller_run(
     ticks: int, params: Any = None, *, state_every: int | None = None, legacy: bool = False,
 ) -> Iterator[tuple[str, dict[str, Any], int]]:
@@ -149,7 +157,7 @@ def controller_run(
             yield "/serial/motor", {"seq": k % 256, "left": out.pwm_left,
                                     "right": out.pwm_right}, t_ns
             yield "/control/input", {"tick": k, **inp.to_dict()}, t_ns
-            yield "/control/output", out.to_dict(), t_ns
+            yield "/control/output", _as_older_daemons_logged(out), t_ns
             yield "/odom", odom_payload(stamp, k, out), t_ns
             yield "/wheels", wheels_payload(stamp, k, out), t_ns
             yield "/tf", foxglove.frame_transform(t_ns, out.x, out.y, out.theta), t_ns

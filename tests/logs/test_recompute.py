@@ -153,11 +153,16 @@ def test_derived_floats_are_logged_at_their_precision_inputs_exactly() -> None:
 
 
 def test_an_older_file_with_control_output_still_verifies(tmp_path: Path) -> None:
-    (path,) = write_run(tmp_path / "legacy", controller_run(50, legacy=True), controller_metadata())
+    """Its events (a goal accepted at tick 70) name no command: the events of today do."""
+    run = list(controller_run(80, legacy=True))
+    events = [e for topic, payload, _ in run if topic == "/control/output"
+              for e in payload["events"]]
+    assert {"kind": "goal_accepted", "detail": "x=0.2 y=0.3 theta=None"} in events
+    (path,) = write_run(tmp_path / "legacy", iter(run), controller_metadata())
     report = recompute_file(path)
     assert report.ok, report.to_dict()
-    assert report.compared == {"/control/output": 50, "/wheels": 0, "/odom": 0,
-                               "/serial/motor": 50}
+    assert report.compared == {"/control/output": 80, "/wheels": 0, "/odom": 0,
+                               "/serial/motor": 80}
 
 
 def test_missing_ticks_fail(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:

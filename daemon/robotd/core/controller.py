@@ -265,8 +265,10 @@ class Controller(InputSteps):
             dt = min(max(inp.now - s.last_now, 0.5 * p.period), 5.0 * p.period)
         s.last_now = inp.now
 
-        for c in inp.commands:
+        for i, c in enumerate(inp.commands):
+            first = len(events)
             self._apply_command(c, inp.now, events)
+            events[first:] = [e._replace(command=i) for e in events[first:]]
         if inp.epoch != s.epoch:
             self._device_rebooted(inp.epoch, events)
         speeds_known = self._odometry_update(inp, events)

@@ -319,10 +319,14 @@ def _samples_from_steps(newest: Any, steps: Any) -> tuple[Telemetry, ...]:
 
 
 class Event(NamedTuple):
-    """Something worth telling: ``kind`` (goal_reached, goal_aborted, rejected, ...), detail."""
+    """Something worth telling: ``kind`` (goal_reached, goal_aborted, rejected, ...), detail.
+    ``command``: the index in ``TickInput.commands`` of the command it answers (accepted,
+    rejected, or what it preempted or stopped), so the shell can name its sender; None for
+    what the tick saw by itself (a goal reached, the link, a fault)."""
 
     kind: str
     detail: str = ""
+    command: int | None = None
 
 
 class WheelOutput(NamedTuple):

@@ -157,13 +157,22 @@ ValueError; a 401-digit integer an OverflowError; a list where a dict belongs an
 AttributeError): each is the record's fault, named as such."""
 
 
+def legacy_output(out: Any) -> dict[str, Any]:
+    """``/control/output`` as older daemons logged it: ``TickOutput.to_dict()`` without what
+    it gained since (the index of the command an event answers)."""
+    plain: dict[str, Any] = out.to_dict()
+    for event in plain["events"]:
+        del event["command"]
+    return plain
+
+
 def _compare(topic: str, payload: dict[str, Any], out: Any, tick: int, log_time_ns: int) \
         -> tuple[str, Any, Any] | None:
     from robotd.snapshot import odom_payload, wheels_payload
 
     stamp = log_time_ns / 1e9  # the daemon stamps a tick's payloads with its log time
     if topic == OUTPUT:
-        return first_difference(payload, out.to_dict())
+        return first_difference(payload, legacy_output(out))
     if topic == ODOM:
         return first_difference(payload, records.odom_record(odom_payload(stamp, tick, out)))
     if topic == WHEELS:
