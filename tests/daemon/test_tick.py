@@ -479,3 +479,22 @@ def test_a_flood_of_goals_or_estop_pairs_is_a_few_events_a_tick() -> None:
     assert ("goal_aborted", "estop") in said  # the latch's own stop ended the last goal
     assert d.commands.limiter.suppressed == (256 - 10) + (255 - 10) + 2 * (300 - 10)
     assert d.status()["errors"]["events_suppressed"] == d.commands.limiter.suppressed
+
+
+def test_a_goal_running_when_the_daemon_stops_is_aborted_first() -> None:
+    """A daemon stopped during a goal said only `stopping`, and `robotctl goto --wait` showed a
+    stale, moving-looking pose until its timeout (60 s by default), then "timed out"."""
+    d, link, bus = _daemon()
+    bus.close = lambda: None  # type: ignore[attr-defined]
+    d._started = True
+
+    def send(now: float) -> None:
+        if now == 0.1:
+            assert d.commands.goal("zenoh", 2.0, 0.0, None).accepted
+
+    _ticks_with_telemetry(d, (0.1, 0.2), send)
+    link.last_pwm = (0, 0)  # the link's own close zeroed the motors
+    d._shutdown("asked to stop")
+    said = [(e["kind"], e["text"]) for k, e in bus.published if k == "events"][-2:]
+    assert said == [("goal_aborted", "robotd stopping (asked to stop)"),
+                    ("stopping", "robotd stopping (asked to stop): motors zeroed")]
