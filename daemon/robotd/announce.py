@@ -28,7 +28,10 @@ class Announcer:
         payload = event_payload(time.time(), kind, text, key=key, data=data)
         for adapter in self.outputs:
             adapter.on_event(payload)
-        level = logging.WARNING if kind in WARNING_KINDS else logging.INFO
+        # The link down (a port that never opens, a device gone) is a warning: it had been
+        # INFO, and `journalctl -p warning` (docs/deploy.md) showed nothing of a missing board.
+        down = kind == "link" and data is not None and data.get("up") is False
+        level = logging.WARNING if kind in WARNING_KINDS or down else logging.INFO
         log.log(level, "event %s%s: %s", kind, f" [{key}]" if key else "", text)
 
     def tick_events(self, batch: Batch, out: TickOutput, now: float) -> None:

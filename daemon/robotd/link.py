@@ -317,7 +317,8 @@ class Link:
                 if self.on_state is not None:
                     self._safe(self.on_state, action.up, action.reason)
             elif isinstance(action, Report):
-                log.info("link event %s: %s", action.kind, action.detail)
+                # DEBUG: the daemon's own event line carries it (each was in the journal twice)
+                log.debug("link event %s: %s", action.kind, action.detail)
                 if self.on_event is not None:
                     self._safe(self.on_event, action.kind, action.detail)
             elif isinstance(action, Resolve):

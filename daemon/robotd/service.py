@@ -48,7 +48,7 @@ from robotd.protocol import Configure
 from robotd.sdnotify import Notifier
 from robotd.snapshot import OutputAdapter, build_snapshot
 from robotd.startup import banner, batch_request, bus_open_failure, start_log_sink, start_sim
-from robotd.status import status_payload
+from robotd.status import status_line, status_payload
 from robotd.tick_samples import SampleBuffer
 from robotd.ticker import DeadlineTicker, Window
 from robotd.wiring_check import WiringCheck
@@ -456,11 +456,7 @@ class Daemon:
             for adapter in self.outputs:
                 adapter.on_status(status)
             if self._ready:
-                loop = status["loop"]
-                self.notifier.notify(
-                    STATUS=f"mode {status['mode']}, link {status['link']['state']}, "
-                    f"{loop['ticks']} ticks, {loop['late']} late, {loop['missed']} missed"
-                )
+                self.notifier.notify(STATUS=status_line(status))
 
     def status(self) -> dict[str, Any]:
         return status_payload(

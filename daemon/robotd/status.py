@@ -83,3 +83,21 @@ def status_payload(
         "twins": sorted(bus.twins) if bus else [],
         "motion_lock": commands.motion_lock,
     }
+
+
+def status_line(status: dict[str, Any]) -> str:
+    """systemd's ``STATUS=`` (what `systemctl status` shows): the mode, the link, the loop's
+    counts, and what keeps the robot still or unlogged when it is so (a latched e-stop had
+    shown as only `mode stop`)."""
+    loop = status["loop"]
+    line = (f"mode {status['mode']}, link {status['link']['state']}, {loop['ticks']} ticks, "
+            f"{loop['late']} late, {loop['missed']} missed")
+    estop = status["estop"]
+    if estop["latched"]:
+        line += f", E-STOP latched by {estop['source']}"
+    if status.get("motion_lock"):
+        line += ", motion locked: no wiring check passed"
+    log = status["log"]
+    if log["state"] == "off":
+        line += f", log off: {log.get('error') or 'see the journal'}"
+    return line

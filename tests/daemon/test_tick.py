@@ -498,3 +498,32 @@ def test_a_goal_running_when_the_daemon_stops_is_aborted_first() -> None:
     said = [(e["kind"], e["text"]) for k, e in bus.published if k == "events"][-2:]
     assert said == [("goal_aborted", "robotd stopping (asked to stop)"),
                     ("stopping", "robotd stopping (asked to stop): motors zeroed")]
+
+
+def test_systemds_status_line_says_what_keeps_the_robot_still() -> None:
+    """`systemctl status` showed only `mode stop` for a latched e-stop, and nothing of a motion
+    lock or of logging off."""
+    from robotd.status import status_line
+
+    d, _, _ = _daemon()
+    d.tick(0.1)
+    assert status_line(d.status()) == "mode link_down, link up, 0 ticks, 0 late, 0 missed"
+    d.commands.estop("web", "bump")
+    d.commands.motion_lock = "no wiring check has passed"
+    status = d.status()
+    status["log"] = {"state": "off", "error": "No space left on device"}
+    assert status_line(status).endswith(
+        ", E-STOP latched by web, motion locked: no wiring check passed, "
+        "log off: No space left on device")
+
+
+def test_a_link_down_is_a_warning_in_the_journal(caplog: pytest.LogCaptureFixture) -> None:
+    """A port that never opened was logged at INFO: `journalctl -p warning` showed nothing."""
+    import logging
+
+    d, _, _ = _daemon()
+    with caplog.at_level(logging.INFO, logger="robotd"):
+        d._on_link_state(False, "cannot open /dev/robot-base: No such file or directory")
+        d._on_link_state(True, "connected to /dev/robot-base")
+    assert [(r.levelno, r.getMessage().split(":")[0]) for r in caplog.records] == [
+        (logging.WARNING, "event link"), (logging.INFO, "event link")]
