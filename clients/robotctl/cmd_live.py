@@ -255,8 +255,8 @@ def cmd_list(args: argparse.Namespace) -> int:
 
 
 def cmd_echo(args: argparse.Namespace) -> int:
-    if "/" in args.key or "*" in args.key:
-        raise UsageError(f"KEY is one bus key such as odom, not a pattern: {args.key!r}")
+    # KEY is a bus_key: no wildcards (sim/truth and tune/alive, which its help offers, had
+    # been refused as patterns)
     inbox: queue.Queue[Any] = queue.Queue()
     with open_session(args) as session:
         require_alive(session, args)

@@ -79,3 +79,13 @@ def test_echo_count_below_one_is_wrong_usage(count: str) -> None:
         check=False)
     assert proc.returncode == 2, proc.stderr
     assert "--count" in proc.stderr and proc.stdout == ""
+
+
+def test_echo_a_key_of_two_chunks(robot: Robot) -> None:
+    """`echo sim/truth` (the simulated base's true pose, which bring-up.md tells the user to
+    watch) was refused as "not a pattern", though its help offers it."""
+    proc = robot.ctl("echo", "sim/truth", "--json", "--count", "1")
+    assert proc.returncode == 0, proc.stderr
+    assert {"x", "y", "theta"} <= json.loads(proc.stdout).keys()
+    wild = robot.ctl("echo", "sim/*", "--count", "1")
+    assert wild.returncode == 2 and "no wildcards" in wild.stderr
