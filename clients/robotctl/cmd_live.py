@@ -147,7 +147,9 @@ def _fmt_firmware(firmware: Any, link: Any) -> str:
     if link.get("state") != "up":
         return "none seen yet" if firmware is None else f"{firmware} (last seen)"
     how = "one batch per tick" if link.get("batches") else "one frame per sample"
-    return f"{firmware}  telemetry {how}"
+    period = link.get("telemetry_period_ms")
+    every = f", every {period} ms" if period is not None else ""
+    return f"{firmware}  telemetry {how}{every}"
 
 
 def _fmt_log(log: dict[str, Any]) -> str:

@@ -144,6 +144,12 @@ class Link:
         return self.session.hello
 
     @property
+    def in_force(self) -> tuple[int, int]:
+        """(telemetry period, watchdog) in ms the device runs: its Hello's, then the
+        Configure it acknowledged."""
+        return self.session.in_force
+
+    @property
     def seen_hello(self) -> Hello | None:
         """The device's newest Hello of any protocol version (for display: during a version
         mismatch it names the firmware to reflash); ``hello`` is the compatible device's."""

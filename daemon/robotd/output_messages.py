@@ -123,6 +123,11 @@ class LinkStatus(BaseModel):
     batches: bool = Field(
         default=False, description="telemetry comes as one TelemetryBatch per control period"
     )
+    telemetry_period_ms: int | None = Field(
+        default=None, description="the device's sampling period in force: its Hello's, then "
+        "the one its Configure acknowledged (None while the link is not up)")
+    watchdog_ms: int | None = Field(
+        default=None, description="the device's watchdog in force, as telemetry_period_ms")
     reason: str | None = Field(description="why the link is in this state")
     detail: dict[str, Any] = Field(default_factory=dict, description="link counters")
     firmware_report: FirmwareReportStatus | None = Field(

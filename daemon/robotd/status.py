@@ -50,6 +50,8 @@ def status_payload(
             "compatible": None if hello is None else hello.protocol_version == PROTOCOL_VERSION,
             # what the connection up now sends: the session keeps the last one's until the next
             "batches": link is not None and link.up and link.batching,
+            "telemetry_period_ms": link.in_force[0] if link is not None and link.up else None,
+            "watchdog_ms": link.in_force[1] if link is not None and link.up else None,
             "reason": link.reason if link is not None else None,
             "detail": link.counters.as_dict() if link is not None else {},
             "firmware_report": None

@@ -28,6 +28,7 @@ class FakeLink:
     hello = None
     seen_hello = None
     last_pwm = None
+    in_force = (20, 300)
     reason = "fake"
     last_error = None
     batching = False

@@ -276,6 +276,19 @@ def test_configure_on_connect_is_acked_by_seq() -> None:
     assert s.counters.acks_unmatched == 2
 
 
+def test_the_period_in_force_is_the_acknowledged_one_and_the_reason_says_it_is_asked() -> None:
+    """The reason said "telemetry every 20 ms" (the Hello's default) while the configured 25 ms
+    ran, and nothing said which period was in force."""
+    s, dev, actions = up_session(configure=Configure(telemetry_period_ms=25, watchdog_ms=400))
+    assert s.reason.endswith("telemetry every 20 ms (its default; asking 25 ms)")
+    assert s.in_force == (20, 300)
+    (cfg,) = [a.frame for a in of(actions, Send) if a.frame and a.frame.message.TYPE == 0x03]
+    s.on_frame(dev.frame(Ack(int(MessageType.CONFIGURE), cfg.seq)), 0.02)
+    assert s.in_force == (25, 400)
+    same, _, _ = up_session(configure=CFG)  # asks what the device runs: nothing to say
+    assert same.reason.endswith("telemetry every 20 ms")
+
+
 def test_requests_resolve_out_of_order_and_only_once() -> None:
     s, dev, _ = up_session()
     r1, a1 = s.configure(Configure(10, 300), 0.1)

@@ -67,3 +67,12 @@ def test_a_version_mismatch_names_the_firmware_and_its_protocol() -> None:
               "link": _link("down", firmware="1.1.0", protocol=2, compatible=False)}
     line = _line(format_status("bot", status, None), "firmware")
     assert line == "firmware  1.1.0 (protocol 2: incompatible)"
+
+
+def test_the_period_in_force_is_shown() -> None:
+    """Nothing said which sampling period the device ran (the link's reason gave the Hello's
+    default, 20 ms, while the configured 25 ms was in force)."""
+    status = {"mode": "idle", "firmware": "1.1.0",
+              "link": _link(batches=True, telemetry_period_ms=25, watchdog_ms=400)}
+    assert (_line(format_status("bot", status, None), "firmware")
+            == "firmware  1.1.0  telemetry one batch per tick, every 25 ms")

@@ -125,6 +125,7 @@ class LinkSession:
         lo, hi = TELEMETRY_PERIOD_MS_RANGE
         self._telemetry_period = min(max(telemetry_period_ms, lo), hi) / 1000
         self._watchdog = watchdog_ms / 1000
+        self.in_force = (telemetry_period_ms, watchdog_ms)  # ms: what the device runs now
 
     # ------------------------------------------------------------------ reading
     @property
@@ -363,11 +364,15 @@ class LinkSession:
             self.counters.reconnects += 1
         self._last_rx = now
         self._may_drive = True
+        asked = self.configure_on_connect
+        asking = "" if asked is None or asked.telemetry_period_ms == hello.telemetry_period_ms \
+            or not hello.capabilities & Capability.CONFIGURE \
+            else f" (its default; asking {asked.telemetry_period_ms} ms)"
         actions = self._set(
             LinkState.UP,
             f"connected to {self.port}: firmware {hello.fw_major}.{hello.fw_minor}."
             f"{hello.fw_patch}, protocol {hello.protocol_version}, telemetry every "
-            f"{hello.telemetry_period_ms} ms",
+            f"{hello.telemetry_period_ms} ms{asking}",
         )
         return actions + self._configure_requests(now)
 
