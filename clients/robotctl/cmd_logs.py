@@ -16,7 +16,7 @@ import math
 import sys
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -24,6 +24,7 @@ from robotctl.argtypes import is_robot_name, png_path, positive, robot_name
 from robotctl.cli import EXIT_FAILED, EXIT_OK, CommandFailed
 from robotd.logs.reader import (
     LogError,
+    Message,
     Run,
     check_file,
     describe,
@@ -136,6 +137,30 @@ class ReplayClock:
         return max(0.0, due), None
 
 
+def paced(messages: Iterable[Message], wanted: set[str], total: int, clock: ReplayClock,
+          now: Callable[[], float], sleep: Callable[[float], object],
+          said_step: Callable[[float, int], None]) -> Iterator[Message]:
+    """The `total` messages of the `wanted` topics, each once it is due on the file's own
+    timeline (every topic's messages pace it, from the first wanted one to the last): a sparse
+    topic (/goal, /tune, /status) has gaps beyond REPLAY_MAX_GAP_S, and each had been taken for
+    a step of the log's clock (four goals over 137 s went out in 0.34 s)."""
+    left = total
+    for message in messages:
+        wanted_now = message.topic in wanted
+        if left == total and not wanted_now:
+            continue  # before the first wanted one: nothing to pace yet
+        delay, step = clock.wait(message.log_time, now())
+        if step is not None:
+            said_step(step, message.log_time)
+        if delay > 0:
+            sleep(delay)
+        if wanted_now:
+            yield message
+            left -= 1
+            if not left:
+                return
+
+
 def cmd_replay(args: argparse.Namespace) -> int:
     from rich.console import Console
     from rich.progress import Progress
@@ -199,18 +224,18 @@ def cmd_replay(args: argparse.Namespace) -> int:
                 file=sys.stderr,
             )
             clock = ReplayClock(speed)
+
+            def said_step(step: float, log_time: int) -> None:
+                progress.console.print(
+                    f"the log's clock jumps {'ahead' if step > 0 else 'back'} by "
+                    f"{abs(step) * (speed or 1.0):.1f} s at {iso(log_time)}: replayed as no gap")
+
             # Streamed from the file (a 256 MiB log is not loaded at once); progress on stderr.
             with Progress(console=Console(stderr=True), transient=True) as progress:
                 task = progress.add_task("replay", total=total)
-                for message in iter_messages(log, topics):
-                    delay, step = clock.wait(message.log_time, time.monotonic())
-                    if step is not None:
-                        progress.console.print(
-                            f"the log's clock jumps {'ahead' if step > 0 else 'back'} by "
-                            f"{abs(step) * (speed or 1.0):.1f} s at "
-                            f"{iso(message.log_time)}: replayed as no gap")
-                    if delay > 0:
-                        came_up.wait(delay)
+                messages = iter_messages(log, None if speed is not None else topics)
+                for message in paced(messages, set(topics), total, clock, time.monotonic,
+                                     came_up.wait, said_step):
                     if came_up.is_set():
                         raise CommandFailed(
                             f"a robotd named {name!r} came up on this bus during the replay: "

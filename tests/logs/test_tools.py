@@ -427,3 +427,28 @@ def test_recover_a_finished_file_whose_chunk_is_damaged(
     assert rc == 1 and report["output"] is None and report["messages"] == 0
     assert report["error"].startswith("no whole message before")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["robotd-d.mcap"]
+
+
+def test_a_sparse_topic_is_replayed_on_the_files_own_timeline() -> None:
+    """Two goals 30 s apart among the ticks: the gap between the goals had been taken for a step
+    of the log's clock (each sparse gap beyond 5 s was), and both went out at once."""
+    from robotctl.cmd_logs import ReplayClock, paced
+    from robotd.logs.reader import Message
+
+    def at(topic: str, seconds: float) -> Message:
+        return Message(Path("f.mcap"), topic, int(1e12 + seconds * 1e9), 0, b"{}")
+
+    file = [at("/control/input", k * 0.1) for k in range(400)]
+    file += [at("/goal", 2.05), at("/goal", 32.05), at("/goal", 70.0)]
+    file.sort(key=lambda m: m.log_time)
+    clock_now = [100.0]
+    steps: list[float] = []
+    sent: list[tuple[float, float]] = []  # (simulated time sent, its log second)
+    for message in paced(iter(file), {"/goal"}, 2, ReplayClock(10.0), lambda: clock_now[0],
+                         lambda s: clock_now.__setitem__(0, clock_now[0] + s),
+                         lambda step, _t: steps.append(step)):
+        sent.append((clock_now[0], (message.log_time - 1e12) / 1e9))
+    assert steps == []  # no jump of the log's clock
+    assert [log for _, log in sent] == [2.05, 32.05]  # the two asked for, then it stops
+    assert sent[1][0] - sent[0][0] == pytest.approx(3.0)  # 30 s of the file at --speed 10
+    assert sent[0][0] == 100.0  # from the first one asked for, not from the file's start
