@@ -272,15 +272,35 @@ class PlotSeries:
         for k, v in values.items():
             self.values.setdefault(k, []).append(float(v))
 
+    def break_line(self, t: float) -> None:
+        """No line drawn across `t` (matplotlib leaves a NaN's segments out)."""
+        if self.t:
+            self.add(t, **dict.fromkeys(self.values, math.nan))
 
-def plot_series(run: Run) -> tuple[PlotSeries, PlotSeries]:
-    """(odom: x, y, theta; wheels: per wheel target, measured, pwm, p, i, d) over time."""
+
+PLOT_GAP_S = 1.0
+"""Files of a run further apart than this are drawn with a break between them, and said:
+a missing file had been drawn as straight ramps across its time."""
+
+
+def plot_series(run: Run, gaps: list[str] | None = None) -> tuple[PlotSeries, PlotSeries]:
+    """(odom: x, y, theta; wheels: per wheel target, measured, pwm, p, i, d) over time; each
+    gap of more than PLOT_GAP_S between two files breaks the lines and is added to `gaps`."""
     odom, wheels = PlotSeries(), PlotSeries()
     t0: int | None = None
+    last: Message | None = None
     for m in iter_run(run, ["/odom", "/wheels"]):
         msg = m.record()
         t0 = m.log_time if t0 is None else t0
         t = (m.log_time - t0) / 1e9
+        if last is not None and m.path != last.path and (m.log_time - last.log_time) / 1e9 \
+                > PLOT_GAP_S:
+            odom.break_line(t)
+            wheels.break_line(t)
+            if gaps is not None:
+                gaps.append(f"a gap of {(m.log_time - last.log_time) / 1e9:.1f} s between "
+                            f"{last.path.name} and {m.path.name} (a file missing?): not drawn")
+        last = m
         try:
             if m.topic == "/odom":
                 odom.add(t, x=msg["x"], y=msg["y"], theta=msg["theta"])
@@ -306,9 +326,15 @@ def cmd_plot(args: argparse.Namespace) -> int:
     run = open_run(args.files)
     if not run.files:
         raise CommandFailed("; ".join(map(str, run.damaged)))
-    odom, wheels = plot_series(run)
+    robots = sorted({log.robot_name or "?" for log in run.files})
+    if len(robots) > 1:  # they had been drawn as one run, one robot's end joined to another's
+        raise CommandFailed(f"files of robots {', '.join(robots)}: plot each robot's apart")
+    gaps: list[str] = []
+    odom, wheels = plot_series(run, gaps)
     for problem in run.damaged:  # the run is plotted without them
         print(f"robotctl: warning: left out {problem}", file=sys.stderr)
+    for gap in gaps:
+        print(f"robotctl: warning: {gap}", file=sys.stderr)
     names = [log.path.name for log in run.files]
     if not odom.t and not wheels.t:
         raise CommandFailed(f"{', '.join(map(str, args.files))}: no /odom or /wheels messages "

@@ -3,6 +3,7 @@ named, never raised as something else; robotctl plot over the files of a run."""
 
 from __future__ import annotations
 
+import math
 import os
 import shutil
 from pathlib import Path
@@ -122,6 +123,33 @@ def test_plot_of_a_run_and_of_a_run_with_a_damaged_file(
     out, err = capsys.readouterr()
     assert "(30 odom, 30 wheels samples)" in out
     assert f"warning: left out {cut}: truncated or unfinished" in err
+
+
+def test_plot_breaks_the_lines_over_a_missing_file_and_says_so(
+    capsys: pytest.CaptureFixture[str], rotated: list[Path], tmp_path: Path
+) -> None:
+    """The middle file of three left out had been drawn as straight ramps across its 3 s."""
+    from robotctl.cmd_logs import plot_series
+
+    gaps: list[str] = []
+    odom, _ = plot_series(open_run([rotated[0], rotated[2]]), gaps)
+    assert len(gaps) == 1 and "a gap of 3.1 s between" in gaps[0]
+    assert sum(math.isnan(x) for x in odom.values["x"]) == 1  # one break, at the gap
+    assert main(["plot", str(rotated[0]), str(rotated[2]), "-o", str(tmp_path / "g.png")]) == 0
+    assert "warning: a gap of 3.1 s between" in capsys.readouterr().err
+    gaps.clear()
+    plot_series(open_run(rotated), gaps)
+    assert gaps == []  # a whole run: none
+
+
+def test_plot_refuses_files_of_two_robots(
+    capsys: pytest.CaptureFixture[str], rotated: list[Path], tmp_path: Path
+) -> None:
+    """One robot's end had been joined to another's start by a straight line, as one run."""
+    other = write_run(tmp_path / "other", controller_run(10),
+                      {**controller_metadata(), "name": "otherbot"})
+    assert main(["plot", str(rotated[0]), *map(str, other), "-o", str(tmp_path / "m.png")]) == 1
+    assert "files of robots otherbot, testbot: plot each robot's apart" in capsys.readouterr().err
 
 
 def test_plot_of_a_record_that_does_not_parse(
