@@ -8,7 +8,7 @@ import time
 from collections.abc import Sequence
 from typing import Any
 
-from robotd.core.tick_io import TickOutput
+from robotd.core.tick_io import TickOutput, command_kind
 from robotd.events import WARNING_KINDS, EventLimiter, event_payload
 from robotd.inbox import Batch, EstopState
 from robotd.snapshot import OutputAdapter
@@ -45,13 +45,15 @@ class Announcer:
                 self.event(notice.kind, notice.text, data={"source": notice.source})
         for ev in out.events:
             data: dict[str, Any] = {"source": "controller"}
-            text = ev.detail or ev.kind
+            text, key = ev.detail or ev.kind, None
             if ev.command is not None:  # who did it: four front-ends, several pages each
                 by = data["by"] = batch.sources[ev.command]
                 text += f" from {by}"
+                if ev.kind == "rejected":  # the key, as a refusal at submission has (a client
+                    key = command_kind(batch.commands[ev.command])  # waits on its own key's)
                 if not self.limiter.allow(f"{by}/{ev.kind}", now):
                     continue
-            self.event(ev.kind, text, data=data)
+            self.event(ev.kind, text, key=key, data=data)
 
     def restored_estop(self, was: EstopState) -> None:
         by = f"{was.source}: {was.reason}" if was.reason else f"{was.source}"

@@ -9,6 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from robotd.core.goto import (
+    TURN_COAST,
     CourseGoToParams,
     Goal,
     GoalProgress,
@@ -146,6 +147,14 @@ def test_course_goal_with_gains_just_under_the_bound_is_reached_from_anywhere() 
         assert s.reached, (k, goal, (x, y, th))
 
 
+def test_course_goto_alpha_is_in_the_wrap_range() -> None:
+    # the goal straight behind: atan2(-0.0, -1) is -pi, which (-pi, pi] writes as pi
+    for gy in (0.0, -0.0):
+        step = go_to_pose_course(Pose(1.0, 0.0, 0.0), 0.0, gy, COURSE)
+        assert step.alpha == PI
+        assert step.rotation == PI / 2  # step 3's limit, the sign of the wrapped rotation
+
+
 def test_course_goto_rejects_bad_goal() -> None:
     with pytest.raises(ValueError, match="goal_y"):
         go_to_pose_course(Pose(), 1.0, float("nan"), COURSE)
@@ -153,7 +162,7 @@ def test_course_goto_rejects_bad_goal() -> None:
 
 # --- 2. the polar controller ------------------------------------------------------------------
 
-POLAR = PolarGoToParams()  # Siegwart's k_rho = 3, k_alpha = 8, k_beta = -1.5; SI limits
+POLAR = PolarGoToParams()  # Siegwart's k_rho = 3, k_beta = -1.5, k_alpha 8 raised to 12; SI
 R_WHEEL, TRACK = 0.035, 0.2
 
 
@@ -291,9 +300,10 @@ def test_braking_profiles_stop_within_what_is_left() -> None:
     r = go_to_pose(Pose(0, 0, 0), Goal(0.05, 0.0), POLAR)
     assert r.v == pytest.approx(braking_speed(0.05, POLAR.brake_linear, POLAR.brake_lag))
     assert r.v > POLAR.k_rho * 0.05
-    # and the final turn at the angular profile
+    # and the final turn at the angular profile, aimed TURN_COAST short of the heading
     t = go_to_pose(Pose(0, 0, 0), Goal(0.0, 0.0, 0.2), POLAR)
-    assert t.w == pytest.approx(braking_speed(0.2, POLAR.brake_angular, POLAR.brake_lag))
+    assert t.w == pytest.approx(
+        braking_speed(0.2 - TURN_COAST, POLAR.brake_angular, POLAR.brake_lag))
 
 
 def test_hysteresis_at_the_tolerance_boundary() -> None:

@@ -167,6 +167,7 @@ def test_arm_ik_one_link_course() -> None:
     # theta1 = atan2(y, x), r = sqrt(x^2 + y^2)
     assert arm_ik_one_link(3.0, 4.0) == pytest.approx((math.atan2(4, 3), 5.0))
     assert arm_ik_one_link(-1.0, 0.0) == pytest.approx((math.pi, 1.0))
+    assert arm_ik_one_link(-1.0, -0.0) == (math.pi, 1.0)  # atan2 gives -pi: out of (-pi, pi]
     assert arm_ik_one_link(0.0, 0.0) == (0.0, 0.0)
     with pytest.raises(ValueError, match="y"):
         arm_ik_one_link(1.0, float("inf"))

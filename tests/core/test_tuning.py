@@ -312,9 +312,11 @@ def test_course_table_of_gain_effects() -> None:
         return step_metrics(*closed_loop_step(PidParams(**gains)), setpoint=1.0)
 
     low, high = metrics(kp=2.0), metrics(kp=8.0)
-    # Kp: rise time decreases, overshoot increases, steady-state error decreases
+    # Kp: rise time decreases, overshoot increases, settling time small change (3.40 -> 3.71 s),
+    # steady-state error decreases
     assert high.rise_time < low.rise_time
     assert high.overshoot > low.overshoot
+    assert high.settling_time == pytest.approx(low.settling_time, rel=0.2)
     assert high.steady_state_error < low.steady_state_error
     assert low.steady_state_error == pytest.approx(1 / 3, rel=1e-3)  # P-only: 1/(1 + Kp)
     # Ki: rise time decreases, overshoot and settling time increase, SS error eliminated
@@ -323,10 +325,14 @@ def test_course_table_of_gain_effects() -> None:
     assert ki_high.overshoot > ki_low.overshoot
     assert ki_high.settling_time > ki_low.settling_time
     assert abs(ki_high.steady_state_error) < 1e-3
-    # Kd: decreases overshoot and settling time
-    with_d = metrics(kp=8.0, kd=1.0, derivative_on="measurement")
+    # Kd, the course's D on the error (eD = eP(i+1) - eP(i)): rise time small change (0.45 ->
+    # 0.48 s), overshoot and settling time decrease (33.8 -> 18.3 %, 3.71 -> 2.58 s),
+    # steady-state error small change (none: D is 0 at steady state)
+    with_d = metrics(kp=8.0, kd=1.0)
+    assert with_d.rise_time == pytest.approx(high.rise_time, rel=0.2)
     assert with_d.overshoot < high.overshoot
     assert with_d.settling_time < high.settling_time
+    assert with_d.steady_state_error == pytest.approx(high.steady_state_error, abs=1e-3)
 
 
 def test_a_step_still_swinging_has_not_settled() -> None:

@@ -82,10 +82,12 @@ class NeverStarted:
         raise AssertionError("the ticker is not started in these tests")
 
 
-def _daemon(log_dir: str | None = None) -> tuple[Daemon, FakeLink, FakeBus]:
-    """A daemon without I/O; its state files (the e-stop latch) in a directory of its own."""
+def _daemon(log_dir: str | None = None, **flags: Any) -> tuple[Daemon, FakeLink, FakeBus]:
+    """A daemon without I/O; its state files (the e-stop latch) in a directory of its own.
+    `flags`: settings by dotted path with "__" for the dots (controller__goal__method=...)."""
     log_dir = log_dir or tempfile.mkdtemp(prefix="robotd-tick-")
-    d = Daemon(load_settings(flags={("log", "enabled"): False, ("log", "dir"): log_dir}),
+    more = {tuple(k.split("__")): v for k, v in flags.items()}
+    d = Daemon(load_settings(flags={("log", "enabled"): False, ("log", "dir"): log_dir, **more}),
                env={})
     link, bus = FakeLink(), FakeBus()
     d.link, d.bus = link, bus  # type: ignore[assignment]
@@ -528,3 +530,18 @@ def test_a_link_down_is_a_warning_in_the_journal(caplog: pytest.LogCaptureFixtur
         d._on_link_state(True, "connected to /dev/robot-base")
     assert [(r.levelno, r.getMessage().split(":")[0]) for r in caplog.records] == [
         (logging.WARNING, "event link"), (logging.INFO, "event link")]
+
+
+def test_a_goal_the_controller_refuses_is_a_refusal_of_its_key() -> None:
+    """A heading goal under goal.method "course" is refused by the controller: its event had no
+    key, and `robotctl goto` (which waits on its key's refusals) said "did not obey"."""
+    d, _, bus = _daemon(controller__goal__method="course")
+
+    def send(now: float) -> None:
+        if now == 0.1:
+            assert d.commands.goal("web", 0.3, 0.0, 1.57).accepted  # judged at the tick
+
+    _ticks_with_telemetry(d, (0.1, 0.2), send)
+    (refused,) = _events(bus, "rejected")
+    assert refused["key"] == "goal" and refused["data"]["by"] == "web"
+    assert 'goal.method "course"' in refused["text"] and refused["text"].endswith(" from web")

@@ -11,11 +11,12 @@ One tick, in order (the course's "second approach" plus arbitration and safety):
 1. apply a parameter change (bumpless: PID integrals kept, odometry pose kept);
 2. apply the commands received since the last tick, in arrival order; non-finite values are
    rejected with an event and change nothing;
-3. odometry from the newest telemetry sample (cumulative counts, MCU microseconds): pose and
-   the real wheel speeds w_L, w_R ("Calculate Pose 2"); link state; expiries (a tuning run's
-   duration and its deadman ``tune_deadman``, the cmd_vel deadman ``cmd_timeout``); a device
-   reboot (``TickInput.epoch`` changed) re-baselines the odometry with the pose kept and
-   aborts the goal;
+3. odometry over every telemetry sample of the tick (cumulative counts, MCU microseconds): the
+   pose by ``geometry.odometry_method`` (exact arcs by default), the real (v, w) and wheel
+   speeds w_L, w_R as Calculate Pose 2's step 2, over the whole tick; link state; expiries
+   (a tuning run's duration and its deadman ``tune_deadman``, the cmd_vel deadman
+   ``cmd_timeout``); a device reboot (``TickInput.epoch`` changed) re-baselines the odometry
+   with the pose kept and aborts the goal;
 4. mode, highest first: ``stop`` (held until a new cmd_vel, goal or tune), ``link_down`` (link
    down or telemetry stale: PWM 0, goal and tuning dropped, PIDs reset), ``tuning`` (a
    :mod:`~robotd.core.experiments` run on one wheel, the other held at 0 rad/s), ``goal``,

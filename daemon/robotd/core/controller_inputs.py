@@ -1,7 +1,9 @@
 """What :meth:`robotd.core.controller.Controller.tick` learns from its inputs (steps 2 and
 3): a command applied (cmd_vel, goal, stop, tune, a tune's keep-alive; non-finite values
-rejected with an event), a goal aborted, a tuning run ended, a device reboot handled, the
-odometry updated from the newest telemetry sample, the link state followed.
+rejected with an event, and a goal heading under goal.method "course", which reaches the
+position only), a goal aborted, a tuning run ended, a device reboot handled, the odometry
+updated over every telemetry sample of the tick (the pose by exact arcs by default, the speeds
+over the whole tick), the link state followed.
 
 :class:`~robotd.core.controller.Controller` inherits these methods, which read and write its
 state and nothing else; the order in which a tick calls them stays in the controller.
@@ -115,6 +117,14 @@ class InputSteps:
             if max(abs(c.x), abs(c.y)) > MAX_GOAL_COORDINATE:
                 # its distance overflowed to inf, and a state holding it could not be restored
                 events.append(Event("rejected", f"goal beyond {MAX_GOAL_COORDINATE:g} m: {c!r}"))
+                return
+            if c.theta is not None and self._params.goal.method == "course":
+                # the course's Go To Pose reaches the position only: accepted, the heading was
+                # dropped and the goal still reported reached "with" it
+                events.append(Event("rejected", f"goal with theta={c.theta!r} refused: "
+                                    'goal.method "course" (the course\'s Go To Pose) reaches '
+                                    "the position only; send the goal without theta, or use "
+                                    'goal.method "polar"'))
                 return
             self._abort_goal("preempted by a new goal", events)
             self._end_tune("tune_aborted", "preempted by a goal", events)

@@ -24,9 +24,13 @@
    final turn on the spot with w = k_heading * e. Both are raised to a braking profile (the
    speed from which the robot can still stop in what is left, at ``brake_linear`` m/s^2 and
    ``brake_angular`` rad/s^2, set below the limiter's accelerations so the stop is on time):
-   |v| = max(k_rho * rho, min(max_linear, sqrt(2 * brake_linear * rho))) with the law's
-   curvature w / v kept, and |w| = max(k_heading |e|, sqrt(2 * brake_angular * |e|)) on the
-   spot. Again a change of time scale along the same path.
+   |v| = max(k_rho * rho, min(max_linear, braking_speed(rho))) with the law's curvature w / v
+   kept, and |w| = max(k_heading |e|, braking_speed(|e| - TURN_COAST)) on the spot. Again a
+   change of time scale along the same path. The turn's profile aims ``TURN_COAST`` short of
+   the goal heading: the robot arrives at the tolerance still turning (it lags its command)
+   and its wheels coast on after "reached" (PWM 0), so a profile aimed at the heading itself
+   stopped beyond it (a turn of 1.57 rad on the simulated base: reached at 1 rad/s measured,
+   at rest 0.02-0.045 rad past the goal; with a slower motor, past the tolerance).
 
    Hysteresis: the turn on the spot starts once rho <= position_tolerance and goes on until
    rho > position_tolerance * (1 + hysteresis) (a pivot drifting at the boundary does not
@@ -58,8 +62,15 @@ turn is 0.55 mm, and a tolerance under what the odometry resolves is never met (
 dithered at the goal until its progress check aborted it)."""
 MIN_HEADING_TOLERANCE = 1e-3
 """rad: likewise for the heading (a count of one wheel turns the robot ~3.5 mrad)."""
+TURN_COAST = 0.035
+"""rad the robot turns on after the final turn on the spot is reached: the turn's braking
+profile aims this short of the goal heading. On the simulated base (first-order motors, 70 ms),
+32 turns on the spot of 0.055-3.1 rad ended a mean 0.022 rad past the heading aimed at the
+heading itself, 0.010 aimed short; 22 of 32 ended beyond the tolerance with 0.1 s motors, none
+aimed short. The bench's 20 goals: worst heading 2.3 -> 0.9 deg, time unchanged."""
 
 __all__ = [
+    "TURN_COAST",
     "CourseGoToParams",
     "GoToResult",
     "GoToStep",
@@ -165,7 +176,7 @@ def go_to_pose_course(
     gy = require_finite("goal_y", goal_y)
     dx, dy = gx - pose.x, gy - pose.y
     distance = math.hypot(dx, dy)
-    alpha = math.atan2(dy, dx)  # 1. objective orientation
+    alpha = wrap_angle(math.atan2(dy, dx))  # 1. objective orientation (atan2 gives -pi too)
     rotation = limit_rotation(angle_diff(alpha, pose.theta))  # 2. and 3.
     reached = distance <= params.position_tolerance
     if reached:
@@ -352,8 +363,9 @@ def go_to_pose(
         if not heading_ok:
             assert heading_error is not None
             e = abs(heading_error)
-            rate = max(params.k_heading * e,
-                       braking_speed(e, params.brake_angular, params.brake_lag))
+            # aimed short: it still turns when reached, and coasts on (TURN_COAST)
+            rate = max(params.k_heading * e, braking_speed(
+                max(e - TURN_COAST, 0.0), params.brake_angular, params.brake_lag))
             w = math.copysign(min(rate, params.max_angular), heading_error)
         return GoToResult(False, v, w, rho, heading_error, direction, rho, alpha, beta, True)
 

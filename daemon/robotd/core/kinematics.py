@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
-from robotd.core.angles import require_finite
+from robotd.core.angles import require_finite, wrap_angle
 
 __all__ = [
     "arm_fk",
@@ -129,8 +129,9 @@ def arm_fk(lengths: Sequence[float], joint_angles: Sequence[float]) -> tuple[flo
 def arm_ik_one_link(x: float, y: float) -> tuple[float, float]:
     """Inverse kinematics of the one-link arm: theta1 = atan2(y, x), r = sqrt(x^2 + y^2).
 
-    At the origin the angle is undefined; atan2(0, 0) = 0 is returned with r = 0.
+    At the origin the angle is undefined; atan2(0, 0) = 0 is returned with r = 0. theta1 is in
+    (-pi, pi] as every returned angle (atan2(-0.0, -1) is -pi: folded to pi).
     """
     x = require_finite("x", x)
     y = require_finite("y", y)
-    return math.atan2(y, x), math.hypot(x, y)
+    return wrap_angle(math.atan2(y, x)), math.hypot(x, y)
