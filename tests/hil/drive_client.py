@@ -1,4 +1,5 @@
-"""A minimal host for the watchdog test: handshake, then MotorCommand(left, right) every 20 ms.
+"""A minimal host for the watchdog test: handshake (HelloRequest every 0.5 s until a Hello), then
+MotorCommand(left, right) every 20 ms.
 
 Usage: drive_client.py PTY LEFT RIGHT. Prints DRIVING once telemetry shows the command applied;
 runs until killed (the test SIGKILLs it to play a host that dies mid-drive).
@@ -27,13 +28,18 @@ def main(port: str, left: int, right: int) -> None:
     decoder = Decoder()
     seq = 0
     hello = announced = False
-    next_send = time.monotonic()
+    next_send = next_ask = time.monotonic()
     while True:
+        if not hello and time.monotonic() >= next_ask:
+            # Asked until the device answers, as robotd does: the boot Hello of the reset this
+            # open causes can come before the port reads (a loaded machine), and a client
+            # that only waited for it hung for good.
+            link.write(encode(HelloRequest(PROTOCOL_VERSION), seq))
+            seq = (seq + 1) % 256
+            next_ask = time.monotonic() + 0.5
         for frame in decoder.feed(_read(link)):
             if isinstance(frame.message, Hello) and not hello:
                 hello = True
-                link.write(encode(HelloRequest(PROTOCOL_VERSION), seq))
-                seq = (seq + 1) % 256
             elif (isinstance(frame.message, Telemetry) and not announced
                   and frame.message.pwm_left == left):
                 announced = True

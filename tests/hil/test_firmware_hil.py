@@ -10,6 +10,7 @@ from __future__ import annotations
 import bisect
 import itertools
 import math
+import select
 import signal
 import subprocess
 import sys
@@ -221,10 +222,16 @@ def test_telemetry_counts_equal_the_model(start_harness, connect) -> None:
 DRIVER = Path(__file__).with_name("drive_client.py")
 
 
-def _spawn_driver(pty: str) -> subprocess.Popen[str]:
+def _spawn_driver(pty: str, timeout: float = 60.0) -> subprocess.Popen[str]:
     proc = subprocess.Popen([sys.executable, str(DRIVER), pty, "150", "150"],
                             stdout=subprocess.PIPE, text=True)
     assert proc.stdout is not None
+    # A deadline of its own: a driver that never drives had held the test to pytest's 600 s.
+    ready, _, _ = select.select([proc.stdout], [], [], timeout)
+    if not ready:
+        proc.kill()
+        proc.wait()
+        pytest.fail(f"the drive client did not drive within {timeout} s")
     assert proc.stdout.readline().strip() == "DRIVING"
     return proc
 
