@@ -73,6 +73,7 @@ def register(subparsers: Any) -> None:
 
 def _params(args: argparse.Namespace) -> Any:
     from robotd.sim import EncoderParams, MotorParams, PlantParams
+    from robotd.sim_ranges import FLAGS, RangeError
 
     motor: dict[str, float] = {}
     for arg, name in (
@@ -94,6 +95,9 @@ def _params(args: argparse.Namespace) -> Any:
         return replace(
             PlantParams(**geometry), left=m, right=replace(m), encoder=EncoderParams(**encoder)
         )
+    except RangeError as e:  # named as the user typed it: --supply, not supply_voltage
+        flag = FLAGS.get(e.field)
+        raise UsageError(f"{flag} {e.reason}" if flag else str(e)) from None
     except ValueError as e:
         raise UsageError(str(e)) from None
 
@@ -103,6 +107,8 @@ def handler(args: argparse.Namespace) -> int:
     from robotd.sim import SimBase
 
     params = _params(args)
+    if args.link is not None and not args.link.strip():
+        raise UsageError(f"--link needs a file name such as /tmp/robot-base, got {args.link!r}")
     version = PROTOCOL_VERSION if args.protocol_version is None else args.protocol_version
     if not 0 <= version <= 255:
         raise UsageError(f"--protocol-version must be 0..255, got {version}")
@@ -127,7 +133,7 @@ def handler(args: argparse.Namespace) -> int:
     }
     try:
         print(f"simulated base on {sim.pty_path}", flush=True)
-        if args.link:
+        if args.link is not None:
             print(f"symlink {args.link} -> {sim.pty_path}", flush=True)
         m = params.left
         print(

@@ -14,6 +14,7 @@ from typing import Annotated, Literal
 
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, field_validator
 
+from robotd import sim_ranges
 from robotd.protocol import messages as wire
 
 _STRICT = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True)
@@ -157,10 +158,16 @@ class SerialSettings(BaseModel):
         description="ask firmware >= 1.1 for one TelemetryBatch per control period (every "
         "sample in one frame); older firmware sends one Telemetry per sample",
     )
+    # The floor is what the wire needs at the firmware's 115200 baud (docs/link.md): the
+    # largest frame, a TelemetryBatch of 8 samples (68 bytes: 5.9 ms), plus the MotorCommand's
+    # latency, tick to its last byte at the device (3.5 ms on the HIL, 0.9 ms of it the
+    # 10 bytes' wire time): 9.4 ms, a whole 10. Below it a frame comes after its tick by
+    # construction, and each tick runs on the previous period's samples (1 ms: 98 ms old).
     batch_lead_ms: int = Field(
-        default=25, ge=1, le=50,
+        default=25, ge=10, le=50,
         description="the batch is started this long before the next MotorCommand is due: "
-        "room for the command's latency, the frame's 5 ms on the wire and a late tick",
+        "room for the command's latency, the frame's up to 5.9 ms on the wire and a late "
+        "tick (at least 10: what the wire needs; 10 itself is marginal on a real UART)",
     )
 
 
@@ -168,7 +175,8 @@ class SimSettings(BaseModel):
     """The simulated base used with ``--sim`` (geometry comes from ``controller``)."""
 
     model_config = _STRICT
-    encoder_noise: float = Field(default=0.0, ge=0.0, le=100.0,
+    encoder_noise: float = Field(default=0.0, ge=sim_ranges.ENCODER_NOISE.low,
+                                 le=sim_ranges.ENCODER_NOISE.high,
                                  description="count noise std-dev per sample, counts")
     seed: int = Field(default=0, description="seed of noise and byte faults")
     telemetry_batches: bool = Field(
@@ -177,25 +185,30 @@ class SimSettings(BaseModel):
     corrupt: float = Field(default=0.0, ge=0.0, le=1.0, description="fraction of bytes corrupted")
     drop: float = Field(default=0.0, ge=0.0, le=1.0, description="fraction of bytes dropped")
     link_path: str | None = Field(
-        default=None,
+        default=None, min_length=1, pattern=r"\S",
         description="stable symlink to the sim's pty; unset: a temporary directory",
     )
     # The true robot, where it differs from what the controller is configured with
     # (calibration and wiring faults to find with `robotctl calibrate` / `robotctl check`).
     radius_left: float | None = Field(
-        default=None, ge=0.005, le=0.5, description="true left wheel radius, m; unset: geometry"
+        default=None, ge=sim_ranges.TRUE_RADIUS.low, le=sim_ranges.TRUE_RADIUS.high,
+        description="true left wheel radius, m; unset: geometry"
     )
     radius_right: float | None = Field(
-        default=None, ge=0.005, le=0.5, description="true right wheel radius, m; unset: geometry"
+        default=None, ge=sim_ranges.TRUE_RADIUS.low, le=sim_ranges.TRUE_RADIUS.high,
+        description="true right wheel radius, m; unset: geometry"
     )
     track: float | None = Field(
-        default=None, ge=0.02, le=2.0, description="true track, m; unset: geometry"
+        default=None, ge=sim_ranges.TRUE_TRACK.low, le=sim_ranges.TRUE_TRACK.high,
+        description="true track, m; unset: geometry"
     )
     motor_gain_left: float = Field(
-        default=1.0, ge=0.5, le=2.0, description="left motor speed per PWM, x the nominal motor"
+        default=1.0, ge=sim_ranges.MOTOR_GAIN_FACTOR.low, le=sim_ranges.MOTOR_GAIN_FACTOR.high,
+        description="left motor speed per PWM, x the nominal motor"
     )
     motor_gain_right: float = Field(
-        default=1.0, ge=0.5, le=2.0, description="right motor speed per PWM, x the nominal motor"
+        default=1.0, ge=sim_ranges.MOTOR_GAIN_FACTOR.low, le=sim_ranges.MOTOR_GAIN_FACTOR.high,
+        description="right motor speed per PWM, x the nominal motor"
     )
     swap_motors: bool = Field(default=False, description="motors on each other's connectors")
     swap_encoders: bool = Field(default=False, description="encoders on each other's connectors")

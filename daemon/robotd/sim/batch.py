@@ -72,6 +72,15 @@ class Batcher:
         frames = [] if fresh is None else self.sampled(fresh, now_us)
         return frames + ([self._frame(now_us)] if self.held else [])
 
+    def skip(self, now_us: int) -> None:
+        """Time the host could not see went by (``SimDevice.skip_to_us``): the held samples
+        are lost with it, the frames keep their phase (rule 1), no command is pending."""
+        self.held = []
+        self._command_due_us = None
+        if self.on and now_us >= self._last_frame_us + self.frame_period_us:
+            periods = (now_us - self._last_frame_us) // self.frame_period_us
+            self._last_frame_us += periods * self.frame_period_us
+
     def flush(self, now_us: int) -> list[list[Sample]]:
         """The held samples as a frame of their own, now (before a ConfigureBatch or a
         ResetCounts is answered)."""

@@ -106,6 +106,7 @@ class DeviceCounters:
     motor_commands: int = 0
     watchdog_trips: int = 0
     boots: int = 0
+    samples_skipped: int = 0  # taken in time the host could not see (skip_to_us), not sent
 
 
 @dataclass
@@ -216,6 +217,31 @@ class SimDevice:
             self._step_plant(next_us)
             self._run_timers()
         self._run_timers()
+
+    def skip_to_us(self, end_us: int) -> None:
+        """Let time the host could not see pass (the machine suspended, the process stopped):
+        as ``advance_to_us`` until the watchdog has zeroed the motors, then the plant in closed
+        form where its path is one arc (``plant.step_long``), and the samples of that time
+        taken (the noise draws stay those of each sample) but not sent (``samples_skipped``):
+        a host asleep for an hour had cost ~70 s of 1 ms steps and 180 000 frames."""
+        if self.powered and not self.watchdog_tripped:
+            self.advance_to_us(min(end_us, self.last_command_us + self.watchdog_ms * 1000))
+        if end_us <= self.sim_us:
+            return
+        pwm_left, pwm_right = self.wiring.wheel_pwm(self.pwm)
+        inputs = PlantInput(pwm_left, pwm_right, self.load[0], self.load[1])
+        self.state = plant.step_long(self.params, self.state, inputs,
+                                     (end_us - self.sim_us) / 1e6)
+        self.sim_us = end_us
+        if not self.powered:
+            return
+        period = self.telemetry_period_ms * 1000
+        if self.next_telemetry_us <= end_us:
+            missed = (end_us - self.next_telemetry_us) // period + 1
+            self.next_telemetry_us += missed * period
+            self.counters.samples_taken += missed
+            self.counters.samples_skipped += missed
+        self.batcher.skip(end_us)
 
     def take_output(self) -> bytes:
         """Bytes the device has sent since the last call."""

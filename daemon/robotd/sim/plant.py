@@ -26,8 +26,10 @@ import random
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
+from robotd import sim_ranges as ranges
+from robotd.sim_ranges import MAX_NO_LOAD_SPEED, RangeError
+
 TWO_PI = 2.0 * math.pi
-MAX_NO_LOAD_SPEED = 1000.0  # rad/s at the wheel: no geared robot motor comes near
 
 
 @dataclass(frozen=True)
@@ -46,34 +48,31 @@ class MotorParams:
     stall_torque: float = 0.43  # N*m at the wheel at rated voltage (converts load torque to PWM)
 
     def __post_init__(self) -> None:
-        for name in (
-            "gain",
-            "time_constant",
-            "max_pwm",
-            "supply_voltage",
-            "rated_voltage",
-            "stall_torque",
-        ):
+        for name in ("gain", "time_constant", "max_pwm", "supply_voltage", "rated_voltage",
+                     "stall_torque"):
             value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"MotorParams.{name} must be a positive number, got {value!r}")
+            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+                raise RangeError("MotorParams", name, f"must be a positive number, got {value!r}")
+        for name, where in (("time_constant", ranges.TIME_CONSTANT), ("max_pwm", ranges.MAX_PWM),
+                            ("rated_voltage", ranges.VOLTAGE),
+                            ("stall_torque", ranges.STALL_TORQUE)):
+            ranges.check("MotorParams", name, getattr(self, name), where)
         if not (math.isfinite(self.deadband) and 0 <= self.deadband < self.max_pwm):
-            raise ValueError(
-                f"MotorParams.deadband must be in [0, max_pwm={self.max_pwm}), "
-                f"got {self.deadband!r}"
-            )
-        # Physical ranges: beyond them the model is no motor (and 1e306 overflowed to inf).
-        for name, low, high in (("time_constant", 1e-4, 10.0), ("max_pwm", 1.0, 1e4),
-                                ("supply_voltage", 0.0, 100.0), ("rated_voltage", 0.0, 100.0),
-                                ("stall_torque", 0.0, 1e3)):
-            value = getattr(self, name)
-            if not low < value <= high:
-                raise ValueError(f"MotorParams.{name} must be in ({low:g}, {high:g}], "
-                                 f"got {value!r}")
+            raise RangeError("MotorParams", "deadband",
+                             f"must be in [0, {self.max_pwm:g}) PWM, got {self.deadband!r}")
+        ratio = self.supply_voltage / self.rated_voltage
+        if not ranges.SUPPLY_RATIO.contains(ratio):
+            low, high = ranges.SUPPLY_RATIO.low, ranges.SUPPLY_RATIO.high
+            raise RangeError(
+                "MotorParams", "supply_voltage",
+                f"must be in [{low * self.rated_voltage:g}, {high * self.rated_voltage:g}] V "
+                f"({low:g} to {high:g} x the motor's rated {self.rated_voltage:g} V), "
+                f"got {self.supply_voltage!r}")
         if not self.no_load_speed <= MAX_NO_LOAD_SPEED:
-            raise ValueError(
-                f"MotorParams: a no-load wheel speed of {self.no_load_speed:g} rad/s (gain "
-                f"{self.gain:g}) is beyond {MAX_NO_LOAD_SPEED:g} rad/s (~9500 rpm)")
+            raise RangeError(
+                "MotorParams", "gain",
+                f"gives a no-load wheel speed of {self.no_load_speed:g} rad/s (gain "
+                f"{self.gain:g}), beyond {MAX_NO_LOAD_SPEED:g} rad/s (~9500 rpm)")
 
     @property
     def no_load_speed(self) -> float:
@@ -94,13 +93,9 @@ class EncoderParams:
     seed: int = 0  # noise is a pure function of (seed, wheel, sample index)
 
     def __post_init__(self) -> None:
-        c = self.counts_per_rev
-        if isinstance(c, bool) or not (isinstance(c, int | float) and math.isfinite(c)
-                                       and 1 <= c <= 1e6):
-            raise ValueError(
-                f"EncoderParams.counts_per_rev must be a number in [1, 1e6], got {c!r}")
-        if not (math.isfinite(self.noise_std) and self.noise_std >= 0):
-            raise ValueError(f"EncoderParams.noise_std must be >= 0, got {self.noise_std!r}")
+        ranges.check("EncoderParams", "counts_per_rev", self.counts_per_rev,
+                     ranges.COUNTS_PER_REV)
+        ranges.check("EncoderParams", "noise_std", self.noise_std, ranges.ENCODER_NOISE)
 
 
 @dataclass(frozen=True)
@@ -121,15 +116,12 @@ class PlantParams:
     def __post_init__(self) -> None:
         # The controller's own ranges for the geometry; a step outside these would take for
         # ever (1e-12 s: 2e10 steps a telemetry period) or integrate nothing of a turn.
-        for name, high in (("radius", 1.0), ("track", 5.0), ("step", 0.01),
-                           ("radius_left", 1.0), ("radius_right", 1.0)):
+        for name, where in (("radius", ranges.RADIUS), ("track", ranges.TRACK),
+                            ("step", ranges.STEP), ("radius_left", ranges.RADIUS),
+                            ("radius_right", ranges.RADIUS)):
             value = getattr(self, name)
-            if value is None and name.startswith("radius_"):
-                continue
-            low = 1e-5 if name == "step" else 0.0
-            if not (math.isfinite(value) and low < value <= high):
-                raise ValueError(f"PlantParams.{name} must be in ({low:g}, {high:g}], "
-                                 f"got {value!r}")
+            if value is not None or not name.startswith("radius_"):
+                ranges.check("PlantParams", name, value, where)
 
     @property
     def encoders(self) -> tuple[EncoderParams, EncoderParams]:
@@ -226,21 +218,44 @@ def step(params: PlantParams, state: PlantState, inputs: PlantInput, dt: float) 
     if not (math.isfinite(dt) and dt >= 0):
         raise ValueError(f"dt must be a finite number >= 0, got {dt!r}")
     remaining = dt
-    left, right, pose = state.left, state.right, state.pose
-    r_left, r_right = params.radii
     while remaining > 1e-12:
         h = min(params.step, remaining)
-        new_left = step_wheel(params.left, left, inputs.pwm_left, inputs.load_left, h)
-        new_right = step_wheel(params.right, right, inputs.pwm_right, inputs.load_right, h)
-        pose = integrate_arc(
-            pose,
-            (new_left.angle - left.angle) * r_left,
-            (new_right.angle - right.angle) * r_right,
-            params.track,
-        )
-        left, right = new_left, new_right
+        state = _substep(params, state, inputs, h)
         remaining -= h
-    return state._replace(time=state.time + dt, left=left, right=right, pose=pose)
+    return state._replace(time=state.time + dt)
+
+
+def _substep(params: PlantParams, state: PlantState, inputs: PlantInput, h: float) -> PlantState:
+    """Both wheels exactly over `h`, the pose as one arc of their travels (time unchanged)."""
+    left = step_wheel(params.left, state.left, inputs.pwm_left, inputs.load_left, h)
+    right = step_wheel(params.right, state.right, inputs.pwm_right, inputs.load_right, h)
+    r_left, r_right = params.radii
+    pose = integrate_arc(state.pose, (left.angle - state.left.angle) * r_left,
+                         (right.angle - state.right.angle) * r_right, params.track)
+    return state._replace(left=left, right=right, pose=pose)
+
+
+def one_arc(params: PlantParams, state: PlantState, inputs: PlantInput) -> bool:
+    """The path under `inputs` held is one circular arc from `state` on, for any time: both
+    wheels at their steady speeds (constant speeds: a circle), or both coasting to rest with
+    the same time constant (the speeds keep their ratio: the same circle, slowing down)."""
+    targets = (target_speed(params.left, inputs.pwm_left, inputs.load_left),
+               target_speed(params.right, inputs.pwm_right, inputs.load_right))
+    wheels = (state.left.speed, state.right.speed)
+    if all(abs(w - t) <= 1e-9 for w, t in zip(wheels, targets, strict=True)):
+        return True
+    return targets == (0.0, 0.0) and params.left.time_constant == params.right.time_constant
+
+
+def step_long(params: PlantParams, state: PlantState, inputs: PlantInput,
+              dt: float) -> PlantState:
+    """`step` over `dt`, in one closed-form step when the path is :func:`one_arc` (exact at
+    any `dt`: an hour of a stopped base costs one step, not 3.6 million)."""
+    if not one_arc(params, state, inputs):
+        return step(params, state, inputs, dt)
+    if not (math.isfinite(dt) and dt >= 0):
+        raise ValueError(f"dt must be a finite number >= 0, got {dt!r}")
+    return _substep(params, state, inputs, dt)._replace(time=state.time + dt)
 
 
 def encoder_count(encoder: EncoderParams, angle: float, wheel: int = 0, sample: int = 0) -> int:

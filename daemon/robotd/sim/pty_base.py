@@ -16,30 +16,39 @@ from __future__ import annotations
 import contextlib
 import errno
 import logging
+import math
 import os
-import queue
 import select
 import threading
 import time
 import tty
-from collections.abc import Callable
 from pathlib import Path
-from typing import Any, TypeVar
 
 from robotd.protocol import PROTOCOL_VERSION
+from robotd.protocol.messages import BAUD
 
 from .device import DeviceCounters, GroundTruth, SimDevice
 from .faults import ByteFaults
+from .io_thread import IoThread
+from .line import Line
 from .plant import PlantParams, Pose
-from .pty_support import check_link_path, client_attached, idle_timeout, point_link
+from .pty_support import (
+    check_link_path,
+    client_attached,
+    idle_timeout,
+    point_link,
+    sweep_stale_sim_dirs,
+)
 from .wiring import Wiring
 
-T = TypeVar("T")
 log = logging.getLogger(__name__)
 _READ_SIZE = 4096
+_RX_HELD = 256  # host bytes on the line at most: beyond, the host's writes wait in the pty
+_GAP_US = 2_000_000  # a jump of the clock beyond this is time the host could not see
+_GAP_CHUNK_US = 1_000_000  # ... skipped in chunks, the lock free between them
 
 
-class SimBase:
+class SimBase(IoThread):
     """A simulated robot base on a pty.
 
     Args:
@@ -53,6 +62,8 @@ class SimBase:
         reset_on_open: boot the device when a client opens the port (an Uno; the HIL harness
             does by default). Off by default: tests of "link lost, same device" need it off.
         start_mcu_us: the device clock at the start (a device up that long already).
+        baud: the line's rate in real time: bytes take their time on the wire both ways
+            (``line.Line``); the virtual clock does not pace.
     """
 
     def __init__(
@@ -69,8 +80,12 @@ class SimBase:
         telemetry_batches: bool = True,
         reset_on_open: bool = False,
         start_mcu_us: int = 0,
+        baud: int = BAUD,
     ) -> None:
         self.params = params or PlantParams()
+        if link_path is not None and not os.fspath(link_path).strip():
+            raise ValueError(f"the link path is empty ({os.fspath(link_path)!r}): give a file "
+                             "name such as /tmp/robot-base")
         self.link_path = Path(link_path) if link_path is not None else None
         self.realtime = realtime
         self.device = SimDevice(
@@ -81,6 +96,8 @@ class SimBase:
         self.to_device = ByteFaults(seed=seed + 1)
         self.tx_overflow = 0  # bytes lost because nobody read the pty and its buffer was full
         self._tx_pending = bytearray()  # virtual mode: output the pty could not take yet
+        self._to_host_line = Line(baud, whole_frames=True)  # real time: the wire's rate
+        self._to_device_line = Line(baud, capacity=_RX_HELD + _READ_SIZE)
         self.powered = False
         self._lock = threading.RLock()
         self._master: int | None = None
@@ -88,23 +105,18 @@ class SimBase:
         self._pty_path: str | None = None
         self._reset_on_open = reset_on_open
         self._client = False  # a client has the pty open (known while the slave is released)
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
-        self._calls: queue.SimpleQueue[tuple[Callable[[], Any], list[Any], threading.Event]] = (
-            queue.SimpleQueue()
-        )
-        self._wake_r, self._wake_w = os.pipe()
-        os.set_blocking(self._wake_r, False)
-        os.set_blocking(self._wake_w, False)
+        IoThread.__init__(self)
         self._t0 = 0.0
         self._closed = False
-        self.failure: BaseException | None = None  # what ended the I/O thread, if anything
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> SimBase:
         """Open the pty (and symlink); in real-time mode start the I/O thread."""
         if self._master is not None or self._thread is not None:
             raise RuntimeError("SimBase already started")
+        if self.link_path is not None:  # what a SIGKILLed robotd --sim left behind
+            for stale in sweep_stale_sim_dirs(self.link_path):
+                log.info("removed %s: its simulated base has gone", stale)
         self._plug()
         self.powered = True
         if self.realtime:
@@ -293,6 +305,8 @@ class SimBase:
                     self.device.take_output()
                     self.device.boot()
             self._tx_pending.clear()
+            self._to_host_line.clear()
+            self._to_device_line.clear()
         self._client = client
 
     def _unplug(self) -> None:
@@ -310,6 +324,8 @@ class SimBase:
                     os.close(fd)
         self._master = self._slave = None
         self._pty_path = None
+        self._to_host_line.clear()
+        self._to_device_line.clear()
 
     def _do_unplug(self) -> None:
         with self._lock:
@@ -328,27 +344,6 @@ class SimBase:
             self.device.take_output()
             self.device.boot()
         self._flush_output()
-
-    def _on_io(self, fn: Callable[[], T]) -> T:
-        """Run `fn` on the I/O thread (fd safety), or here if there is none."""
-        thread = self._thread
-        if self.failure is not None:
-            raise RuntimeError(f"the simulated base failed: {self.failure!r}") from self.failure
-        if thread is None or threading.current_thread() is thread:
-            return fn()
-        done = threading.Event()
-        result: list[Any] = []
-        self._calls.put((fn, result, done))
-        self._wake()
-        if not done.wait(timeout=5):
-            raise RuntimeError("sim I/O thread did not respond")
-        if result and isinstance(result[0], BaseException):
-            raise result[0]
-        return result[0] if result else None  # type: ignore[return-value]
-
-    def _wake(self) -> None:
-        with contextlib.suppress(OSError):
-            os.write(self._wake_w, b"!")
 
     def _pump_input(self, chunks: int | None = None) -> None:
         """Hand the host's bytes to the device: all there are, or at most `chunks` reads (the
@@ -370,6 +365,9 @@ class SimBase:
                 raise
             if not data:
                 return
+            if self.realtime:  # on the wire: the device gets them at the line's rate
+                self._to_device_line.put(data, self._sim_now_us())
+                continue
             with self._lock:
                 data = self.to_device.apply(data)
                 self.device.receive(data)
@@ -382,8 +380,16 @@ class SimBase:
             # No port, or nobody has it open: the bytes go nowhere (a USB-serial chip drops
             # them; a pty would keep them for the next client, which a reset makes stale).
             self._tx_pending.clear()
+            self._to_host_line.clear()
             return data
-        out = bytes(self._tx_pending) + data
+        if self.realtime:  # what the wire has carried by now
+            line = self._to_host_line
+            lost = line.lost
+            line.put(data, self._sim_now_us())
+            self.tx_overflow += line.lost - lost  # faster than the line: the UART's loss
+            out = line.take(self._sim_now_us())
+        else:
+            out = bytes(self._tx_pending) + data
         if not out:
             return data
         try:
@@ -402,29 +408,24 @@ class SimBase:
     def _sim_now_us(self) -> int:
         return round((time.monotonic() - self._t0) * 1e6)
 
-    def _run(self) -> None:
-        try:
-            self._serve()
-        except BaseException as exc:  # a bug or a bad setting: the base must not go mute
-            log.exception("simulated base failed; unplugging it (clients see the port close)")
-            with contextlib.suppress(Exception):
-                self._do_unplug()
-            self.failure = exc  # once unplugged: who sees it sees the port closed too
-            self._fail_calls(exc)
-
     def _serve(self) -> None:
         while not self._stop.is_set():
             self._run_calls()
             # Before the client's first bytes reach the device: they go to the booted one.
             self._watch_client()
+            self._advance_to_now()
             with self._lock:
-                device = self.device
-                device.advance_to_us(max(device.sim_us, self._sim_now_us()))
-                timeout = idle_timeout(device)
+                timeout = idle_timeout(self.device)
             self._flush_output()
+            now = self._sim_now_us()
+            for due in (self._to_host_line.next_due_us(), self._to_device_line.next_due_us()):
+                if due is not None:
+                    timeout = min(timeout, max(0.0, (due - now) / 1e6))
             # A master with no client polls readable (HUP) for ever: not waited on, looked at
-            # by `_watch_client` each pass (at most pty_support._MAX_IDLE apart).
-            listen = self._master is not None and (self._client or not self._watching)
+            # by `_watch_client` each pass (at most pty_support._MAX_IDLE apart). Nor while the
+            # line holds the host's bytes: they wait in the pty, as in a UART's driver.
+            listen = (self._master is not None and (self._client or not self._watching)
+                      and len(self._to_device_line) < _RX_HELD)
             fds = [self._wake_r] + ([self._master] if listen and self._master is not None else [])
             try:
                 readable, _, _ = select.select(fds, [], [], timeout)
@@ -434,30 +435,21 @@ class SimBase:
                 with contextlib.suppress(OSError):
                     os.read(self._wake_r, 1024)
             if self._master is not None and self._master in readable:
-                with self._lock:
-                    self.device.advance_to_us(max(self.device.sim_us, self._sim_now_us()))
                 self._pump_input(chunks=1)
-                self._flush_output()
 
-    def _fail_calls(self, exc: BaseException) -> None:
-        """After the thread failed: every call waiting, and every later one, gets `exc`."""
-        while True:
-            try:
-                _fn, result, done = self._calls.get_nowait()
-            except queue.Empty:
-                return
-            result.append(exc)
-            done.set()
-
-    def _run_calls(self) -> None:
-        while True:
-            try:
-                fn, result, done = self._calls.get_nowait()
-            except queue.Empty:
-                return
-            try:
-                result.append(fn())
-            except BaseException as e:  # handed back to the caller's thread
-                result.append(e)
-            finally:
-                done.set()
+    def _advance_to_now(self) -> None:
+        """The device to the clock: what the host sent reaches it when its last bit is
+        through; a jump of the clock (a suspend, SIGSTOP) is skipped in chunks, the lock free
+        between them (one advance over an hour held it ~45 s, and robotd's tick with it)."""
+        now = self._sim_now_us()
+        while now - self.device.sim_us > _GAP_US and not self._stop.is_set():
+            with self._lock:
+                self.device.skip_to_us(min(now, self.device.sim_us + _GAP_CHUNK_US))
+        data = self._to_device_line.take(now)
+        with self._lock:
+            device = self.device
+            if data:
+                device.advance_to_us(max(device.sim_us,
+                                         math.ceil(self._to_device_line.through_us())))
+                device.receive(self.to_device.apply(data))
+            device.advance_to_us(max(device.sim_us, now))
