@@ -70,11 +70,13 @@ class Context:
     def daemon(self, name: str, **kwargs: Any) -> Daemon:
         return Daemon(self.dir(name), **kwargs)
 
-    def sim_daemon(self, name: str, lifetime: float, **kwargs: Any) -> tuple[Daemon, Worker]:
-        """robotd --port <pty> with the simulated base in its own process (started here)."""
+    def sim_daemon(self, name: str, lifetime: float, baud: int = 115200,
+                   **kwargs: Any) -> tuple[Daemon, Worker]:
+        """robotd --port <pty> with the simulated base in its own process (started here), its
+        line at `baud`."""
         workdir = self.dir(name)
         link = workdir / "robot-base"
-        sim = Worker("sim", "--link", str(link), "--duration", str(lifetime))
+        sim = Worker("sim", "--link", str(link), "--duration", str(lifetime), "--baud", str(baud))
         sim.wait_ready()
         return Daemon(workdir, serial_port=str(link), **kwargs), sim
 
@@ -369,8 +371,16 @@ def cmd_latency(ctx: Context) -> list[Figure]:
 # --- highest loop rate with zero missed ticks ---------------------------------------------------
 
 
+RATE_TRIAL_BAUD = 1_000_000
+"""The simulated line of the loop-rate trials: a board on a faster line than the Uno's 115200
+(a USB-native one), as 115200 cannot carry a batch frame every 2 ms: there the line, not the
+loop, would be measured (the simulator paces the line since 2026-12-25: at 500 Hz a tick cost
+770 us more, the frames queued on the wire)."""
+
+
 def _rate_trial(ctx: Context, rate: float, duration: float) -> dict[str, Any]:
-    d, sim = ctx.sim_daemon(f"rate-{rate:g}", duration + 60, period=1.0 / rate)
+    d, sim = ctx.sim_daemon(f"rate-{rate:g}", duration + 60, baud=RATE_TRIAL_BAUD,
+                            period=1.0 / rate)
     try:
         ctx.ready_times.append(d.start())
         with bus_client(d.endpoint) as session:

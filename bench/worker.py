@@ -152,7 +152,7 @@ def cmd_zpub(args: argparse.Namespace) -> None:
 def cmd_sim(args: argparse.Namespace) -> None:
     from robotd.sim import SimBase
 
-    sim = SimBase(link_path=args.link).start()
+    sim = SimBase(link_path=args.link, baud=args.baud).start()
     try:
         _ready()
         time.sleep(args.duration)
@@ -337,6 +337,7 @@ def main(argv: list[str] | None = None) -> int:
     p = sub.add_parser("sim")
     p.add_argument("--link", required=True, help="symlink to create for the pty")
     p.add_argument("--duration", type=float, required=True)
+    p.add_argument("--baud", type=int, default=115200, help="the line's rate (it paces both ways)")
     p.set_defaults(func=cmd_sim)
     p = sub.add_parser("skeleton")
     p.add_argument("--listen", required=True)
