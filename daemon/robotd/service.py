@@ -312,7 +312,10 @@ class Daemon:
     def _start_sim(self) -> None:
         s = self.settings.simulation
         if s.link_path is None:
-            self._tmpdir = tempfile.TemporaryDirectory(prefix="robotd-sim-")
+            from robotd.sim.pty_support import SIM_DIR_PREFIX  # the sim only when used
+
+            # the prefix its start-up sweep knows a killed daemon's directory by
+            self._tmpdir = tempfile.TemporaryDirectory(prefix=SIM_DIR_PREFIX)
             link_path = Path(self._tmpdir.name) / "robot-base"
         else:
             link_path = Path(s.link_path)

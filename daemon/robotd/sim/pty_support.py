@@ -96,7 +96,7 @@ def check_link_path(link: Path) -> None:
         raise FileNotFoundError(errno.ENOENT, "no such directory", str(link.parent))
 
 
-SIM_DIR_PREFIX = "robotd-sim-"  # robotd --sim's temporary directories (service.py)
+SIM_DIR_PREFIX = "robotd-sim-"  # robotd --sim's temporary directories (service.py makes them)
 
 
 def sweep_stale_sim_dirs(link: Path) -> list[Path]:
